@@ -1,0 +1,182 @@
+r"""Real spherical harmonics: conventions, basis evaluation and Legendre tables.
+
+Conventions (every module of mi_shprod follows these)
+----------------------------------------------------
+* **Order** ``n`` means bands ``l = 0 .. n-1``: ``n**2`` coefficients.
+* **Flat index** ``i = l*l + l + m`` for ``-l <= m <= l``.
+* **Basis** exactly the paper's Eq. 1-3 (real, orthonormal on the sphere)::
+
+      y_l^m = sqrt(2) K_l^|m| P_l^|m|(cos θ) cos(m φ)     m > 0
+      y_l^0 =         K_l^0   P_l^0(cos θ)
+      y_l^m = sqrt(2) K_l^|m| P_l^|m|(cos θ) sin(|m| φ)   m < 0
+
+  with ``K_l^m = sqrt((2l+1)/(4π) (l-m)!/(l+m)!)`` and ``P_l^m`` *without*
+  the Condon-Shortley phase (the paper's ``(-1)^m`` in ``N_l^m`` cancels the one
+  in ``P_l^m``). Hence ``y_1^{-1} = +c·y``, ``y_1^0 = +c·z``, ``y_1^1 = +c·x``
+  with ``c = sqrt(3/(4π))``.
+* **Angles** θ is the polar angle from +z, φ the azimuth from +x toward +y.
+* **Mitsuba directions** a world-space direction ``d = (x, y, z)`` is used as is:
+  ``θ = acos(z)``, ``φ = atan2(y, x)``. SH coefficients of lighting, visibility
+  and BRDFs are all expressed in *world* coordinates this way. (Mitsuba's
+  ``envmap`` is Y-up in its own local frame; :mod:`mi_shprod.lighting` maps its
+  pixels through the emitter's ``to_world`` to world directions first.)
+* **Normalization** orthonormal: ``∫ y_i y_j dΩ = δ_ij``; so ``∫ F dΩ = 2 sqrt(π) f_0``
+  and ``∫ F G dΩ = <f, g>`` (paper Eq. 7-8).
+
+Evaluation uses the stable normalized recurrence of the
+``Q_l^m = K_l^m P_l^m / sin^m θ`` polynomials together with
+``sin^m θ (cos mφ, sin mφ) = (Re, Im)(x + i y)^m``, so there is no division,
+no trigonometric call and no pole singularity; it is accurate in float64 to
+beyond n = 64 (tested) and free of overflow/underflow there in float32.
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+
+SQRT2 = math.sqrt(2.0)
+MAX_ORDER = 256
+
+
+def sh_index(l: int, m: int) -> int:
+    """Flat index of (l, m): ``l*l + l + m``."""
+    return l * l + l + m
+
+
+def sh_lm(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Arrays (l, m) of length n**2 in flat-index order."""
+    ls = np.concatenate([np.full(2 * l + 1, l) for l in range(n)]) if n else np.zeros(0, int)
+    ms = np.concatenate([np.arange(-l, l + 1) for l in range(n)]) if n else np.zeros(0, int)
+    return ls.astype(np.int64), ms.astype(np.int64)
+
+
+def order_of(ncoeffs: int, name: str = "coeffs") -> int:
+    """SH order n such that n**2 == ncoeffs, else a ValueError naming ``name``."""
+    n = int(round(math.sqrt(ncoeffs)))
+    if ncoeffs < 1 or n * n != ncoeffs:
+        raise ValueError(f"{name}: the coefficient count must be a perfect square n**2 "
+                         f"(n >= 1, bands l = 0..n-1); got {ncoeffs}")
+    return n
+
+
+def check_order(n, name: str = "n") -> int:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+        raise TypeError(f"{name}: SH order must be an integer >= 1, got {n!r}")
+    n = int(n)
+    if n < 1 or n > MAX_ORDER:
+        raise ValueError(f"{name}: SH order must be in [1, {MAX_ORDER}], got {n}")
+    return n
+
+
+@lru_cache(maxsize=None)
+def _recurrence(n: int):
+    """Recurrence constants for Q_l^m (float64): diag, sub-diag and 3-term (a, b)."""
+    diag = np.ones(n)
+    for m in range(1, n):
+        diag[m] = math.sqrt((2 * m + 1) / (2 * m))
+    a = np.zeros((n, n))
+    b = np.zeros((n, n))
+    for m in range(n):
+        for l in range(m + 2, n):
+            a[l, m] = math.sqrt((4 * l * l - 1) / (l * l - m * m))
+            b[l, m] = math.sqrt(((l - 1) ** 2 - m * m) / (4 * (l - 1) ** 2 - 1))
+    return diag, a, b
+
+
+def legendre_q(n: int, z, xp=np):
+    """Q[l][m] (list of lists, m <= l < n) with ``K_l^m P_l^m(z) = Q_l^m(z) sin^m θ``.
+
+    Works for numpy arrays (``xp=np``) and Dr.Jit arrays (any array supporting
+    ``*`` and ``-``). Q_0^0 = 1/sqrt(4π).
+    """
+    diag, a, b = _recurrence(n)
+    Q = [[None] * (l + 1) for l in range(n)]
+    mm = 0.5 / math.sqrt(math.pi) + 0 * z  # Q_0^0 broadcast to z's shape/type
+    for m in range(n):
+        if m > 0:
+            mm = mm * diag[m]
+        Q[m][m] = mm
+        if m + 1 < n:
+            Q[m + 1][m] = math.sqrt(2 * m + 3) * z * mm
+        for l in range(m + 2, n):
+            Q[l][m] = a[l, m] * (z * Q[l - 1][m] - b[l, m] * Q[l - 2][m])
+    return Q
+
+
+def _eval_generic(n: int, x, y, z):
+    """Basis list (flat order) from Cartesian components; generic over array type."""
+    Q = legendre_q(n, z)
+    # (c_m, s_m) = Re/Im (x + i y)^m
+    cs = [(1.0 + 0 * x, 0 * x)]
+    for m in range(1, n):
+        c, s = cs[-1]
+        cs.append((c * x - s * y, c * y + s * x))
+    out = [None] * (n * n)
+    for l in range(n):
+        out[sh_index(l, 0)] = Q[l][0]
+        for m in range(1, l + 1):
+            q = SQRT2 * Q[l][m]
+            out[sh_index(l, m)] = q * cs[m][0]
+            out[sh_index(l, -m)] = q * cs[m][1]
+    return out
+
+
+def eval_sh(n: int, d):
+    """Real SH basis of order ``n`` (``n**2`` functions) at unit directions ``d``.
+
+    ``d`` may be
+      * a numpy array shaped ``[..., 3]`` -> numpy array ``[..., n**2]``
+        (float64 unless ``d`` is float32);
+      * a Dr.Jit 3D array (``mi.Vector3f``, ``dr.llvm.Array3f64``, ...) -> a list of
+        ``n**2`` Dr.Jit Float arrays of the same backend and precision (lazy).
+
+    Directions are not renormalized. See the module docstring for conventions.
+    """
+    n = check_order(n, "n")
+    if isinstance(d, np.ndarray) or isinstance(d, (list, tuple)):
+        d = np.asarray(d)
+        if d.shape[-1:] != (3,):
+            raise ValueError(f"d: expected an array shaped [..., 3], got shape {d.shape}")
+        if not np.issubdtype(d.dtype, np.floating):
+            d = d.astype(np.float64)
+        vals = _eval_generic(n, d[..., 0], d[..., 1], d[..., 2])
+        return np.stack([np.broadcast_to(v, d.shape[:-1]) for v in vals], axis=-1)
+    import drjit as dr
+    if not (dr.is_array_v(d) and dr.size_v(d) == 3):
+        raise TypeError(f"d: expected a numpy [..., 3] array or a Dr.Jit 3D vector, got {type(d)}")
+    return _eval_generic(n, d.x, d.y, d.z)
+
+
+def eval_sh_angles(n: int, theta, phi):
+    """Numpy convenience: basis at polar angle ``theta`` and azimuth ``phi``."""
+    theta, phi = np.broadcast_arrays(np.asarray(theta, float), np.asarray(phi, float))
+    st = np.sin(theta)
+    d = np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], axis=-1)
+    return eval_sh(n, d)
+
+
+def dir_from_angles(theta, phi):
+    """Unit direction(s) (numpy) from (θ, φ) under this module's convention."""
+    theta, phi = np.broadcast_arrays(np.asarray(theta, float), np.asarray(phi, float))
+    st = np.sin(theta)
+    return np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], axis=-1)
+
+
+@lru_cache(maxsize=None)
+def legendre_table(n: int, x_bytes: bytes) -> np.ndarray:
+    """C[i, l, m] = K_l^m P_l^m(x_i) (m >= 0; zero for m > l), float64.
+
+    This is the paper's C_l^m(θ_i) of Eq. 21 at nodes ``x_i = cos θ_i``.
+    (``x_bytes`` is ``x.tobytes()`` of a float64 array, for caching.)
+    """
+    x = np.frombuffer(x_bytes, dtype=np.float64)
+    s = np.sqrt(np.maximum(0.0, 1.0 - x * x))
+    Q = legendre_q(n, x)
+    C = np.zeros((x.size, n, n))
+    for l in range(n):
+        for m in range(l + 1):
+            C[:, l, m] = Q[l][m] * s ** m
+    C.setflags(write=False)
+    return C
