@@ -13,3 +13,5 @@ from .sh import eval_sh, sh_index, sh_lm  # noqa: E402
 from .resolution import exact_resolution, full_order, grid_shape  # noqa: E402
 
 __version__ = "0.1.0"
+from .grid import SphGrid, gauss_legendre  # noqa: E402
+from .product import product, product_integral, product_integral_channels  # noqa: E402

@@ -1,0 +1,172 @@
+r"""Spherical grids (SphGrid): Gauss–Legendre in θ × uniform φ, and their tables.
+
+A grid of resolution ``N_theta × N_phi`` (paper Section 5.1) has nodes
+
+* ``cos θ_i = x_i``: the roots of the Legendre polynomial ``P_{N_theta}``, sorted
+  descending (θ ascending from the north pole), with Gauss–Legendre weights
+  ``ω_i = 2 / ((1 - x_i²) P'_{N_theta}(x_i)²)`` (Eq. 31);
+* ``φ_j = 2π j / N_phi``, ``j = 0..N_phi-1``.
+
+Tables (computed once in float64, cached per resolution; the Dr.Jit kernels
+convert them to the working precision once per backend/dtype):
+
+* ``C[i, l, m] = K_l^m P_l^m(x_i)`` for ``m >= 0`` (Eq. 21, see :mod:`mi_shprod.sh`);
+* ``R[j, m + n - 1] = R_m(φ_j)`` (1, √2 cos mφ, √2 sin |m|φ);
+* ``weights[i] = ω_i``.
+
+``forward`` is the separable SH → grid synthesis (Eq. 25), ``inverse`` the
+grid → order-p SH analysis (Eq. 37). They are exact under the conditions of
+:mod:`mi_shprod.resolution`. The numpy methods here are the float64 reference
+implementation; :mod:`mi_shprod.kernel` is the vectorized Dr.Jit one.
+
+Nodes come from Newton's method on the three-term recurrence started from
+Tricomi's asymptotic estimate, polished to float64 round-off; checked against
+``numpy.polynomial.legendre.leggauss`` and ``scipy.special.roots_legendre`` in the
+tests for N up to 512.
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+
+from .resolution import grid_shape
+from .sh import legendre_table, order_of, check_order
+
+
+@lru_cache(maxsize=None)
+def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(x, w): the n Gauss–Legendre nodes (descending) and weights, float64."""
+    if n < 1:
+        raise ValueError(f"n_theta: Gauss–Legendre needs at least 1 node, got {n}")
+    k = np.arange(1, n + 1, dtype=np.float64)
+    # Tricomi's initial guess, descending in x
+    x = np.cos(math.pi * (k - 0.25) / (n + 0.5)) * (1 - (n - 1) / (8.0 * n ** 3))
+    for _ in range(100):
+        p0, p1 = np.ones_like(x), x.copy()
+        for j in range(2, n + 1):
+            p0, p1 = p1, ((2 * j - 1) * x * p1 - (j - 1) * p0) / j
+        if n == 1:
+            p1, p0 = x, np.ones_like(x)
+        dp = n * (x * p1 - p0) / (x * x - 1.0)
+        dx = p1 / dp
+        x = x - dx
+        if np.max(np.abs(dx)) < 1e-16:
+            break
+    # final derivative at the converged nodes
+    p0, p1 = np.ones_like(x), x.copy()
+    for j in range(2, n + 1):
+        p0, p1 = p1, ((2 * j - 1) * x * p1 - (j - 1) * p0) / j
+    if n == 1:
+        p1, p0 = x, np.ones_like(x)
+    dp = n * (x * p1 - p0) / (x * x - 1.0)
+    w = 2.0 / ((1.0 - x * x) * dp * dp)
+    # enforce exact symmetry x_{n-1-i} = -x_i
+    x = 0.5 * (x - x[::-1])
+    w = 0.5 * (w + w[::-1])
+    if n % 2 == 1:
+        x[n // 2] = 0.0
+    x.setflags(write=False)
+    w.setflags(write=False)
+    return x, w
+
+
+@lru_cache(maxsize=None)
+def azimuth_table(n_phi: int, n: int) -> np.ndarray:
+    """R[j, m + n - 1] = R_m(φ_j) for |m| < n, float64 (paper Eq. 21)."""
+    phi = 2.0 * math.pi * np.arange(n_phi) / n_phi
+    R = np.empty((n_phi, 2 * n - 1))
+    for m in range(-(n - 1), n):
+        if m == 0:
+            R[:, n - 1] = 1.0
+        elif m > 0:
+            R[:, m + n - 1] = math.sqrt(2.0) * np.cos(m * phi)
+        else:
+            R[:, m + n - 1] = math.sqrt(2.0) * np.sin(-m * phi)
+    R.setflags(write=False)
+    return R
+
+
+class SphGrid:
+    """A spherical grid ``SphGrid(t)`` (N_theta = ceil(t/2), N_phi = t) or
+    ``SphGrid(n_theta, n_phi)``.
+
+    Attributes ``n_theta``, ``n_phi``, ``x`` (cos θ_i), ``theta``, ``phi``,
+    ``weights`` (ω_i) are float64 numpy arrays; :meth:`legendre` and
+    :meth:`azimuth` give the C and R tables, :meth:`directions` the grid points.
+    """
+
+    def __init__(self, t, n_phi=None):
+        if n_phi is None:
+            self.n_theta, self.n_phi = grid_shape(t)
+        else:
+            self.n_theta, self.n_phi = grid_shape((t, n_phi))
+        self.x, self.weights = gauss_legendre(self.n_theta)
+        self.theta = np.arccos(np.clip(self.x, -1, 1))
+        self.phi = 2.0 * math.pi * np.arange(self.n_phi) / self.n_phi
+
+    def __repr__(self):
+        return f"SphGrid(n_theta={self.n_theta}, n_phi={self.n_phi})"
+
+    @property
+    def shape(self):
+        return (self.n_theta, self.n_phi)
+
+    def legendre(self, n: int) -> np.ndarray:
+        """C[i, l, m] = C_l^m(θ_i), m >= 0, shape [N_theta, n, n] (float64)."""
+        return legendre_table(check_order(n), np.ascontiguousarray(self.x).tobytes())
+
+    def azimuth(self, n: int) -> np.ndarray:
+        """R[j, m + n - 1] = R_m(φ_j), shape [N_phi, 2n - 1] (float64)."""
+        return azimuth_table(self.n_phi, check_order(n))
+
+    def directions(self) -> np.ndarray:
+        """Unit directions of the grid points, shape [N_theta, N_phi, 3]."""
+        st = np.sqrt(np.maximum(0.0, 1 - self.x ** 2))[:, None]
+        return np.stack([st * np.cos(self.phi)[None], st * np.sin(self.phi)[None],
+                         np.broadcast_to(self.x[:, None], (self.n_theta, self.n_phi))], -1)
+
+    def quadrature_weights(self) -> np.ndarray:
+        """Per-point weights ω_i · 2π/N_phi, shape [N_theta, N_phi]: ∫F dΩ ≈ Σ w F."""
+        return np.repeat(self.weights[:, None] * (2 * math.pi / self.n_phi), self.n_phi, 1)
+
+    # -- reference (float64 numpy) conversions ------------------------------
+    def _cr(self, n):
+        """Dense separable factors: Cm[i, l, k] = C_l^{|m_k|}(θ_i) masked to |m_k| <= l."""
+        C = self.legendre(n)
+        ms = np.arange(-(n - 1), n)
+        Cm = C[:, :, np.abs(ms)]                       # [Nθ, n(l), 2n-1(m)]
+        Cm = Cm * (np.arange(n)[:, None] >= np.abs(ms)[None, :])
+        return Cm, self.azimuth(n)
+
+    def _s_index(self, n):
+        from .sh import sh_lm
+        ls, ms = sh_lm(n)
+        return ls, ms + n - 1
+
+    def forward(self, coeffs):
+        """SH → grid values (Eq. 25). ``coeffs`` numpy [..., n²] → [..., N_theta, N_phi].
+
+        Dr.Jit inputs: use :func:`mi_shprod.product` / :mod:`mi_shprod.kernel`.
+        """
+        coeffs = np.asarray(coeffs)
+        n = order_of(coeffs.shape[-1], "coeffs")
+        Cm, R = self._cr(n)
+        ls, mk = self._s_index(n)
+        F = np.zeros(coeffs.shape[:-1] + (n, 2 * n - 1), dtype=np.result_type(coeffs, np.float64))
+        F[..., ls, mk] = coeffs
+        s = np.einsum("...lk,ilk->...ik", F, Cm)      # s_m(θ_i)
+        return np.einsum("...ik,jk->...ij", s, R)
+
+    def inverse(self, values, p: int):
+        """Grid values [..., N_theta, N_phi] → order-p SH coefficients [..., p²] (Eq. 37)."""
+        values = np.asarray(values)
+        if values.shape[-2:] != self.shape:
+            raise ValueError(f"values: expected trailing shape {self.shape}, got {values.shape}")
+        p = check_order(p, "p")
+        Cm, R = self._cr(p)
+        s = np.einsum("...ij,jk->...ik", values, R) * (2 * math.pi / self.n_phi)
+        g = np.einsum("...ik,ilk,i->...lk", s, Cm, self.weights)
+        ls, mk = self._s_index(p)
+        return g[..., ls, mk]
