@@ -64,15 +64,6 @@ def _lm_col(l, m):
     return 2 + l * (l + 1) // 2 + m
 
 
-@lru_cache(maxsize=None)
-def _phi_consts(n_phi: int, nmax: int):
-    """cos(m φ_j), sin(m φ_j) for j in the half grid, m < nmax (Python floats)."""
-    half = n_phi // 2  # j = 1..half pair with n_phi - j (j == n_phi - j when even and j == half)
-    cos = [[math.cos(2 * math.pi * j * m / n_phi) for m in range(nmax)] for j in range(half + 1)]
-    sin = [[math.sin(2 * math.pi * j * m / n_phi) for m in range(nmax)] for j in range(half + 1)]
-    return half, cos, sin
-
-
 def _is_lit(v):
     return isinstance(v, float)
 
@@ -105,6 +96,7 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, unroll=False):
     Float  : the Dr.Jit Float type (backend and precision) to compute in.
     bcast  : None or float64 array [C, n_theta, n_phi] of the product of the
              broadcast inputs' grid values, one table per output channel.
+    unroll : Python loop over rows with literal constants (for reverse AD).
     Returns a list over channels C (1 without bcast) of lists of p² Floats
     (p = 1: of one Float, the integral).
     """
@@ -114,10 +106,10 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, unroll=False):
     nc = max(orders + [p])
     T = _row_table(n_theta, nc)
     R = T.shape[0]
-    half, cosv, sinv = _phi_consts(n_phi, max(nc, 1) + 1)
     C = 1 if bcast is None else bcast.shape[0]
     qw = 2 * math.pi / n_phi
     integral = p == 1
+    orbits = _orbits(n_phi)
 
     # broadcast table rows: for row pair r, [row a (n_phi), row b (n_phi)] per channel
     if bcast is not None:
@@ -125,13 +117,13 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, unroll=False):
         for r in range(R):
             B[r, :, 0] = bcast[:, r]
             B[r, :, 1] = bcast[:, n_theta - 1 - r]
-        B = B.reshape(R, -1)
-        T = np.concatenate([T, B], axis=1)
+        T = np.concatenate([T, B.reshape(R, -1)], axis=1)
     stride = T.shape[1]
     boff = stride - (C * 2 * n_phi if bcast is not None else 0)
 
     if not unroll:
         table = Float(np.ascontiguousarray(T, dtype=np.float64).ravel())
+
         def const(r, c):
             return dr.gather(Float, table, r * stride + c)
     else:
@@ -142,55 +134,80 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, unroll=False):
 
     def row_body(r, acc):
         wa, wb = const(r, 0), const(r, 1)
-        Cget = {}
+        Ccache = {}
+
         def Cl(l, m):
-            k = (l, m)
-            if k not in Cget:
-                Cget[k] = const(r, _lm_col(l, m))
-            return Cget[k]
-        # product over inputs of grid values at rows a and b: lists over j
-        Ga = Gb = None
+            if (l, m) not in Ccache:
+                Ccache[(l, m)] = const(r, _lm_col(l, m))
+            return Ccache[(l, m)]
+
+        # 1. θ stage: s_m at rows a and b for every input (even/odd l+m split)
+        S_in = []
         for f in inputs:
             n = int(round(math.sqrt(len(f))))
-            # s_m at rows a, b for m in [-(n-1), n-1]
             sa, sb = {}, {}
             for m in range(-(n - 1), n):
                 am = abs(m)
-                ev = [(Cl(l, am), f[l * l + l + m]) for l in range(am, n) if (l + am) % 2 == 0]
-                od = [(Cl(l, am), f[l * l + l + m]) for l in range(am, n) if (l + am) % 2 == 1]
-                e = _fma_sum(ev, zero)
-                o = _fma_sum(od, zero) if od else None
-                sa[m] = e if o is None else e + o
-                sb[m] = e if o is None else e - o
-            Fa, Fb = _synth(sa, n, n_phi, half, cosv, sinv, zero), _synth(sb, n, n_phi, half, cosv, sinv, zero)
-            Ga = Fa if Ga is None else [x * y for x, y in zip(Ga, Fa)]
-            Gb = Fb if Gb is None else [x * y for x, y in zip(Gb, Fb)]
-        if Ga is None:
-            Ga = [Float(1.0)] * n_phi
-            Gb = [Float(1.0)] * n_phi
+                e = _fma_sum([(Cl(l, am), f[l * l + l + m]) for l in range(am, n, 2)], zero)
+                od = [(Cl(l, am), f[l * l + l + m]) for l in range(am + 1, n, 2)]
+                if od:
+                    o = _fma_sum(od, zero)
+                    sa[m], sb[m] = e + o, e - o
+                else:
+                    sa[m] = sb[m] = e
+            S_in.append((n, sa, sb))
+
+        # 2. φ stage, one symmetry orbit at a time: synthesize every input at the
+        #    orbit's points, multiply, and fold straight into the analysis sums
+        #    (keeps few values live).
+        bvals = {}
+        if bcast is not None:
+            for c in range(C):
+                o0 = boff + c * 2 * n_phi
+                for q in range(n_phi):
+                    bvals[(c, 0, q)] = const(r, o0 + q)
+                    bvals[(c, 1, q)] = const(r, o0 + n_phi + q)
+        row_sum = [[None, None] for _ in range(C)]              # p = 1
+        Sacc = [[{}, {}] for _ in range(C)]                      # p > 1: S_m per row
+        for j, orb in orbits:
+            G = [{}, {}]
+            for n, sa, sb in S_in:
+                for row, sv in ((0, sa), (1, sb)):
+                    vals = _synth_orbit(sv, n, n_phi, j, orb, zero)
+                    for q, v in vals.items():
+                        G[row][q] = v if q not in G[row] else G[row][q] * v
+            for c in range(C):
+                for row in (0, 1):
+                    g = G[row]
+                    if not g:  # no lane inputs at all
+                        g = {q: Float(1.0) for q, *_ in orb}
+                    if bcast is not None:
+                        g = {q: v * bvals[(c, row, q)] for q, v in g.items()}
+                    if integral:
+                        tot = _tree_sum(list(g.values()))
+                        rs = row_sum[c][row]
+                        row_sum[c][row] = tot if rs is None else rs + tot
+                    else:
+                        _analyse_orbit(g, p, n_phi, j, orb, Sacc[c][row])
+
+        # 3. θ analysis: accumulate ω_i C_l^m(θ_i) S_m(θ_i) into the outputs
         out = []
         for c in range(C):
-            if bcast is not None:
-                o0 = boff + c * 2 * n_phi
-                ga = [Ga[j] * const(r, o0 + j) for j in range(n_phi)]
-                gb = [Gb[j] * const(r, o0 + n_phi + j) for j in range(n_phi)]
-            else:
-                ga, gb = Ga, Gb
             a = acc[c]
             if integral:
-                sa0 = _tree_sum(ga)
-                sb0 = _tree_sum(gb)
-                out.append([_fma(wa * qw, sa0, _fma(wb * qw, sb0, a[0]))])
+                out.append([_fma(wa * qw, row_sum[c][0], _fma(wb * qw, row_sum[c][1], a[0]))])
                 continue
-            Sa, Sb = _analyse(ga, p, n_phi, half, cosv, sinv), _analyse(gb, p, n_phi, half, cosv, sinv)
+            Sa, Sb = Sacc[c]
             new = list(a)
             for m in range(-(p - 1), p):
                 am = abs(m)
-                P = wa * Sa[m] + wb * Sb[m]
-                M = wa * Sa[m] - wb * Sb[m]
+                sa_m = Sa.get(m, zero)
+                sb_m = Sb.get(m, zero)
+                P = (wa * qw) * sa_m + (wb * qw) * sb_m
+                M = (wa * qw) * sa_m - (wb * qw) * sb_m
                 for l in range(am, p):
                     i = l * l + l + m
-                    new[i] = _fma(Cl(l, am), (P if (l + am) % 2 == 0 else M) * qw, new[i])
+                    new[i] = _fma(Cl(l, am), P if (l + am) % 2 == 0 else M, new[i])
             out.append(new)
         return out
 
@@ -200,22 +217,20 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, unroll=False):
         acc = acc0
         for r in range(R):
             acc = row_body(r, acc)
-    else:
-        flat0 = [v for a in acc0 for v in a]
+        return acc
 
-        def cond(r, *flat):
-            return r < R
+    def cond(r, *flat):
+        return r < R
 
-        def body(r, *flat):
-            acc = [list(flat[c * nout:(c + 1) * nout]) for c in range(C)]
-            acc = row_body(r, acc)
-            return (r + 1, *[v for a in acc for v in a])
-
-        res = dr.while_loop(state=(UInt32(0), *flat0), cond=cond, body=body,
-                            label="mi_shprod_sphgrid")
-        flat = res[1:]
+    def body(r, *flat):
         acc = [list(flat[c * nout:(c + 1) * nout]) for c in range(C)]
-    return acc
+        acc = row_body(r, acc)
+        return (r + 1, *[v for a in acc for v in a])
+
+    res = dr.while_loop(state=(UInt32(0), *[v for a in acc0 for v in a]),
+                        cond=cond, body=body, label="mi_shprod_sphgrid")
+    flat = res[1:]
+    return [list(flat[c * nout:(c + 1) * nout]) for c in range(C)]
 
 
 def _tree_sum(vals):
@@ -228,55 +243,88 @@ def _tree_sum(vals):
     return vals[0]
 
 
-def _synth(s, n, n_phi, half, cosv, sinv, zero):
-    """F(φ_j) = s_0 + √2 Σ_m>0 (s_m cos mφ_j + s_-m sin mφ_j), using φ symmetry."""
-    F = [None] * n_phi
-    for j in range(half + 1):
-        jb = (n_phi - j) % n_phi
-        A = s[0]
-        Bs = None
-        for m in range(1, n):
-            c = SQRT2 * cosv[j][m]
-            if abs(c) > 1e-15:
-                A = _fma(c, s[m], A)
-            sn = SQRT2 * sinv[j][m]
-            if abs(sn) > 1e-15:
-                Bs = sn * s[-m] if Bs is None else _fma(sn, s[-m], Bs)
-        if Bs is None:
-            F[j] = A
-            F[jb] = A
+@lru_cache(maxsize=None)
+def _orbits(n_phi: int):
+    """φ symmetry classes: [(j, [(q, ce, co, se, so), ...]), ...].
+
+    For a representative φ_j, every grid point φ_q of its orbit satisfies
+    cos(mφ_q) = c·cos(mφ_j), sin(mφ_q) = s·sin(mφ_j) with signs (ce, se) for
+    even m and (co, so) for odd m: q = -j (mirror), and for even N_phi also
+    q = N/2 - j and q = N/2 + j (φ → π ∓ φ). Each point appears in one orbit.
+    """
+    N = n_phi
+    seen, out = set(), []
+    h = N // 2
+    reps = range(0, (h // 2) + 1) if N % 2 == 0 else range(0, (N - 1) // 2 + 1)
+    for j in reps:
+        rel = [(j, 1, 1, 1, 1), ((N - j) % N, 1, 1, -1, -1)]
+        if N % 2 == 0:
+            rel += [((h - j) % N, 1, -1, -1, 1), ((h + j) % N, 1, -1, 1, -1)]
+        orb = []
+        for q, ce, co, se, so in rel:
+            if q in seen:
+                continue
+            seen.add(q)
+            orb.append((q, ce, co, se, so))
+        out.append((j, orb))
+    assert len(seen) == N
+    return tuple(out)
+
+
+def _lin(terms):
+    """Σ sign * value for (sign, value) with sign in {+1, -1} (None values skipped)."""
+    acc = None
+    for sg, v in terms:
+        if v is None:
+            continue
+        if acc is None:
+            acc = v if sg > 0 else -v
         else:
-            F[j] = A + Bs
-            F[jb] = A - Bs
-    return F
+            acc = acc + v if sg > 0 else acc - v
+    return acc
 
 
-def _analyse(g, p, n_phi, half, cosv, sinv):
-    """S_m = Σ_j g_j R_m(φ_j) for |m| < p (without the 2π/N_phi factor)."""
-    E, O = {}, {}
-    for j in range(half + 1):
-        jb = (n_phi - j) % n_phi
-        if jb == j:
-            E[j] = g[j]
-            O[j] = None
-        elif j < jb:
-            E[j] = g[j] + g[jb]
-            O[j] = g[j] - g[jb]
-    S = {}
+@lru_cache(maxsize=None)
+def _trig(n_phi: int, j: int, m: int):
+    """(√2 cos mφ_j, √2 sin mφ_j), with round-off zeros snapped to 0."""
+    c = SQRT2 * math.cos(2 * math.pi * j * m / n_phi)
+    s = SQRT2 * math.sin(2 * math.pi * j * m / n_phi)
+    return (0.0 if abs(c) < 1e-13 else c), (0.0 if abs(s) < 1e-13 else s)
+
+
+def _synth_orbit(s, n, n_phi, j, orb, zero):
+    """Values F(φ_q) = s_0 + √2 Σ_{m>0} (s_m cos mφ_q + s_-m sin mφ_q) at the points
+    q of one symmetry orbit, from one evaluation at φ_j split by the parity of m."""
+    parts = []
+    for par in (0, 1):
+        A = s[0] if par == 0 else None
+        B = None
+        for m in range(2 - par if par == 0 else 1, n, 2):
+            c, sn = _trig(n_phi, j, m)
+            if c:
+                A = c * s[m] if A is None else _fma(c, s[m], A)
+            if sn:
+                B = sn * s[-m] if B is None else _fma(sn, s[-m], B)
+        parts.append((A, B))
+    (Ae, Be), (Ao, Bo) = parts
+    out = {}
+    for q, ce, co, se, so in orb:
+        v = _lin([(ce, Ae), (co, Ao), (se, Be), (so, Bo)])
+        out[q] = v if v is not None else zero
+    return out
+
+
+def _analyse_orbit(g, p, n_phi, j, orb, S):
+    """Accumulate S_m += Σ_{q in orbit} g_q R_m(φ_q) for |m| < p (no 2π/N_phi)."""
+    CE, CO, SE, SO = (_lin([(t[k], g[t[0]]) for t in orb]) for k in (1, 2, 3, 4))
     for m in range(0, p):
-        acc = None
-        for j, e in E.items():
-            c = cosv[j][m] * (SQRT2 if m else 1.0)
-            if abs(c) > 1e-15:
-                acc = c * e if acc is None else _fma(c, e, acc)
-        S[m] = acc if acc is not None else 0.0 * g[0]
+        c, sn = _trig(n_phi, j, m)
+        if m == 0:
+            c = 1.0
+        v = CE if m % 2 == 0 else CO
+        if c and v is not None:
+            S[m] = c * v if m not in S else _fma(c, v, S[m])
         if m:
-            acc = None
-            for j, o in O.items():
-                if o is None:
-                    continue
-                sn = SQRT2 * sinv[j][m]
-                if abs(sn) > 1e-15:
-                    acc = sn * o if acc is None else _fma(sn, o, acc)
-            S[-m] = acc if acc is not None else 0.0 * g[0]
-    return S
+            v = SE if m % 2 == 0 else SO
+            if sn and v is not None:
+                S[-m] = sn * v if -m not in S else _fma(sn, v, S[-m])

@@ -79,7 +79,11 @@ def _run(P, p, t, channels=None):
     B = _bcast_table(P, n_theta, n_phi, channels)
     lane = [cols for _, cols in P.lane]
     unroll = any(dr.grad_enabled(v) for cols in lane for v in cols)
-    return kernel.sphgrid_soa(lane, p, n_theta, n_phi, P.Float, bcast=B, unroll=unroll), p
+    outs = kernel.sphgrid_soa(lane, p, n_theta, n_phi, P.Float, bcast=B, unroll=unroll)
+    if P.width > 1:  # outputs that no grid point reached are width-1 literals
+        outs = [[v if dr.width(v) == P.width else v + dr.zeros(P.Float, P.width) for v in o]
+                for o in outs]
+    return outs, p
 
 
 def _numpy_direct(P, p, t):
