@@ -43,25 +43,35 @@ SQRT2 = math.sqrt(2.0)
 
 
 @lru_cache(maxsize=None)
-def _row_table(n_theta: int, nc: int) -> np.ndarray:
-    """Per row pair r: [w_a, w_b, C_l^m(x_r) for m<=l<nc (l-major)], float64."""
+def _row_table(n_theta: int) -> np.ndarray:
+    """Per row pair r: [x_r, sin θ_r, ω_a, ω_b] (float64); ω_b = 0 for the middle row."""
     x, w = gauss_legendre(n_theta)
     R = (n_theta + 1) // 2
-    C = legendre_table(nc, np.ascontiguousarray(x).tobytes())
-    cols = [(l, m) for l in range(nc) for m in range(l + 1)]
-    T = np.zeros((R, 2 + len(cols)))
+    T = np.zeros((R, 4))
     for r in range(R):
         rb = n_theta - 1 - r
-        T[r, 0] = w[r]
-        T[r, 1] = w[rb] if rb != r else 0.0
-        for c, (l, m) in enumerate(cols):
-            T[r, 2 + c] = C[r, l, m]
+        T[r] = x[r], math.sqrt(max(0.0, 1.0 - x[r] ** 2)), w[r], (w[rb] if rb != r else 0.0)
     T.setflags(write=False)
     return T
 
 
-def _lm_col(l, m):
-    return 2 + l * (l + 1) // 2 + m
+def _legendre_row(nc, x, s):
+    """C_l^m(θ) = K_l^m P_l^m(cos θ) for m <= l < nc from x = cos θ and s = sin θ,
+    by the normalized recurrence of :mod:`mi_shprod.sh` (no division, no pole
+    singularity); works on Dr.Jit values and on Python floats alike."""
+    from .sh import _recurrence
+    diag, a, b = _recurrence(nc)
+    C = {}
+    mm = 0.5 / math.sqrt(math.pi)
+    for m in range(nc):
+        if m > 0:
+            mm = (float(diag[m]) * s) * mm
+        C[(m, m)] = mm
+        if m + 1 < nc:
+            C[(m + 1, m)] = (math.sqrt(2 * m + 3) * x) * mm
+        for l in range(m + 2, nc):
+            C[(l, m)] = float(a[l, m]) * (x * C[(l - 1, m)] - float(b[l, m]) * C[(l - 2, m)])
+    return C
 
 
 def _is_lit(v):
@@ -85,41 +95,47 @@ def _fma(a, b, c):
     return dr.fma(a, b, c)
 
 
-def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, unroll=False):
-    """Order-p SH coefficients of the product of the ``inputs`` on an
-    ``n_theta × n_phi`` grid.
+def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=False):
+    """SH coefficients of the product of the ``inputs`` on an ``n_theta × n_phi`` grid.
 
     Parameters
     ----------
     inputs : list of lists of Float — lane inputs (input k: n_k² Floats).
-    p      : output order (p = 1: returns the *integral* ∫ΠF dΩ, not g_0).
+    p      : output order. p = 1 returns the *integral* ∫ΠF dΩ (not g_0).
     Float  : the Dr.Jit Float type (backend and precision) to compute in.
-    bcast  : None or float64 array [C, n_theta, n_phi] of the product of the
-             broadcast inputs' grid values, one table per output channel.
+    bcast  : None or float64 [C, n_theta, n_phi]: grid values of the product of
+             the broadcast inputs, one table per output channel (gathered per row).
+    dot    : None or float64 [C, q²]: instead of returning the order-p result,
+             return ``Σ_k dot[c, k] h_k`` per channel c, where ``h`` is the order-q
+             (q = p) grid analysis of the lanes' product. With ``dot = b`` the SH
+             coefficients of a broadcast factor B this *is* the grid sum
+             Σ w H·B = ∫ H B dΩ on this grid, for any grid, because B's grid
+             values equal Σ b_k y_k exactly (used for lighting: no per-row table).
     unroll : Python loop over rows with literal constants (for reverse AD).
-    Returns a list over channels C (1 without bcast) of lists of p² Floats
-    (p = 1: of one Float, the integral).
+
+    Returns a list over channels C of lists of output Floats (p²; one for p = 1
+    or with ``dot``).
     """
     import drjit as dr
     UInt32 = dr.uint32_array_t(Float)
     orders = [int(round(math.sqrt(len(f)))) for f in inputs]
     nc = max(orders + [p])
-    T = _row_table(n_theta, nc)
+    T = _row_table(n_theta)
     R = T.shape[0]
     C = 1 if bcast is None else bcast.shape[0]
+    if dot is not None:
+        C = dot.shape[0]
     qw = 2 * math.pi / n_phi
     integral = p == 1
     orbits = _orbits(n_phi)
 
-    # broadcast table rows: for row pair r, [row a (n_phi), row b (n_phi)] per channel
     if bcast is not None:
-        B = np.zeros((R, C, 2, n_phi))
+        Bt = np.zeros((R, C, 2, n_phi))
         for r in range(R):
-            B[r, :, 0] = bcast[:, r]
-            B[r, :, 1] = bcast[:, n_theta - 1 - r]
-        T = np.concatenate([T, B.reshape(R, -1)], axis=1)
+            Bt[r, :, 0] = bcast[:, r]
+            Bt[r, :, 1] = bcast[:, n_theta - 1 - r]
+        T = np.concatenate([T, Bt.reshape(R, -1)], axis=1)
     stride = T.shape[1]
-    boff = stride - (C * 2 * n_phi if bcast is not None else 0)
 
     if not unroll:
         table = Float(np.ascontiguousarray(T, dtype=np.float64).ravel())
@@ -131,16 +147,11 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, unroll=False):
             return float(T[r, c])
 
     zero = Float(0.0)
+    nchan_acc = 1 if (bcast is None) else C   # accumulators are per channel only with bcast
 
     def row_body(r, acc):
-        wa, wb = const(r, 0), const(r, 1)
-        Ccache = {}
-
-        def Cl(l, m):
-            if (l, m) not in Ccache:
-                Ccache[(l, m)] = const(r, _lm_col(l, m))
-            return Ccache[(l, m)]
-
+        x, sn, wa, wb = const(r, 0), const(r, 1), const(r, 2), const(r, 3)
+        Cl = _legendre_row(nc, x, sn)
         # 1. θ stage: s_m at rows a and b for every input (even/odd l+m split)
         S_in = []
         for f in inputs:
@@ -148,8 +159,8 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, unroll=False):
             sa, sb = {}, {}
             for m in range(-(n - 1), n):
                 am = abs(m)
-                e = _fma_sum([(Cl(l, am), f[l * l + l + m]) for l in range(am, n, 2)], zero)
-                od = [(Cl(l, am), f[l * l + l + m]) for l in range(am + 1, n, 2)]
+                e = _fma_sum([(Cl[(l, am)], f[l * l + l + m]) for l in range(am, n, 2)], zero)
+                od = [(Cl[(l, am)], f[l * l + l + m]) for l in range(am + 1, n, 2)]
                 if od:
                     o = _fma_sum(od, zero)
                     sa[m], sb[m] = e + o, e - o
@@ -158,31 +169,21 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, unroll=False):
             S_in.append((n, sa, sb))
 
         # 2. φ stage, one symmetry orbit at a time: synthesize every input at the
-        #    orbit's points, multiply, and fold straight into the analysis sums
-        #    (keeps few values live).
-        bvals = {}
-        if bcast is not None:
-            for c in range(C):
-                o0 = boff + c * 2 * n_phi
-                for q in range(n_phi):
-                    bvals[(c, 0, q)] = const(r, o0 + q)
-                    bvals[(c, 1, q)] = const(r, o0 + n_phi + q)
-        row_sum = [[None, None] for _ in range(C)]              # p = 1
-        Sacc = [[{}, {}] for _ in range(C)]                      # p > 1: S_m per row
+        #    orbit's points, multiply, and fold straight into the analysis sums.
+        row_sum = [[None, None] for _ in range(nchan_acc)]
+        Sacc = [[{}, {}] for _ in range(nchan_acc)]
         for j, orb in orbits:
             G = [{}, {}]
             for n, sa, sb in S_in:
                 for row, sv in ((0, sa), (1, sb)):
-                    vals = _synth_orbit(sv, n, n_phi, j, orb, zero)
-                    for q, v in vals.items():
+                    for q, v in _synth_orbit(sv, n, n_phi, j, orb, zero).items():
                         G[row][q] = v if q not in G[row] else G[row][q] * v
-            for c in range(C):
+            for c in range(nchan_acc):
                 for row in (0, 1):
-                    g = G[row]
-                    if not g:  # no lane inputs at all
-                        g = {q: Float(1.0) for q, *_ in orb}
+                    g = G[row] or {q: Float(1.0) for q, *_ in orb}
                     if bcast is not None:
-                        g = {q: v * bvals[(c, row, q)] for q, v in g.items()}
+                        off = 4 + (c * 2 + row) * n_phi
+                        g = {q: v * const(r, off + q) for q, v in g.items()}
                     if integral:
                         tot = _tree_sum(list(g.values()))
                         rs = row_sum[c][row]
@@ -192,7 +193,7 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, unroll=False):
 
         # 3. θ analysis: accumulate ω_i C_l^m(θ_i) S_m(θ_i) into the outputs
         out = []
-        for c in range(C):
+        for c in range(nchan_acc):
             a = acc[c]
             if integral:
                 out.append([_fma(wa * qw, row_sum[c][0], _fma(wb * qw, row_sum[c][1], a[0]))])
@@ -201,36 +202,46 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, unroll=False):
             new = list(a)
             for m in range(-(p - 1), p):
                 am = abs(m)
-                sa_m = Sa.get(m, zero)
-                sb_m = Sb.get(m, zero)
-                P = (wa * qw) * sa_m + (wb * qw) * sb_m
-                M = (wa * qw) * sa_m - (wb * qw) * sb_m
+                sa_m, sb_m = Sa.get(m, zero), Sb.get(m, zero)
+                Pm = (wa * qw) * sa_m + (wb * qw) * sb_m
+                Mm = (wa * qw) * sa_m - (wb * qw) * sb_m
                 for l in range(am, p):
                     i = l * l + l + m
-                    new[i] = _fma(Cl(l, am), P if (l + am) % 2 == 0 else M, new[i])
+                    new[i] = _fma(Cl[(l, am)], Pm if (l + am) % 2 == 0 else Mm, new[i])
             out.append(new)
         return out
 
     nout = 1 if integral else p * p
-    acc0 = [[Float(0.0) for _ in range(nout)] for _ in range(C)]
+    acc0 = [[Float(0.0) for _ in range(nout)] for _ in range(nchan_acc)]
     if unroll:
         acc = acc0
         for r in range(R):
             acc = row_body(r, acc)
+    else:
+        def cond(r, *flat):
+            return r < R
+
+        def body(r, *flat):
+            acc = [list(flat[c * nout:(c + 1) * nout]) for c in range(nchan_acc)]
+            acc = row_body(r, acc)
+            return (r + 1, *[v for a in acc for v in a])
+
+        res = dr.while_loop(state=(UInt32(0), *[v for a in acc0 for v in a]),
+                            cond=cond, body=body, label="mi_shprod_sphgrid")
+        flat = res[1:]
+        acc = [list(flat[c * nout:(c + 1) * nout]) for c in range(nchan_acc)]
+    if dot is None:
         return acc
-
-    def cond(r, *flat):
-        return r < R
-
-    def body(r, *flat):
-        acc = [list(flat[c * nout:(c + 1) * nout]) for c in range(C)]
-        acc = row_body(r, acc)
-        return (r + 1, *[v for a in acc for v in a])
-
-    res = dr.while_loop(state=(UInt32(0), *[v for a in acc0 for v in a]),
-                        cond=cond, body=body, label="mi_shprod_sphgrid")
-    flat = res[1:]
-    return [list(flat[c * nout:(c + 1) * nout]) for c in range(C)]
+    h = acc[0] if not integral else [acc[0][0] * (0.5 / math.sqrt(math.pi))]
+    out = []
+    for c in range(C):
+        coeffs = dot[c]
+        if unroll:
+            terms = [(float(coeffs[k]), h[k]) for k in range(len(h))]
+        else:  # opaque scalars: new lighting reuses the compiled kernel
+            terms = [(dr.opaque(Float, float(coeffs[k])), h[k]) for k in range(len(h))]
+        out.append([_fma_sum(terms, zero)])
+    return out
 
 
 def _tree_sum(vals):

@@ -42,17 +42,36 @@ def resolve_grid(orders, p, t):
     return grid_shape(t)
 
 
-def _bcast_table(P, n_theta, n_phi, channels=None):
-    """float64 [C, n_theta, n_phi]: product of broadcast inputs' grid values."""
-    if not P.bcast and channels is None:
-        return None
+def _bcast_table(P, n_theta, n_phi):
+    """float64 [1, n_theta, n_phi]: product of broadcast inputs' grid values."""
     g = SphGrid(n_theta, n_phi)
     B = np.ones((1, n_theta, n_phi))
     for _, b in P.bcast:
         B = B * g.forward(b)[None]
-    if channels is not None:
-        B = B * g.forward(channels)
     return B
+
+
+def _bcast_coeffs(P, channels=None):
+    """float64 [C, n_B²]: exact full-order SH coefficients of the product of the
+    broadcast inputs (times each channel), computed once on the host."""
+    vecs = [b for _, b in P.bcast]
+    rows = [None] if channels is None else list(channels)
+    out = []
+    for ch in rows:
+        fs = vecs + ([ch] if ch is not None else [])
+        if not fs:
+            fs = [np.array([2.0 * math.sqrt(math.pi)])]  # the constant 1
+        if len(fs) == 1:
+            out.append(np.asarray(fs[0], dtype=np.float64))
+            continue
+        orders = [int(round(math.sqrt(f.size))) for f in fs]
+        nB = full_order(orders)
+        g = SphGrid(exact_resolution(orders, nB))
+        G = np.ones(g.shape)
+        for f in fs:
+            G = G * g.forward(f)
+        out.append(g.inverse(G, nB))
+    return np.stack(out)
 
 
 def _jit_broadcasts(P):
@@ -69,17 +88,27 @@ def _jit_broadcasts(P):
 
 
 def _run(P, p, t, channels=None):
-    """Kernel outputs: list over channels of (p² Floats | [integral])."""
+    """Kernel outputs: list over channels of (p² Floats | [integral]).
+
+    For p = 1 the broadcast factor B (and the channels) enter in the SH domain:
+    ∫ H·B = <h, b> with h the grid analysis of the lanes' product to B's order,
+    an identity of the discrete sums on any grid (see :func:`kernel.sphgrid_soa`).
+    """
     import drjit as dr
     orders = list(P.orders) + ([int(round(math.sqrt(channels.shape[1])))] if channels is not None else [])
     p = check_p(p, orders)
     n_theta, n_phi = resolve_grid(orders, p, t)
     if P.kind != "numpy":
         _jit_broadcasts(P)
-    B = _bcast_table(P, n_theta, n_phi, channels)
     lane = [cols for _, cols in P.lane]
     unroll = any(dr.grad_enabled(v) for cols in lane for v in cols)
-    outs = kernel.sphgrid_soa(lane, p, n_theta, n_phi, P.Float, bcast=B, unroll=unroll)
+    if p == 1 and (P.bcast or channels is not None):
+        b = _bcast_coeffs(P, channels)
+        q = int(round(math.sqrt(b.shape[1])))
+        outs = kernel.sphgrid_soa(lane, q, n_theta, n_phi, P.Float, dot=b, unroll=unroll)
+    else:
+        B = _bcast_table(P, n_theta, n_phi) if P.bcast else None
+        outs = kernel.sphgrid_soa(lane, p, n_theta, n_phi, P.Float, bcast=B, unroll=unroll)
     if P.width > 1:  # outputs that no grid point reached are width-1 literals
         outs = [[v if dr.width(v) == P.width else v + dr.zeros(P.Float, P.width) for v in o]
                 for o in outs]

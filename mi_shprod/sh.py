@@ -96,12 +96,12 @@ def legendre_q(n: int, z, xp=np):
     mm = 0.5 / math.sqrt(math.pi) + 0 * z  # Q_0^0 broadcast to z's shape/type
     for m in range(n):
         if m > 0:
-            mm = mm * diag[m]
+            mm = mm * float(diag[m])
         Q[m][m] = mm
         if m + 1 < n:
             Q[m + 1][m] = math.sqrt(2 * m + 3) * z * mm
         for l in range(m + 2, n):
-            Q[l][m] = a[l, m] * (z * Q[l - 1][m] - b[l, m] * Q[l - 2][m])
+            Q[l][m] = float(a[l, m]) * (z * Q[l - 1][m] - float(b[l, m]) * Q[l - 2][m])
     return Q
 
 
