@@ -129,7 +129,10 @@ def _numpy_direct(P, p, t):
 def _chunked(fn, coeffs, kw):
     """Split big numpy batches into lane chunks (memory ≈ 4 n² k bytes per lane)."""
     arrs = [np.asarray(c) for c in coeffs]
-    bshape = np.broadcast_shapes(*[a.shape[:-1] for a in arrs])
+    try:
+        bshape = np.broadcast_shapes(*[a.shape[:-1] for a in arrs])
+    except ValueError:
+        return None  # prepare() reports it with the argument names
     N = int(np.prod(bshape))
     if N <= NUMPY_CHUNK:
         return None

@@ -146,7 +146,12 @@ def eval_sh(n: int, d):
     import drjit as dr
     if not (dr.is_array_v(d) and dr.size_v(d) == 3):
         raise TypeError(f"d: expected a numpy [..., 3] array or a Dr.Jit 3D vector, got {type(d)}")
-    return _eval_generic(n, d.x, d.y, d.z)
+    out = _eval_generic(n, d.x, d.y, d.z)
+    N = dr.width(d)
+    Float = type(d.x)
+    # constant terms (l = 0, literal folding) come back width-1: give every entry N lanes
+    return [v if dr.width(v) == N else dr.full(Float, v, N) if isinstance(v, float) else v + dr.zeros(Float, N)
+            for v in out]
 
 
 def eval_sh_angles(n: int, theta, phi):
