@@ -15,3 +15,4 @@ from .resolution import exact_resolution, full_order, grid_shape  # noqa: E402
 __version__ = "0.1.0"
 from .grid import SphGrid, gauss_legendre  # noqa: E402
 from .product import product, product_integral, product_integral_channels  # noqa: E402
+from . import integrator as _integrator  # registers 'shprt'

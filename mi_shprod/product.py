@@ -36,9 +36,17 @@ _SQRT4PI = 2.0 * math.sqrt(math.pi)
 
 
 def resolve_grid(orders, p, t):
-    """(n_theta, n_phi) for ``t`` (None → exact for these orders and p)."""
+    """(n_theta, n_phi) for ``t``.
+
+    ``t=None``/``'exact'``: the exact grid for these orders and p, i.e.
+    t = n_G + p - 1 with N_theta = ceil(t/2) and N_phi = t rounded up to even:
+    an even N_phi is just as exact (N_phi >= t) and lets the kernel use the
+    4-fold φ symmetry (half the φ work of an odd N_phi). An explicit t is used
+    as given (N_phi = t), as in the paper's Table 1.
+    """
     if t is None or (isinstance(t, str) and t == "exact"):
-        t = exact_resolution(orders, p)
+        nt, nph = grid_shape(exact_resolution(orders, p))
+        return nt, nph + (nph % 2)
     return grid_shape(t)
 
 
