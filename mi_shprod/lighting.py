@@ -1,0 +1,367 @@
+r"""Distant lighting of a Mitsuba scene projected onto real SH (per RGB channel).
+
+Supported emitters
+------------------
+* ``envmap``: projected onto SH of order ``n`` by a quadrature *aligned with the
+  emitter's pixels* in its local frame, evaluated through ``emitter.eval`` (so
+  the emitter's ``to_world``, ``scale`` and Mitsuba's own bilinear lookup are
+  respected exactly). Mitsuba 3.9.1's envmap is linear in θ between pixel rows
+  (row ``j`` at ``θ = jπ/(H-1)``, poles included) and linear in φ between column
+  centres (``φ_i = (i+½)2π/W``), in the local Y-up frame
+  ``d = (sinφ sinθ, cosθ, -cosφ sinθ)``. On each of the ``(H-1) × W`` cells
+  between rows and column centres the integrand ``L(θ, φ) y_lm(θ, φ) sin θ`` is
+  smooth, and a ``q × q`` Gauss–Legendre rule (``q = 3`` by default, 2 for very
+  large maps) integrates it to high accuracy (error ``O(h^{2q})`` on a cell of
+  size h; no interpolation kinks fall inside a cell). Directions are mapped to
+  world space with ``to_world``, and the SH basis is evaluated in world space.
+* ``constant``: order 1, ``L_00 = 2√π · radiance``.
+
+Anything else (``point``, ``spot``, ``directional``, area lights on shapes, ...)
+is not distant lighting that a PRT lighting vector can represent: a
+:class:`LightingError` names it. A scene without an emitter is an error too.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .orders import order_from_spectrum, band_energy
+from .sh import eval_sh
+
+SQRT4PI = 2.0 * math.sqrt(math.pi)
+
+
+class LightingError(ValueError):
+    """The scene's emitters cannot be represented as SH distant lighting."""
+
+
+def emitter_class(emitter) -> str:
+    return str(emitter).split("[")[0].strip()
+
+
+_SUPPORTED = {"EnvironmentMapEmitter": "envmap", "ConstantBackgroundEmitter": "constant"}
+
+
+def environment_emitter(scene):
+    """The scene's single ``envmap``/``constant`` emitter (else :class:`LightingError`)."""
+    ems = list(scene.emitters())
+    if not ems:
+        raise LightingError(
+            "shprt: the scene has no emitter. The PRT integrator shades with distant "
+            "lighting: add an <emitter type=\"envmap\"> (or \"constant\").")
+    bad = []
+    for e in ems:
+        cls = emitter_class(e)
+        if cls not in _SUPPORTED:
+            what = cls
+            shape = e.get_shape() if hasattr(e, "get_shape") else None
+            if shape is not None:
+                what = f"area light '{cls}' on shape '{shape.id()}'"
+            elif e.id():
+                what = f"'{cls}' (id '{e.id()}')"
+            else:
+                what = f"'{cls}'"
+            bad.append(what)
+    if bad:
+        raise LightingError(
+            "shprt: unsupported emitter(s): " + ", ".join(bad) + ". Only distant lighting "
+            "(an 'envmap' or 'constant' emitter) can be projected onto SH; point, spot, "
+            "directional and area lights are not supported by this integrator.")
+    if len(ems) > 1:
+        raise LightingError(f"shprt: the scene has {len(ems)} environment emitters; "
+                            "only one is supported.")
+    return ems[0]
+
+
+def _spectrum_np(v) -> np.ndarray:
+    """Mitsuba Spectrum/Color value -> numpy [C, N] float64."""
+    import drjit as dr
+    a = np.asarray(dr.detach(v), dtype=np.float64)
+    if a.ndim == 1:
+        a = a[None, :]
+    return a
+
+
+def _eval_env(emitter, d_world: np.ndarray) -> np.ndarray:
+    """Emitter radiance toward world directions d (arriving from d): [C, N]."""
+    import mitsuba as mi
+    import drjit as dr
+    si = dr.zeros(mi.SurfaceInteraction3f, d_world.shape[0])
+    si.wi = mi.Vector3f(-d_world[:, 0], -d_world[:, 1], -d_world[:, 2])
+    return _spectrum_np(emitter.eval(si))
+
+
+def _to_world_matrix(emitter) -> np.ndarray:
+    import mitsuba as mi
+    try:
+        T = mi.traverse(emitter)["to_world"]
+        M = np.array(T.matrix, dtype=np.float64)
+        M = M.reshape(4, 4) if M.size == 16 else M[..., 0]
+        return M[:3, :3]
+    except Exception:
+        return np.eye(3)
+
+
+def _gauss01(q: int):
+    from .grid import gauss_legendre
+    x, w = gauss_legendre(q)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def envmap_quadrature(H: int, W: int, q: int = 3):
+    """Pixel-aligned quadrature of an H×W Mitsuba envmap in its *local* frame.
+
+    Returns ``(theta [Nt], wtheta [Nt], phi [Np], wphi [Np])`` with
+    ``∫ F dΩ ≈ Σ_ij wtheta_i wphi_j F(θ_i, φ_j)`` (the ``sin θ`` is in ``wtheta``).
+    """
+    u, wu = _gauss01(q)
+    dth = math.pi / (H - 1)
+    th = (np.arange(H - 1)[:, None] + u[None, :]).ravel() * dth
+    wth = np.tile(wu, H - 1) * dth * np.sin(th)
+    dph = 2.0 * math.pi / W
+    ph = ((np.arange(W)[:, None] + 0.5 + u[None, :]).ravel() * dph) % (2 * math.pi)
+    wph = np.tile(wu, W) * dph
+    return th, wth, ph, wph
+
+
+def gl_quadrature(n_theta: int, n_phi: int):
+    """Gauss–Legendre (in cos θ) × uniform φ full-sphere rule in the local frame."""
+    from .grid import gauss_legendre
+    x, w = gauss_legendre(n_theta)
+    th = np.arccos(np.clip(x, -1.0, 1.0))
+    ph = 2.0 * math.pi * (np.arange(n_phi) + 0.5) / n_phi
+    return th, w, ph, np.full(n_phi, 2.0 * math.pi / n_phi)
+
+
+class Lighting:
+    """SH lighting of a scene: ``coeffs`` float64 [C, n_pre²] plus the chosen order.
+
+    Attributes: ``kind`` ('envmap' | 'constant'), ``emitter``, ``order`` (used by the
+    integrator), ``coeffs`` (projection at order ``n_pre >= order``), ``energy``
+    (∫ L² dΩ summed over channels), ``captured`` (energy fraction of the order-
+    ``order`` truncation), ``reached`` (False when ``auto`` hit ``max_order``),
+    ``quadrature`` (text), ``time`` (seconds).
+    """
+
+    def __init__(self, kind, emitter, coeffs, energy, order, captured, reached, quadrature, seconds):
+        self.kind = kind
+        self.emitter = emitter
+        self.coeffs = coeffs
+        self.energy = energy
+        self.order = order
+        self.captured = captured
+        self.reached = reached
+        self.quadrature = quadrature
+        self.time = seconds
+        self.capped = False
+
+    @property
+    def channels(self) -> int:
+        return self.coeffs.shape[0]
+
+    def truncated(self, n: int | None = None) -> np.ndarray:
+        """Coefficients [C, n²] (float64) at order n (default: the chosen order)."""
+        n = self.order if n is None else n
+        out = np.zeros((self.channels, n * n))
+        m = min(n * n, self.coeffs.shape[1])
+        out[:, :m] = self.coeffs[:, :m]
+        return out
+
+    def __repr__(self):
+        return (f"Lighting({self.kind}, order={self.order}, captured={self.captured:.4f}, "
+                f"quadrature={self.quadrature})")
+
+
+def project_envmap(emitter, n: int, q: int | None = None, chunk: int = 1 << 15):
+    """Project an ``envmap`` emitter onto order-n SH per channel.
+
+    Returns ``(coeffs float64 [C, n²], energy float [C] = ∫L_c² dΩ, description)``.
+    """
+    import mitsuba as mi
+    data = mi.traverse(emitter)["data"]
+    H, W2 = int(data.shape[0]), int(data.shape[1])
+    W = W2 - 2  # one wrap column each side (Mitsuba 3.9.1)
+    if H < 2 or W < 1:
+        raise LightingError(f"shprt: envmap of unexpected shape {tuple(data.shape)}")
+    if q is None:
+        q = 3 if (H - 1) * W <= 512 * 1024 else (2 if (H - 1) * W <= 2048 * 4096 else 1)
+        # cells large compared with the basis wavelength (tiny maps): more nodes per cell
+        q = min(16, max(q, math.ceil(1.5 * n / (H - 1)) + 1, math.ceil(3.0 * n / W) + 1))
+    th, wth, ph, wph = envmap_quadrature(H, W, q)
+    R = _to_world_matrix(emitter)
+    return _project_any(emitter, n, th, wth, ph, wph, R, chunk) + (
+        f"pixel-aligned {q}x{q} Gauss per cell of a {H}x{W} envmap "
+        f"({th.size}x{ph.size} nodes)",)
+
+
+def project_emitter_grid(emitter, n: int, n_theta: int, n_phi: int, chunk: int = 1 << 15):
+    """Project any environment emitter with a GL × uniform rule in its local frame."""
+    th, wth, ph, wph = gl_quadrature(n_theta, n_phi)
+    return _project_any(emitter, n, th, wth, ph, wph, _to_world_matrix(emitter), chunk) + (
+        f"Gauss-Legendre x uniform {n_theta}x{n_phi}",)
+
+
+def _project_any(emitter, n, th, wth, ph, wph, R, chunk):
+    """Separable path when ``to_world`` is a similarity (rotation × uniform scale,
+    which the normalization of directions removes), else the direct one."""
+    U, S, Vt = np.linalg.svd(R)
+    if S.min() > 0 and S.max() / S.min() < 1 + 1e-5:
+        return _project(emitter, n, th, wth, ph, wph, U @ Vt, chunk)
+    return _project_general(emitter, n, th, wth, ph, wph, R, chunk)
+
+
+def _local_dirs(th, ph):
+    """Mitsuba envmap local frame (Y up): d = (sinφ sinθ, cosθ, -cosφ sinθ)."""
+    st, ct = np.sin(th)[:, None], np.cos(th)[:, None]
+    sp, cp = np.sin(ph)[None, :], np.cos(ph)[None, :]
+    return np.stack([sp * st, np.broadcast_to(ct, (th.size, ph.size)), -cp * st], -1)
+
+
+def _frame_map():
+    """A: standard SH-frame coordinates s = (sinθcosφ, sinθsinφ, cosθ) -> envmap local d."""
+    # d_local = (sinφ sinθ, cosθ, -cosφ sinθ) = (s_y, s_z, -s_x)
+    return np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
+
+
+def band_rotations(G: np.ndarray, n: int):
+    """Per-band matrices D_l with y_l(G s) = D_l y_l(s) for an orthogonal G (float64).
+
+    ``D_l = ∫ y_l(G s) y_l(s)ᵀ ds`` by a Gauss–Legendre × uniform rule exact for
+    the degree-2(n-1) integrand (every band of real SH is invariant under O(3),
+    reflections included, and the basis is orthonormal), so D_l is exact to
+    round-off. (einsum, not LAPACK: tiny problems, no BLAS thread contention.)
+    """
+    from .grid import gauss_legendre
+    x, w = gauss_legendre(n + 1)
+    nph = 2 * n + 1
+    ph = 2 * math.pi * np.arange(nph) / nph
+    st = np.sqrt(np.maximum(0.0, 1 - x * x))
+    s = np.stack([st[:, None] * np.cos(ph)[None], st[:, None] * np.sin(ph)[None],
+                  np.broadcast_to(x[:, None], (x.size, nph))], -1).reshape(-1, 3)
+    wt = np.repeat(w * (2 * math.pi / nph), nph)
+    Ys = eval_sh(n, s)
+    Yg = eval_sh(n, s @ G.T)
+    D = []
+    for l in range(n):
+        sl = slice(l * l, (l + 1) * (l + 1))
+        D.append(np.einsum("k,ki,kj->ij", wt, Yg[:, sl], Ys[:, sl]))
+    return D
+
+
+def _project(emitter, n, th, wth, ph, wph, R, chunk):
+    """Separable projection on the (θ, φ) product rule of the local frame, then a rotation.
+
+    In local angles the basis separates, y_lm = C_l^|m|(cos θ) Φ_m(φ), so the
+    coefficients in the local SH frame cost O(N_θ N_φ n) (φ sums, then θ sums).
+    World coefficients follow exactly by the per-band rotation D_l of
+    G = to_world · A (A: SH-frame coordinates -> envmap local frame).
+    """
+    from .sh import legendre_table
+    rows = max(1, chunk // ph.size)
+    ms = np.arange(n)
+    cos_t = np.cos(np.outer(ph, ms)) * wph[:, None]       # [Nφ, n]
+    sin_t = np.sin(np.outer(ph, ms)) * wph[:, None]
+    Ct = legendre_table(n, np.ascontiguousarray(np.cos(th), dtype=np.float64).tobytes())  # [Nθ, l, m]
+    C = None
+    for r0 in range(0, th.size, rows):
+        sl = slice(r0, r0 + rows)
+        d = _local_dirs(th[sl], ph) @ R.T            # world directions
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        Lr = _eval_env(emitter, d.reshape(-1, 3))    # [C, rows·Nφ]
+        if C is None:
+            C = Lr.shape[0]
+            Fc = np.zeros((C, th.size, n))
+            Fs = np.zeros((C, th.size, n))
+            energy = np.zeros(C)
+        Lr = Lr.reshape(C, -1, ph.size)
+        Fc[:, sl] = np.einsum("crj,jm->crm", Lr, cos_t)
+        Fs[:, sl] = np.einsum("crj,jm->crm", Lr, sin_t)
+        energy += np.einsum("cij,i,j->c", Lr * Lr, wth[sl], wph)
+    # local-frame coefficients
+    loc = np.zeros((C, n * n))
+    W = Ct * wth[:, None, None]                          # [Nθ, l, m]
+    for l in range(n):
+        loc[:, l * l + l] = np.einsum("ci,i->c", Fc[:, :, 0], W[:, l, 0])
+        for m in range(1, l + 1):
+            loc[:, l * l + l + m] = math.sqrt(2) * np.einsum("ci,i->c", Fc[:, :, m], W[:, l, m])
+            loc[:, l * l + l - m] = math.sqrt(2) * np.einsum("ci,i->c", Fs[:, :, m], W[:, l, m])
+    D = band_rotations(R @ _frame_map(), n)
+    out = np.zeros_like(loc)
+    for l in range(n):
+        sl = slice(l * l, (l + 1) * (l + 1))
+        out[:, sl] = _rotate_band(loc[:, sl], D[l])
+    return out, energy
+
+
+def _project_general(emitter, n, th, wth, ph, wph, R, chunk):
+    """Direct projection for a ``to_world`` that is not a similarity (shear or
+    non-uniform scale): nodes d_w = R d / |R d| with the solid-angle Jacobian
+    |det R| / |R d|³, and the basis evaluated at every node."""
+    rows = max(1, chunk // ph.size)
+    detR = abs(float(np.linalg.det(R)))
+    C = None
+    for r0 in range(0, th.size, rows):
+        sl = slice(r0, r0 + rows)
+        d = (_local_dirs(th[sl], ph) @ R.T).reshape(-1, 3)
+        nr = np.linalg.norm(d, axis=-1)
+        d /= nr[:, None]
+        w = (wth[sl][:, None] * wph[None, :]).ravel() * detR / nr ** 3
+        L = _eval_env(emitter, d)
+        if C is None:
+            C = L.shape[0]
+            coeffs = np.zeros((C, n * n))
+            energy = np.zeros(C)
+        coeffs += np.einsum("cn,n,ni->ci", L, w, eval_sh(n, d))
+        energy += np.einsum("cn,n->c", L * L, w)
+    return coeffs, energy
+
+
+def _rotate_band(c_loc, D):
+    """World coefficients of one band from local-frame ones.
+
+    F(d_w) = Σ c_loc · y(s) with d_w = G s; y_world(G s) = D y(s) ⇒ y(s) = Dᵀ y_world(G s)
+    (D is orthogonal), so F = Σ (D c_loc) · y_world: c_world = D c_loc.
+    """
+    return c_loc @ D.T
+
+
+def project_lighting(scene, order=None, tolerance: float = 0.01, max_order: int = 12) -> Lighting:
+    """Lighting of ``scene``: the projection and its order (``order=None``: auto)."""
+    t0 = time.perf_counter()
+    em = environment_emitter(scene)
+    kind = _SUPPORTED[emitter_class(em)]
+    if kind == "constant":
+        L = _eval_env(em, np.array([[0.0, 0.0, 1.0]]))[:, 0]
+        coeffs = (SQRT4PI * L)[:, None]
+        energy = float(np.sum(4 * math.pi * L * L))
+        return Lighting(kind, em, coeffs, energy, 1, 1.0, True, "constant (exact)",
+                        time.perf_counter() - t0)
+    n_pre = order if order is not None else max_order
+    coeffs, energy, desc = project_envmap(em, n_pre)
+    total = float(np.sum(energy))
+    bands = band_energy(coeffs)
+    if order is None:
+        n, captured, reached = order_from_spectrum(bands, total, tolerance, max_order)
+    else:
+        n = order
+        captured = float(np.sum(bands) / total) if total > 0 else 1.0
+        reached = True
+    return Lighting(kind, em, coeffs, total, n, captured, reached, desc, time.perf_counter() - t0)
+
+
+def monte_carlo_projection(emitter, n: int, samples: int = 1 << 18, seed: int = 0):
+    """Monte-Carlo estimate of the order-n projection (uniform directions), for tests.
+
+    Returns ``(mean [C, n²], standard error [C, n²])``.
+    """
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(-1, 1, samples)
+    phi = rng.uniform(0, 2 * math.pi, samples)
+    s = np.sqrt(1 - z * z)
+    d = np.stack([s * np.cos(phi), s * np.sin(phi), z], -1)
+    L = _eval_env(emitter, d)
+    Y = eval_sh(n, d)
+    est = 4 * math.pi * L[:, :, None] * Y[None, :, :]
+    return est.mean(1), est.std(1) / math.sqrt(samples)

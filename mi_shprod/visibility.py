@@ -1,0 +1,305 @@
+r"""Binary visibility of the environment in world SH: per mesh vertex, or per shading point.
+
+Definition
+----------
+``V(x, ω) = 1`` where a ray from ``x`` toward ``ω`` escapes the scene, ``0`` where it
+hits any shape (the shape itself included); directions *below* the horizon of
+the point's normal ``n`` (``n·ω <= 0``) are set to ``1``. Every use of V in this
+package multiplies it with ``ρ ∝ max(0, n·ω)``, which vanishes there, so this
+choice does not change the integrand; it makes V of an unoccluded convex shape
+exactly 1 (``v = (2√π, 0, 0, ...)``, order 1) instead of a hemisphere step.
+
+Quadrature (stated, since V is not band-limited)
+------------------------------------------------
+Gauss–Legendre in ``cos θ`` (``N_θ`` nodes) × uniform φ (``N_φ = 2 N_θ`` nodes,
+offset by half a step) over the full sphere in world space, with
+``N_θ = max(n, ⌈√(S/2)⌉)`` for ``S = visibility_samples``. The rule integrates
+spherical polynomials of degree ``<= 2N_θ - 1`` exactly, so the discrete
+projection of any band-limited V of order ``<= N_θ`` is exact and the order-n
+basis is exactly orthonormal on it (``N_θ >= n``). Binary V is not band-limited:
+its projection error is that of the rule on a step function (``O(1/N_θ)``).
+Coefficients are ``v = 2√π e_0 − Σ_k w_k O_k y(ω_k)`` with ``O = 1 - V`` the
+occluded indicator, so points whose rays all escape get exactly ``2√π e_0``.
+
+Ray casting: a batch of vertices × all directions is cast as *one* wavefront
+(``scene.ray_test`` on ``B·S`` lanes, one kernel, evaluated once), the hit mask is
+read back and projected with one float32 matrix product on the host (no
+per-coefficient re-tracing). Origins are offset along the normal by ``eps``
+(``1e-4`` of the scene's bounding-box diagonal by default).
+
+Where V lives
+-------------
+* meshes: per vertex (``precompute_vertices``), stored as one Dr.Jit Float per
+  coefficient (length = vertex count), interpolated at hits with the face's
+  vertex indices (``si.prim_index``) and the hit's barycentrics
+  (``PreliminaryIntersection.prim_uv``; ``si.uv`` holds texture coordinates),
+  not ``Mesh.eval_attribute_x`` (which returns 0 for sizes other than 1 and 3 in
+  Mitsuba 3.9.1);
+* shapes without useful vertices (Mitsuba's analytic ``sphere``, ``cylinder``,
+  ``disk``, and the 4-, 8- and 24-vertex built-in ``rectangle``, ``disk`` and ``cube``
+  meshes, plus any shape the ``pixel_visibility`` property names): at the shading
+  points at render time (``shading_point_visibility``), one symbolic loop over
+  the directions. Slower; the summary says so.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .sh import eval_sh
+
+SQRT4PI = 2.0 * math.sqrt(math.pi)
+# Mitsuba shapes whose visibility is computed at the shading points.
+PIXEL_CLASSES = {"Sphere", "Cylinder", "Disk", "Rectangle", "Cube", "BSplineCurve",
+                 "LinearCurve", "SDFGrid", "Ellipsoids", "EllipsoidsMesh"}
+
+
+def shape_class(shape) -> str:
+    return str(shape).split("[")[0].strip()
+
+
+def uses_vertices(shape) -> bool:
+    """True for meshes whose visibility is precomputed per vertex."""
+    return bool(shape.is_mesh()) and shape_class(shape) not in PIXEL_CLASSES
+
+
+class SphereRule:
+    """GL(cos θ) × uniform φ rule over the whole sphere for order-n visibility."""
+
+    def __init__(self, n: int, samples: int):
+        from .grid import gauss_legendre
+        self.n = int(n)
+        self.n_theta = max(self.n, int(math.ceil(math.sqrt(max(1, samples) / 2.0))))
+        self.n_phi = 2 * self.n_theta
+        x, w = gauss_legendre(self.n_theta)
+        ph = 2 * math.pi * (np.arange(self.n_phi) + 0.5) / self.n_phi
+        s = np.sqrt(np.maximum(0.0, 1 - x * x))
+        self.dirs = np.stack([s[:, None] * np.cos(ph)[None], s[:, None] * np.sin(ph)[None],
+                              np.broadcast_to(x[:, None], (x.size, ph.size))], -1).reshape(-1, 3)
+        self.weights = np.repeat(w * (2 * math.pi / self.n_phi), self.n_phi)
+
+    @property
+    def size(self) -> int:
+        return self.dirs.shape[0]
+
+    def weighted_basis(self, n: int | None = None) -> np.ndarray:
+        """w_k y_i(ω_k): float32 [S, n²]."""
+        n = self.n if n is None else n
+        return (eval_sh(n, self.dirs) * self.weights[:, None]).astype(np.float32)
+
+    def describe(self) -> str:
+        return f"GL x uniform {self.n_theta}x{self.n_phi}"
+
+
+def default_eps(scene) -> float:
+    bb = scene.bbox()
+    ext = np.asarray(bb.max, dtype=np.float64) - np.asarray(bb.min, dtype=np.float64)
+    diag = float(np.linalg.norm(ext.reshape(-1))) if np.all(np.isfinite(ext)) else 1.0
+    return 1e-4 * max(diag, 1e-6)
+
+
+def mesh_vertex_data(mesh):
+    """(positions [V,3], unit normals [V,3], faces [F,3]) as numpy arrays (world space)."""
+    import drjit as dr
+    P = np.asarray(dr.detach(mesh.vertex_positions_buffer()), dtype=np.float64).reshape(-1, 3)
+    F = np.asarray(dr.detach(mesh.faces_buffer()), dtype=np.int64).reshape(-1, 3)
+    if mesh.has_vertex_normals():
+        Nn = np.asarray(dr.detach(mesh.vertex_normals_buffer()), dtype=np.float64).reshape(-1, 3)
+    else:
+        Nn = vertex_normals(P, F)
+    Nn = Nn / np.maximum(np.linalg.norm(Nn, axis=1, keepdims=True), 1e-30)
+    return P, Nn, F
+
+
+def vertex_normals(P, F):
+    """Area-weighted vertex normals from faces."""
+    fn = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])
+    Nn = np.zeros_like(P)
+    for j in range(3):
+        np.add.at(Nn, F[:, j], fn)
+    return Nn
+
+
+def cast(scene, P, Nn, dirs, eps):
+    """Occluded indicator O [B, S] (bool; 0 below the horizon) for points × directions.
+
+    One wavefront of B·S rays, evaluated once.
+    """
+    import mitsuba as mi
+    import drjit as dr
+    B, S = P.shape[0], dirs.shape[0]
+    Pf = mi.Point3f(*(np.ascontiguousarray(P[:, j], dtype=np.float32) for j in range(3)))
+    Nf = mi.Vector3f(*(np.ascontiguousarray(Nn[:, j], dtype=np.float32) for j in range(3)))
+    Df = mi.Vector3f(*(np.ascontiguousarray(dirs[:, j], dtype=np.float32) for j in range(3)))
+    idx = dr.arange(mi.UInt32, B * S)
+    vi = idx // S
+    di = idx - vi * S
+    p = dr.gather(mi.Point3f, Pf, vi)
+    nrm = dr.gather(mi.Vector3f, Nf, vi)
+    d = dr.gather(mi.Vector3f, Df, di)
+    up = dr.dot(nrm, d) > 0
+    ray = mi.Ray3f(p + nrm * eps, d)
+    hit = scene.ray_test(ray, up)
+    dr.eval(hit)
+    return np.asarray(hit, dtype=bool).reshape(B, S)
+
+
+def project_points(scene, P, Nn, n, rule: SphereRule, eps, batch_rays: int = 1 << 23,
+                   progress=None, desc="visibility"):
+    """Order-n visibility coefficients (float32 [B, n²]) and the number of points with a hit."""
+    Yw = rule.weighted_basis(n)
+    B = P.shape[0]
+    out = np.zeros((B, n * n), dtype=np.float32)
+    out[:, 0] = SQRT4PI
+    S = rule.size
+    step = max(1, batch_rays // S)
+    occluded_points = 0
+    bar = None
+    if progress is not None and B > step:
+        bar = progress(total=B, desc=desc, unit="vtx", leave=False)
+    for s0 in range(0, B, step):
+        sl = slice(s0, min(B, s0 + step))
+        O = cast(scene, P[sl], Nn[sl], rule.dirs, eps)
+        rows = O.any(1)
+        if rows.any():
+            out[sl][rows] -= O[rows].astype(np.float32) @ Yw
+            occluded_points += int(rows.sum())
+        if bar is not None:
+            bar.update(sl.stop - sl.start)
+    if bar is not None:
+        bar.close()
+    return out, occluded_points
+
+
+def probe_occluded(scene, P, Nn, eps, max_points: int = 16384, n_theta: int = 12, seed: int = 0) -> bool:
+    """Cheap test: does any of up to ``max_points`` points see an occluder along a
+    coarse 12 × 24 direction set? (False => treated as unoccluded, V ≡ 1.)"""
+    if P.shape[0] > max_points:
+        sel = np.random.default_rng(seed).choice(P.shape[0], max_points, replace=False)
+        P, Nn = P[sel], Nn[sel]
+    rule = SphereRule(1, 2 * n_theta * n_theta)
+    step = max(1, (1 << 22) // rule.size)
+    for s0 in range(0, P.shape[0], step):
+        if cast(scene, P[s0:s0 + step], Nn[s0:s0 + step], rule.dirs, eps).any():
+            return True
+    return False
+
+
+def sample_shape_points(shape, count: int, seed: int = 0):
+    """Area-uniform stratified points and normals on a shape (numpy)."""
+    import mitsuba as mi
+    k = int(math.ceil(math.sqrt(count)))
+    rng = np.random.default_rng(seed)
+    u = (np.arange(k)[:, None] + rng.uniform(0, 1, (k, k))) / k
+    v = (np.arange(k)[None, :] + rng.uniform(0, 1, (k, k))) / k
+    ps = shape.sample_position(0.0, mi.Point2f(u.ravel().astype(np.float32), v.ravel().astype(np.float32)))
+    P = np.stack([np.asarray(ps.p[j]) for j in range(3)], -1).astype(np.float64)
+    Nn = np.stack([np.asarray(ps.n[j]) for j in range(3)], -1).astype(np.float64)
+    Nn /= np.maximum(np.linalg.norm(Nn, axis=1, keepdims=True), 1e-30)
+    return P, Nn
+
+
+def to_buffers(coeffs: np.ndarray):
+    """numpy [V, n²] -> list of n² Dr.Jit Floats of length V (evaluated)."""
+    import mitsuba as mi
+    import drjit as dr
+    bufs = [mi.Float(np.ascontiguousarray(coeffs[:, i], dtype=np.float32)) for i in range(coeffs.shape[1])]
+    dr.eval(bufs)
+    return bufs
+
+
+def interpolate(buffers, faces, prim_index, prim_uv, active=True):
+    """Barycentric interpolation of per-vertex coefficient buffers at hits (SoA list)."""
+    import mitsuba as mi
+    import drjit as dr
+    f = dr.gather(mi.Vector3u, faces, prim_index, active)
+    b1, b2 = prim_uv.x, prim_uv.y
+    b0 = 1.0 - b1 - b2
+    out = []
+    for buf in buffers:
+        g0 = dr.gather(mi.Float, buf, f.x, active)
+        g1 = dr.gather(mi.Float, buf, f.y, active)
+        g2 = dr.gather(mi.Float, buf, f.z, active)
+        out.append(dr.fma(b0, g0, dr.fma(b1, g1, b2 * g2)))
+    return out
+
+
+def shading_point_visibility(scene, si, n: int, rule: SphereRule, active=True):
+    """Order-n visibility at shading points, cast at render time (SoA list, evaluated).
+
+    One symbolic loop over the rule's directions; rays start at ``si.spawn_ray``
+    (Mitsuba's own self-intersection offset) and only directions above the
+    geometric normal's horizon are cast.
+    """
+    import mitsuba as mi
+    import drjit as dr
+    Float, UInt32 = mi.Float, mi.UInt32
+    n2 = n * n
+    K = rule.size
+    tx, ty, tz, tw = (Float(np.ascontiguousarray(a, dtype=np.float32))
+                      for a in (rule.dirs[:, 0], rule.dirs[:, 1], rule.dirs[:, 2], rule.weights))
+    N = dr.width(si)
+    nrm = mi.Vector3f(si.n)
+    act = mi.Bool(active)
+
+    def body(k, *acc):
+        d = mi.Vector3f(dr.gather(Float, tx, k), dr.gather(Float, ty, k), dr.gather(Float, tz, k))
+        w = dr.gather(Float, tw, k)
+        up = act & (dr.dot(nrm, d) > 0)
+        hit = scene.ray_test(si.spawn_ray(d), up)
+        wo = dr.select(hit, w, 0.0)
+        Y = eval_sh(n, d)
+        return (k + 1, *[dr.fma(wo, Y[i], acc[i]) for i in range(n2)])
+
+    acc0 = [dr.zeros(Float, N) for _ in range(n2)]
+    res = dr.while_loop(state=(UInt32(0), *acc0), cond=lambda k, *a: k < K, body=body,
+                        label="mi_shprod_visibility")
+    out = [(SQRT4PI - res[1]) if i == 0 else -res[1 + i] for i in range(n2)]
+    dr.eval(out)
+    return out
+
+
+class ShapeVisibility:
+    """Visibility data of one shape.
+
+    ``mode``: 'none' (unoccluded: V ≡ 1, nothing stored), 'vertex' (per-vertex
+    buffers), 'pixel' (render-time). ``order``: SH order used at render time.
+    """
+
+    def __init__(self, mode, order, coeffs=None, faces=None, rule=None, seconds=0.0,
+                 cached=False, captured=1.0, reached=True, occluded_fraction=0.0):
+        self.mode = mode
+        self.order = order
+        self.coeffs = coeffs            # numpy [V, n_pre²] (vertex mode) or None
+        self.faces = faces              # Dr.Jit UInt32 faces buffer (vertex mode)
+        self.rule = rule                # SphereRule (pixel mode at render time / precompute)
+        self.time = seconds
+        self.cached = cached
+        self.captured = captured
+        self.reached = reached
+        self.occluded_fraction = occluded_fraction
+        self.capped = False
+        self.buffers = None
+
+    def buffers_for_render(self):
+        """Per-vertex coefficient buffers truncated to ``order`` (cached)."""
+        if self.buffers is None and self.mode == "vertex":
+            self.buffers = to_buffers(self.coeffs[:, :self.order * self.order])
+        return self.buffers
+
+    @property
+    def memory_bytes(self) -> int:
+        if self.mode != "vertex" or self.coeffs is None:
+            return 0
+        return int(self.coeffs.shape[0] * self.order * self.order * 4)
+
+    def __repr__(self):
+        return f"ShapeVisibility({self.mode}, order={self.order})"
+
+
+def occluded_fraction(coeffs) -> float:
+    """Mean occluded fraction of the sphere over points (1 - v_00 / 2√π)."""
+    c = np.asarray(coeffs, dtype=np.float64)
+    return float(1.0 - np.mean(c[:, 0]) / SQRT4PI) if c.size else 0.0
