@@ -11,6 +11,10 @@
     <default name="resy" value="192"/>
     <default name="integrator" value="shprt"/>
     <default name="envmap" value="assets/env_bl7.exr"/>
+    <!-- shprt-only properties (Mitsuba ignores unused defaults; mi_shprod.validate.prt_integrator
+         reads every "shprt_<property>" default): the glossy teapot gets a high BRDF order, the
+         diffuse sphere order 3 (paper Fig. 1(a)) -->
+    <default name="shprt_brdf_orders" value="teapot:11, sphere:3"/>
 
     <integrator type="$integrator"/>
 

@@ -12,6 +12,10 @@
     <default name="resy" value="192"/>
     <default name="integrator" value="shprt"/>
     <default name="envmap" value="assets/env_bl9_top.exr"/>
+    <!-- shprt-only properties (Mitsuba ignores unused defaults; mi_shprod.validate.prt_integrator
+         reads every "shprt_<property>" default): visibility orders 3, 5 and 9 (paper Fig. 11);
+         'auto' would give all three the same order -->
+    <default name="shprt_visibility_orders" value="sphere_3:3, sphere_5:5, sphere_9:9"/>
 
     <integrator type="$integrator"/>
 

@@ -351,3 +351,18 @@ def test_gradients_match_finite_differences():
     out = ms.product(*lanes2, p=3)
     dr.backward(dr.sum(out[4]))
     assert np.abs(to_np(dr.grad(lanes2[0]))).max() > 0
+
+
+# --------------------------------------------------------------------------- vs baselines
+@pytest.mark.parametrize("k, n", [(3, 5), (5, 4), (3, 8)])
+def test_sphgrid_at_3n_minus_2_beats_recursive(k, n):
+    """Paper Sec. 7.2 / Table 1 (i): the approximate SphGrid product at t = 3n - 2
+    has a lower error than the recursive approximation (truncate every step)."""
+    from mi_shprod.baselines import recursive_product, gaunt_product
+    fs = [RNG.uniform(-1, 1, (200, n * n)) for _ in range(k)]
+    ref, _ = product_reference(fs, n)
+    e_grid = rel(ms.product(*fs, p=n, t=3 * n - 2), ref)
+    e_rec = rel(recursive_product(*fs, p=n), ref)
+    assert e_grid < e_rec, (e_grid, e_rec)
+    # and the exact Gaunt triple product agrees with the exact SphGrid one
+    assert rel(gaunt_product(fs[0], fs[1], n), ms.product(fs[0], fs[1], p=n)) < 1e-12
