@@ -239,9 +239,26 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=F
         if unroll:
             terms = [(float(coeffs[k]), h[k]) for k in range(len(h))]
         else:  # opaque scalars: new lighting reuses the compiled kernel
-            terms = [(dr.opaque(Float, float(coeffs[k])), h[k]) for k in range(len(h))]
+            ops = _opaque_coeffs(Float, coeffs)
+            terms = [(ops[k], h[k]) for k in range(len(h))]
         out.append([_fma_sum(terms, zero)])
     return out
+
+
+_OPAQUE = {}
+
+
+def _opaque_coeffs(Float, coeffs):
+    """Width-1 evaluated Floats holding ``coeffs`` (cached: the same lighting in
+    the next frame costs no new memsets/uploads)."""
+    import drjit as dr
+    key = (Float, np.asarray(coeffs, dtype=np.float64).tobytes())
+    hit = _OPAQUE.get(key)
+    if hit is None:
+        if len(_OPAQUE) > 64:
+            _OPAQUE.clear()
+        hit = _OPAQUE[key] = [dr.opaque(Float, float(c)) for c in coeffs]
+    return hit
 
 
 def _tree_sum(vals):

@@ -95,7 +95,13 @@ def render_prt(scene, spp: int | None = None, integrator=None, seed: int = 0):
     img = mi.render(scene, integrator=integ, spp=spp or 0, seed=seed)
     img = np.array(img)
     dr.sync_thread()
-    return img, integ, time.perf_counter() - t0
+    secs = time.perf_counter() - t0
+    # mi.render() returns the image lazily: the integrator's own 'shading' timer
+    # stops before the kernels run. Count shading as everything after prepare.
+    if getattr(integ, "timings", None) is not None and "prepare" in integ.timings:
+        integ.timings["shading"] = secs - integ.timings["prepare"]
+        integ.timings["total"] = secs
+    return img, integ, secs
 
 
 def render_reference(scene, spp: int, hide_emitters: bool = False, seed: int = 1):
