@@ -273,7 +273,11 @@ class Group:
         orders = [n_L, n_rho] + ([n_V] if vmode != "none" else [])
         self.t_exact = exact_resolution(orders, 1)
         self.t = self.t_exact if grid_t is None else grid_t
-        self.shape_grid = grid_shape(self.t)
+        # exact groups pass t=None: the core then picks an even N_phi (>= t), which
+        # is as exact and lets the kernel use its 4-fold phi symmetry
+        self.t_arg = None if self.t == self.t_exact else self.t
+        from .product import resolve_grid
+        self.shape_grid = resolve_grid(orders, 1, self.t_arg)
         self.rule = None
 
     def chunk_lanes(self, channels: int, budget_floats: int = 1 << 26) -> int:
@@ -567,7 +571,7 @@ class PRTScene:
                 continue
             chunk = g.chunk_lanes(self.channels)
             for s0 in range(0, M, chunk):
-                sub = idx if M <= chunk else dr.gather(mi.UInt32, idx, dr.arange(mi.UInt32, s0, min(M, s0 + chunk)))
+                sub = idx if M <= chunk else dr.gather(mi.UInt32, idx, dr.opaque(mi.UInt32, s0) + dr.arange(mi.UInt32, min(M, s0 + chunk) - s0))
                 sig = dr.gather(mi.SurfaceInteraction3f, si, sub)
                 uvg = dr.gather(mi.Point2f, prim_uv, sub)
                 col = self._shade_group(g, scene, sig, uvg)
@@ -634,9 +638,9 @@ class PRTScene:
         if method == "sphgrid":
             lane = [V] if V is not None else []
             if shared:
-                res = product_integral_channels(L, *lane, lobes[0], t=g.t)
+                res = product_integral_channels(L, *lane, lobes[0], t=g.t_arg)
             else:
-                res = [product_integral(L[c], *lane, lobes[c], t=g.t) for c in range(C)]
+                res = [product_integral(L[c], *lane, lobes[c], t=g.t_arg) for c in range(C)]
             dr.eval(res)
             return res
         from . import baselines as _bl

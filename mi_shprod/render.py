@@ -142,7 +142,11 @@ def render_file(scene_path: str, out: str | None = None, spp: int | None = None,
     t0 = time.perf_counter()
     scene = load_scene(scene_path)
     t_load = time.perf_counter() - t0
-    integ = prt_integrator(scene, **(props or {}))
+    # shprt properties the scene file keeps as <default name="shprt_NAME" .../>
+    # (see scenes/README.md), overridden by explicit props
+    from .validate import prt_properties
+    file_props = prt_properties(scene_path) if scene_path.endswith(".xml") else {}
+    integ = prt_integrator(scene, **{**file_props, **(props or {})})
     spp_eff = spp or scene.sensors()[0].sampler().sample_count()
     say(f"mi_shprod: {os.path.basename(scene_path)} | variant {v} | "
         f"{scene.sensors()[0].film().crop_size()[0]}x{scene.sensors()[0].film().crop_size()[1]} px, "

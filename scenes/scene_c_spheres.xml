@@ -16,6 +16,7 @@
          reads every "shprt_<property>" default): visibility orders 3, 5 and 9 (paper Fig. 11);
          'auto' would give all three the same order -->
     <default name="shprt_visibility_orders" value="sphere_3:3, sphere_5:5, sphere_9:9"/>
+    <default name="shprt_light_order" value="9"/>
 
     <integrator type="$integrator"/>
 
