@@ -56,12 +56,15 @@ Dr.Jit kernels (``kernel=`` keyword)
   (small batches of high orders, and CUDA, where gathers are cheap and huge
   kernels compile slowly -- the CUDA choice is not benchmarked here).
 
-Measured on a 2-core AVX-512 Xeon (LLVM, float32, 2^16 lanes, p = n, SoA inputs,
-cold kernel cache; the machine was shared, so +-30%)::
+Measured on a 2-core AVX-512 Xeon (LLVM, float32, 2^16 lanes, p = n, SoA inputs;
+the machine was shared with other jobs, ranges are quiet..busy)::
 
-    n   nonzeros   unrolled: first call / later    loop: every call
-    10     40418             5.7 s / 0.18 s            4.0 s
-    20   1368583             437 s / 11.6 s            360-430 s
+    n   nonzeros  unrolled: cold cache | new process, disk cache | later calls   loop: every call
+    10     40418        5.7-14 s       |         1.1 s           | 0.18-0.7 s       4.0 s
+    20   1368583        437-690 s      |         25 s            | 11.6-21 s        360-430 s
+
+(Gaunt tensor build: 0.03 s for n = 10, 0.4-1.1 s for n = 20. Tracing the
+unrolled n = 20 product peaks at ~1.5 GB RSS.)
 """
 from __future__ import annotations
 
@@ -278,7 +281,15 @@ def _product_unrolled(A: _Op, B: _Op, p: int) -> _Op:
     nnz = gaunt_tensor(A.n, B.n, p).nnz
     ca, cb = A.cols(), B.cols()
     chunked = nnz > CHUNK_TERMS
-    if chunked:  # inputs are read by several kernels: evaluate them once
+    if chunked:
+        # Inputs are read by several kernels: materialize them once, through a copy
+        # kernel (x * opaque 1) so they live in Dr.Jit's 64-byte aligned memory.
+        # Arrays wrapping numpy memory may be unaligned, which changes the generated
+        # IR (load alignment) and hence the kernel hashes: the on-disk kernel cache
+        # would then miss in every new process.
+        one = dr.opaque(Float, 1.0)
+        ca = [v * one for v in ca]
+        cb = [v * one for v in cb]
         dr.eval(ca, cb)
     outs, pending, count = [], [], 0
     for groups in plan:
