@@ -151,7 +151,7 @@ def test_bench_products_smoke(tmp_path):
     threads = dr.thread_count()
     try:
         rc = products.main(["--lanes", "300", "--orders", "3", "--repeat", "1", "--threads", "1",
-                            "--pilot-lanes", "128", "--out", str(tmp_path)])
+                            "--pilot-lanes", "128", "--sgemm-size", "256", "--out", str(tmp_path)])
     finally:
         dr.set_thread_count(threads)
     assert rc == 0

@@ -1,0 +1,577 @@
+"""products: timings of the specialized SH products on the CPU (LLVM backend).
+
+For every order n (``--orders``), on the same ``--lanes`` float32 inputs drawn
+uniformly from [-1, 1] (one lane = one product):
+
+* ``TP``  the truncated triple product (k = 2 inputs of order n, p = n),
+* ``TPI`` the triple product integral (k = 3 inputs of order n, p = 1),
+
+by these methods:
+
+* ``sphgrid``   :func:`mi_shprod.product` / :func:`mi_shprod.product_integral`,
+  Dr.Jit, SoA Float32 inputs, exact grid t = n_G + p - 1 = 3n - 2 (the
+  library's default exact grid: N_theta = ceil(t/2), N_phi = t rounded up to
+  even for the kernel's 4-fold φ symmetry; ``n_theta``/``n_phi`` columns);
+* ``gaunt``     :func:`mi_shprod.baselines.gaunt_product` /
+  :func:`~mi_shprod.baselines.gaunt_triple_integral` (Dr.Jit; ``kernel="auto"``);
+* ``recursive`` :func:`mi_shprod.baselines.recursive_product` (TPI only: the
+  fold ``(f1 ⊗_n f2) ⊗_1 f3``, i.e. truncate the intermediate to order n, then
+  ``2√π g_0``; for k = 2 it *is* the Gaunt product, so no TP row);
+* ``gaunt_unrolled`` (opt-in via ``--methods``): the Gaunt baseline forced to
+  ``kernel="unrolled"`` (straight-line FMAs, chunked into many kernels) where
+  ``auto`` picks the gather loop (n >= 12): slow to compile, faster to run;
+* ``numpy``     :func:`mi_shprod.numpy_sphgrid.np_product` (BLAS, the minimal
+  exact grid N_theta = ceil(t/2), N_phi = t; ``--threads`` worker threads over
+  lane chunks, 1 BLAS thread each).
+
+Measured per (task, n, method):
+
+* ``first_call_s``: the first call, on a *fresh* kernel (Dr.Jit's on-disk cache
+  is pointed at a temporary folder unless ``--keep-cache``, and both it and the
+  in-memory cache are emptied before every first call, so e.g. the TPI Gaunt
+  does not reuse the TP Gaunt's kernels), at
+  ``first_lanes`` = min(lanes, ``--pilot-lanes``) lanes: trace + compile + a
+  small run; ``compile_s`` = first call minus a second call at the same lanes
+  (trace + compile only). ``first_lanes`` is ``--pilot-lanes`` (4096) unless the
+  previous order's timing of the same method predicts a pilot call longer than
+  ``--pilot-s`` (5 s): then fewer (power of two, >= 256). Host-side tables (Gaunt tensors, grid nodes) are built
+  before timing, as an application would precompute them.
+* ``steady_s``: min of ``--repeat`` calls at ``lanes`` lanes, each including
+  ``dr.eval`` + ``dr.sync_thread()``. Where the pilot predicts a call longer
+  than ``--max-call-s`` (the Gaunt loop kernel at large n) the method runs on
+  fewer lanes (power of two), shown in the ``lanes`` column.
+* ``cpu_util``: process CPU time / (wall time × threads) of the best steady
+  call: well below 1 means the threads did not get their cores (other jobs on
+  the machine, or too few lanes to split).
+* ``us_per_product`` = steady_s / lanes; ``us_per_product_core`` = that times
+  the thread count (comparable with single-core numbers when the threads had
+  their cores); ``cpu_us_per_product`` = process CPU time (all threads) of the
+  best call / lanes: the per-core cost that stays meaningful when other jobs
+  share the cores (it includes any spinning of idle worker threads).
+* ``gflops``: flops per product counted analytically (``sphgrid``:
+  :func:`~mi_shprod.bench.common.sphgrid_flops`, which replays the kernel's loop
+  body, cross-checked with the LLVM IR in ``flops_ir``; ``gaunt``/``recursive``:
+  2 per Gaunt nonzero (+ the final dot); ``numpy``: the dense GEMM flops of
+  :func:`~mi_shprod.numpy_sphgrid.np_flops`) divided by steady_s, and
+  ``pct_sgemm`` = that as a percentage of numpy's float32 2048³ matmul rate with
+  the same thread count, measured in the same run (the practical ceiling).
+  Contention-robust per-core variants: ``gflops_per_cpu_s`` = flops per CPU-second
+  of the process, ``sgemm1_gflops_per_cpu_s`` = single-thread sgemm flops per
+  CPU-second (measured at start and end of the run, max), ``pct_sgemm_core`` =
+  their ratio in percent.
+* ``rel_err``: relative L2 error of the first 256 lanes against the float64
+  numpy SphGrid result (exact products; a sanity check of every method).
+
+Reference anchors (the issue's single-core C++ numbers for the truncated triple
+product, paper Fig. 3 CPU): ``shfft_cpp_us`` and ``gaunt_cpp_us``.
+
+Outputs: a table on stdout, ``DIR/products.csv``, ``DIR/products.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from . import common
+
+ANCHOR_SHFFT_US = {5: 2.3, 8: 3.0, 10: 7.5, 12: 9.8, 15: 18.9}
+ANCHOR_GAUNT_CPP_US = {5: 0.78, 8: 9.0, 10: 28.0, 12: 69.0, 15: 215.0}
+METHODS = ("sphgrid", "gaunt", "recursive", "numpy")
+EXTRA_METHODS = ("gaunt_unrolled",)   # opt-in (--methods): Gaunt forced to the unrolled kernel
+CHECK_LANES = 256
+_SQRT4PI = 2.0 * math.sqrt(math.pi)
+
+FIELDS = ["task", "k", "n", "p", "t", "n_theta", "n_phi", "method", "kernel", "lanes", "threads",
+          "first_lanes", "first_call_s", "compile_s", "steady_s", "repeats", "cpu_util", "products_per_s",
+          "us_per_product", "us_per_product_core", "cpu_us_per_product", "flops_per_product", "flops_ir", "gflops",
+          "sgemm_gflops", "pct_sgemm", "gflops_per_cpu_s", "sgemm1_gflops_per_cpu_s", "pct_sgemm_core", "rel_err", "speedup_vs_gaunt", "speedup_vs_numpy",
+          "speedup_vs_recursive", "speedup_vs_gaunt_unrolled", "shfft_cpp_us", "gaunt_cpp_us", "note"]
+
+
+def build_parser(prog="python -m mi_shprod.bench products"):
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog="See the module docstring of mi_shprod.bench.products for the columns.")
+    ap.add_argument("--lanes", type=int, default=1 << 18, help="products per call (default 2^18)")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="Dr.Jit thread pool and BLAS/numpy threads (default: all cores)")
+    ap.add_argument("--orders", default="3,4,5,6,8,10,12,15,20", help="comma-separated SH orders n")
+    ap.add_argument("--out", default=os.path.join("out", "bench"), help="output folder (default out/bench)")
+    ap.add_argument("--repeat", type=int, default=3, help="steady-state repeats (min is reported)")
+    ap.add_argument("--methods", default=",".join(METHODS),
+                    help=f"subset of {','.join(METHODS + EXTRA_METHODS)} (default: {','.join(METHODS)})")
+    ap.add_argument("--tasks", default="TP,TPI", help="subset of TP,TPI")
+    ap.add_argument("--max-call-s", type=float, default=30.0,
+                    help="reduce a method's lanes where one call would take longer (default 30)")
+    ap.add_argument("--pilot-lanes", type=int, default=4096,
+                    help="lanes of the first (compile) call and of the pilot call (default 4096)")
+    ap.add_argument("--pilot-s", type=float, default=5.0,
+                    help="use fewer pilot lanes where a pilot call is predicted longer (default 5)")
+    ap.add_argument("--keep-cache", action="store_true",
+                    help="use Dr.Jit's normal on-disk kernel cache (first calls may then be cache hits)")
+    ap.add_argument("--sgemm-size", type=int, default=2048,
+                    help="matrix size of the sgemm ceiling measurement (default 2048)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-plot", action="store_true")
+    return ap
+
+
+# ----------------------------------------------------------------------------- methods
+
+def _methods_for(task, n, wanted):
+    out = [m for m in wanted if not (task == "TP" and m == "recursive")]
+    return out
+
+
+def _call(method, task, n, jit_in, np_in, threads):
+    """A zero-argument callable running one (task, method) on the given inputs and
+    returning its (evaluated) result."""
+    from .. import product, product_integral
+    from ..baselines import gaunt_product, gaunt_triple_integral, recursive_product
+    from ..numpy_sphgrid import np_product, np_product_integral
+    if method == "numpy":
+        if task == "TP":
+            return lambda: np_product(np_in[0], np_in[1], p=n, threads=threads)
+        return lambda: np_product_integral(*np_in[:3], threads=threads)
+
+    def run(fn):
+        def go():
+            out = fn()
+            common.jit_sync(out)
+            return out
+        return go
+    a, b, c = jit_in[0], jit_in[1], jit_in[2] if len(jit_in) > 2 else None
+    if method == "sphgrid":
+        return run(lambda: product(a, b, p=n)) if task == "TP" else run(lambda: product_integral(a, b, c))
+    if method == "gaunt":
+        return run(lambda: gaunt_product(a, b, n)) if task == "TP" else run(lambda: gaunt_triple_integral(a, b, c))
+    if method == "gaunt_unrolled":
+        kw = dict(kernel="unrolled")
+        return (run(lambda: gaunt_product(a, b, n, **kw)) if task == "TP"
+                else run(lambda: gaunt_triple_integral(a, b, c, **kw)))
+    if method == "recursive":
+        return run(lambda: recursive_product(a, b, c, p=1)[0] * _SQRT4PI)
+    raise ValueError(method)
+
+
+def _to_numpy(out, lanes):
+    """First ``lanes`` rows of a result as float64 numpy [lanes, m] (or [lanes])."""
+    if isinstance(out, np.ndarray):
+        return np.asarray(out[:lanes], np.float64)
+    import drjit as dr
+    if isinstance(out, (list, tuple)):
+        cols = []
+        for v in out:
+            a = np.asarray(v, np.float64).reshape(-1)
+            cols.append(np.full(lanes, a[0]) if a.size == 1 else a[:lanes])
+        return np.stack(cols, axis=-1)
+    a = np.asarray(out, np.float64).reshape(-1)
+    return a[:lanes] if a.size > 1 else np.full(lanes, a[0])
+
+
+def _kernel_name(method, n, task):
+    if method == "sphgrid":
+        return "while_loop(rows)"
+    if method == "numpy":
+        return "BLAS"
+    if method == "gaunt_unrolled":
+        return "unrolled"
+    from ..baselines import UNROLL_MAX_NNZ
+    nnz = common.gaunt_nnz(n, n, n)
+    return "unrolled" if nnz <= UNROLL_MAX_NNZ else "loop"
+
+
+def _flops(method, task, n):
+    from ..numpy_sphgrid import np_flops
+    orders = (n, n) if task == "TP" else (n, n, n)
+    p = n if task == "TP" else 1
+    if method == "sphgrid":
+        return common.sphgrid_flops(orders, p)
+    if method == "numpy":
+        return np_flops(orders, p)
+    if method in ("gaunt", "gaunt_unrolled"):
+        return common.gaunt_flops(n, n, n, None if task == "TP" else n)
+    if method == "recursive":  # (f1 ⊗_n f2): Gaunt (n,n,n); ⊗_1 f3: Gaunt (n,n,1) = n² terms; scale
+        return common.gaunt_flops(n, n, n) + 2 * common.gaunt_nnz(n, n, 1) + 1
+    raise ValueError(method)
+
+
+def _ir_flops(task, n, jit_small):
+    """Flops per product of the SphGrid kernel counted in its LLVM IR (loop body × rows)."""
+    import drjit as dr
+    from .. import product, product_integral
+    a, b, c = jit_small[0], jit_small[1], jit_small[2]
+    dr.kernel_history_clear()
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+        out = product(a, b, p=n) if task == "TP" else product_integral(a, b, c)
+        dr.eval(out)
+        hist = dr.kernel_history([dr.KernelType.JIT])
+    best = None
+    for h in hist:
+        ir = h.get("ir")
+        ir = ir.read() if hasattr(ir, "read") else str(ir)
+        body, other = common.ir_flops(ir)
+        if best is None or body > best[0]:
+            best = (body, other)
+    if best is None:
+        return None
+    from ..product import resolve_grid
+    orders = (n, n) if task == "TP" else (n, n, n)
+    p = n if task == "TP" else 1
+    nt, _ = resolve_grid(orders, p, None)
+    return best[0] * ((nt + 1) // 2) + best[1]
+
+
+# ----------------------------------------------------------------------------- main loop
+
+def _cost(method, task, n):
+    """Relative per-product cost model used only to size pilot calls."""
+    if method in ("gaunt", "recursive", "gaunt_unrolled"):
+        return common.gaunt_nnz(n, n, n)
+    return _flops(method, task, n)
+
+
+def _pilot_lanes(rows, task, method, n, lanes, args):
+    W0 = max(1, min(lanes, int(args.pilot_lanes)))
+    prev = [r for r in rows if r["task"] == task and r["method"] == method and r["n"] < n]
+    if not prev:
+        return W0
+    r = max(prev, key=lambda r: r["n"])
+    us = r["us_per_product"] * _cost(method, task, n) / _cost(method, task, r["n"])
+    if us * 1e-6 * W0 > args.pilot_s:
+        W = 256
+        while W * 2 <= W0 and us * 1e-6 * W * 2 <= args.pilot_s:
+            W *= 2
+        W0 = min(W0, W)
+    return W0
+
+
+def _dist_version(name):
+    try:
+        from importlib.metadata import version
+        return version(name)
+    except Exception:  # pragma: no cover
+        return "?"
+
+
+def run(args) -> list[dict]:
+    cache_dir = common.fresh_kernel_cache(args.keep_cache)
+    import drjit as dr
+    threads, tnote = common.set_threads(args.threads)
+    orders = [int(x) for x in args.orders.split(",") if x.strip()]
+    wanted = [m.strip() for m in args.methods.split(",") if m.strip()]
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    for m in wanted:
+        if m not in METHODS + EXTRA_METHODS:
+            raise SystemExit(f"--methods: unknown method {m!r} (choose from "
+                             f"{', '.join(METHODS + EXTRA_METHODS)})")
+    lanes = int(args.lanes)
+    t_start = time.perf_counter()
+
+    common.progress(f"measuring the float32 matmul ceiling (numpy sgemm {args.sgemm_size}^3, {threads} threads)")
+    sgemm0 = common.sgemm_gflops(threads, size=args.sgemm_size)
+    sgemm_core0 = common.sgemm_gflops(1, size=args.sgemm_size, cpu=True)[1]
+    header = dict(cpu=common.cpu_model(), cores=os.cpu_count(), threads=threads, lanes=lanes,
+                  drjit=dr.__version__, mitsuba=_dist_version("mitsuba"),
+                  numpy=np.__version__, blas=common.blas_info(), thread_note=tnote,
+                  kernel_cache=cache_dir or "default (~/.drjit, may hit)", load_start=common.loadavg(),
+                  sgemm_start=sgemm0, sgemm_core_start=sgemm_core0, sgemm_size=args.sgemm_size)
+    common.progress(f"sgemm {sgemm0:.1f} GFLOP/s ({threads} thr, wall), {sgemm_core0:.1f} GFLOP/s per "
+                    f"CPU-second (1 thr); load average {header['load_start']}")
+
+    from ..gaunt import gaunt_tensor
+    from ..resolution import exact_resolution, grid_shape
+    from ..product import resolve_grid
+    from ..numpy_sphgrid import np_product, np_product_integral
+
+    rows = []
+    rng = np.random.default_rng(args.seed)
+    for n in orders:
+        kmax = 3 if "TPI" in tasks else 2
+        np_in = [rng.uniform(-1.0, 1.0, (lanes, n * n)).astype(np.float32) for _ in range(kmax)]
+        jit_cache = {}
+
+        def jit_inputs(L, _np_in=np_in):
+            if L not in jit_cache:
+                cols = [[dr.llvm.Float(np.ascontiguousarray(X[:L, c])) for c in range(X.shape[1])]
+                        for X in _np_in]
+                dr.eval(cols)
+                jit_cache[L] = cols
+            return jit_cache[L]
+
+        # host-side precomputation, outside every timing
+        common.progress(f"n={n}: host tables (Gaunt tensor, grids)")
+        gaunt_tensor(n, n, n)
+        gaunt_tensor(n, n, 1)
+        ref64 = {}
+        for task in tasks:
+            k, p = (2, n) if task == "TP" else (3, 1)
+            chk = [X[:CHECK_LANES].astype(np.float64) for X in np_in[:k]]
+            ref64[task] = np_product(*chk, p=p) if task == "TP" else np_product_integral(*chk)
+
+        for task in tasks:
+            k, p = (2, n) if task == "TP" else (3, 1)
+            t_grid = exact_resolution([n] * k, p)
+            for method in _methods_for(task, n, wanted):
+                if method == "sphgrid":     # the kernel's grid (N_phi rounded up to even)
+                    nt, nph = resolve_grid([n] * k, p, None)
+                elif method == "numpy":     # the minimal exact grid
+                    nt, nph = grid_shape(t_grid)
+                else:
+                    nt = nph = None
+                label = f"n={n} {task} {method}"
+                W0 = _pilot_lanes(rows, task, method, n, lanes, args)
+                small_np = [X[:W0] for X in np_in]
+                fn0 = _call(method, task, n, jit_inputs(W0) if method != "numpy" else None,
+                            small_np, threads)
+                common.progress(f"{label}: first call ({W0} lanes, fresh kernel)")
+                common.clear_kernel_caches(cache_dir)
+                t_first, _ = common.timed(fn0)
+                t_pilot, out_pilot = common.timed(fn0)
+                err = float(np.linalg.norm(_to_numpy(out_pilot, min(W0, CHECK_LANES))
+                                           - ref64[task][:min(W0, CHECK_LANES)])
+                            / np.linalg.norm(ref64[task][:min(W0, CHECK_LANES)]))
+                del out_pilot
+                L, note = lanes, ""
+                pred = t_pilot * lanes / W0
+                if pred > args.max_call_s and lanes > W0:
+                    L = W0
+                    while L * 2 <= lanes and t_pilot * (L * 2) / W0 <= args.max_call_s:
+                        L *= 2
+                    note = (f"lanes reduced to {L}: one call at {lanes} lanes predicted "
+                            f"{pred:.0f} s > {args.max_call_s:g} s")
+                if L != W0:
+                    fn = _call(method, task, n, jit_inputs(L) if method != "numpy" else None,
+                               [X[:L] for X in np_in], threads)
+                else:
+                    fn = fn0
+                common.progress(f"{label}: {args.repeat} steady calls at {L} lanes "
+                                f"(~{t_pilot * L / W0:.2f} s each; pilot err {err:.1e})")
+                best, best_cpu = math.inf, 0.0
+                for _ in range(max(1, args.repeat)):
+                    dt, dc, out = common.timed_cpu(fn)
+                    del out
+                    if dt < best:
+                        best, best_cpu = dt, dc
+                flops = _flops(method, task, n)
+                row = dict(task=task, k=k, n=n, p=p, t=t_grid if nt else None, n_theta=nt, n_phi=nph,
+                           method=method,
+                           kernel=_kernel_name(method, n, task), lanes=L, threads=threads,
+                           first_lanes=W0, first_call_s=t_first, compile_s=max(0.0, t_first - t_pilot),
+                           steady_s=best, repeats=max(1, args.repeat), products_per_s=L / best,
+                           cpu_util=best_cpu / (best * threads),
+                           us_per_product=best / L * 1e6, us_per_product_core=best * threads / L * 1e6,
+                           cpu_us_per_product=best_cpu / L * 1e6,
+                           flops_per_product=flops, gflops=flops * L / best / 1e9, rel_err=err,
+                           shfft_cpp_us=ANCHOR_SHFFT_US.get(n) if task == "TP" else None,
+                           gaunt_cpp_us=ANCHOR_GAUNT_CPP_US.get(n) if task == "TP" else None,
+                           note=note)
+                if method == "sphgrid":
+                    try:
+                        row["flops_ir"] = _ir_flops(task, n, jit_inputs(W0))
+                    except Exception as e:  # pragma: no cover - diagnostics only
+                        row["flops_ir"] = None
+                        row["note"] = (row["note"] + "; " if row["note"] else "") + f"IR count failed: {e}"
+                if method == "recursive":
+                    row["note"] = (row["note"] + "; " if row["note"] else "") + \
+                        "fold (f1 x_n f2) x_1 f3: exact for the integral; same Gaunt terms as gaunt"
+                rows.append(row)
+                common.progress(f"{label}: {row['us_per_product']:.4g} us/product "
+                                f"({row['gflops']:.3g} GFLOP/s), first call {t_first:.2f} s "
+                                f"[elapsed {time.perf_counter() - t_start:.0f} s]")
+        jit_cache.clear()
+        del np_in
+        dr.flush_malloc_cache()
+
+    sgemm1 = common.sgemm_gflops(threads, size=args.sgemm_size)
+    sgemm_core1 = common.sgemm_gflops(1, size=args.sgemm_size, cpu=True)[1]
+    header.update(sgemm_end=sgemm1, sgemm_core_end=sgemm_core1, load_end=common.loadavg(),
+                  elapsed_s=time.perf_counter() - t_start)
+    _derive(rows, max(sgemm0, sgemm1), max(sgemm_core0, sgemm_core1))
+    return header, rows
+
+
+def _derive(rows, ceiling, ceiling_core):
+    by = {(r["task"], r["n"], r["method"]): r for r in rows}
+    for r in rows:
+        r["sgemm_gflops"] = ceiling
+        r["pct_sgemm"] = 100.0 * r["gflops"] / ceiling
+        if r.get("cpu_us_per_product"):
+            r["gflops_per_cpu_s"] = r["flops_per_product"] / r["cpu_us_per_product"] / 1e3
+            r["sgemm1_gflops_per_cpu_s"] = ceiling_core
+            r["pct_sgemm_core"] = 100.0 * r["gflops_per_cpu_s"] / ceiling_core
+        for other, key in (("gaunt", "speedup_vs_gaunt"), ("numpy", "speedup_vs_numpy"),
+                           ("recursive", "speedup_vs_recursive")):
+            o = by.get((r["task"], r["n"], other))
+            if r["method"] == "sphgrid" and o is not None:
+                r[key] = o["us_per_product"] / r["us_per_product"]
+        o = by.get((r["task"], r["n"], "gaunt_unrolled"))
+        if r["method"] == "sphgrid" and o is not None:
+            r["speedup_vs_gaunt_unrolled"] = o["us_per_product"] / r["us_per_product"]
+
+
+# ----------------------------------------------------------------------------- output
+
+MAIN_COLS = [("task", "task", None), ("n", "n", None), ("method", "method", None),
+             ("kernel", "kernel", None), ("lanes", "lanes", None),
+             ("first_call_s", "first[s]", "{:.3f}"), ("compile_s", "compile[s]", "{:.3f}"),
+             ("steady_s", "steady[s]", "{:.4g}"), ("cpu_util", "cpu", "{:.2f}"),
+             ("products_per_s", "prod/s", "{:.3g}"),
+             ("us_per_product", "us/prod", "{:.4g}"), ("us_per_product_core", "us/prod*core", "{:.4g}"),
+             ("cpu_us_per_product", "cpu-us/prod", "{:.4g}"),
+             ("flops_per_product", "flop/prod", None), ("gflops", "GFLOP/s", "{:.3g}"),
+             ("pct_sgemm", "%sgemm", "{:.1f}"), ("gflops_per_cpu_s", "GFLOP/cpu-s", "{:.3g}"),
+             ("pct_sgemm_core", "%sgemm/core", "{:.1f}"), ("rel_err", "rel_err", "{:.1e}")]
+
+SUM_COLS = [("task", "task", None), ("n", "n", None),
+            ("sph", "SphGrid us*core", "{:.4g}"), ("gaunt", "Gaunt us*core", "{:.4g}"),
+            ("recursive", "recursive us*core", "{:.4g}"), ("numpy", "numpy us*core", "{:.4g}"),
+            ("vs_gaunt", "Sph vs Gaunt", "{:.3g}x"), ("vs_rec", "Sph vs recursive", "{:.3g}x"),
+            ("vs_numpy", "Sph vs numpy", "{:.3g}x"),
+            ("shfft", "SHFFT C++ us (1 core)", "{:.3g}"), ("gcpp", "Gaunt C++ us (1 core)", "{:.3g}"),
+            ("vs_shfft", "SHFFT/Sph", "{:.3g}x"), ("vs_gcpp", "GauntC++/Sph", "{:.3g}x"),
+            ("sph_cpu", "Sph cpu-us", "{:.4g}"), ("vs_gaunt_cpu", "Sph vs Gaunt (cpu)", "{:.3g}x"),
+            ("vs_numpy_cpu", "Sph vs numpy (cpu)", "{:.3g}x"), ("vs_shfft_cpu", "SHFFT/Sph (cpu)", "{:.3g}x")]
+
+
+def summary_rows(rows):
+    by = {(r["task"], r["n"], r["method"]): r for r in rows}
+    keys = sorted({(r["task"], r["n"]) for r in rows}, key=lambda k: (k[0] != "TP", k[1]))
+    out = []
+    for task, n in keys:
+        g = lambda m: by[(task, n, m)]["us_per_product_core"] if (task, n, m) in by else None  # noqa: E731
+        gc = lambda m: by[(task, n, m)]["cpu_us_per_product"] if (task, n, m) in by else None  # noqa: E731
+        sph = g("sphgrid")
+        d = dict(task=task, n=n, sph=sph, gaunt=g("gaunt"), recursive=g("recursive"), numpy=g("numpy"),
+                 gaunt_unrolled=g("gaunt_unrolled"))
+        if sph:
+            d["vs_gaunt"] = d["gaunt"] / sph if d["gaunt"] else None
+            d["vs_rec"] = d["recursive"] / sph if d["recursive"] else None
+            d["vs_numpy"] = d["numpy"] / sph if d["numpy"] else None
+            d["vs_gu"] = d["gaunt_unrolled"] / sph if d["gaunt_unrolled"] else None
+        d["sph_cpu"], d["gaunt_cpu"], d["numpy_cpu"] = gc("sphgrid"), gc("gaunt"), gc("numpy")
+        if d["sph_cpu"]:
+            d["vs_gaunt_cpu"] = d["gaunt_cpu"] / d["sph_cpu"] if d["gaunt_cpu"] else None
+            d["vs_numpy_cpu"] = d["numpy_cpu"] / d["sph_cpu"] if d["numpy_cpu"] else None
+        if task == "TP":
+            d["shfft"], d["gcpp"] = ANCHOR_SHFFT_US.get(n), ANCHOR_GAUNT_CPP_US.get(n)
+            if sph and d["shfft"]:
+                d["vs_shfft"] = d["shfft"] / sph
+                d["vs_gcpp"] = d["gcpp"] / sph
+            if d["sph_cpu"] and d["shfft"]:
+                d["vs_shfft_cpu"] = d["shfft"] / d["sph_cpu"]
+        out.append(d)
+    return out
+
+
+def _sum_cols(rows):
+    if not any(r["method"] == "gaunt_unrolled" for r in rows):
+        return SUM_COLS
+    cols = list(SUM_COLS)
+    i = [c[0] for c in cols].index("recursive")
+    cols.insert(i, ("gaunt_unrolled", "Gaunt-unrolled us*core", "{:.4g}"))
+    j = [c[0] for c in cols].index("vs_rec")
+    cols.insert(j, ("vs_gu", "Sph vs Gaunt-unrolled", "{:.3g}x"))
+    return cols
+
+
+def report(header, rows, out_dir, plot=True, file=None):
+    file = file or sys.stdout
+    p = lambda *a: print(*a, file=file)  # noqa: E731
+    p(f"# mi_shprod products benchmark: CPU {header['cpu']} ({header['cores']} cores), "
+      f"threads={header['threads']}, lanes={header['lanes']}")
+    p(f"# drjit {header['drjit']}, mitsuba {header['mitsuba']}, numpy {header['numpy']}, BLAS {header['blas']}")
+    p(f"# {header['thread_note']}; kernel cache: {header['kernel_cache']}")
+    p(f"# float32 sgemm {header['sgemm_size']}^3 ({header['threads']} thr, wall): {header['sgemm_start']:.1f} GFLOP/s at start, "
+      f"{header['sgemm_end']:.1f} at end (ceiling = max); 1-thread sgemm per CPU-second: "
+      f"{header['sgemm_core_start']:.1f} / {header['sgemm_core_end']:.1f} (per-core ceiling = max)")
+    p(f"# load average start {header['load_start']}, end {header['load_end']} "
+      f"(other jobs share the {header['cores']} cores); elapsed {header['elapsed_s']:.0f} s")
+    p("# first[s]: first call at first_lanes lanes on a fresh kernel (trace+compile+small run); "
+      "compile[s] = first - second call; steady: min of repeats, us/prod*core = time*threads/lanes; "
+      "cpu = process CPU time / (wall*threads) of that call")
+    common.print_table(rows, MAIN_COLS, file=file)
+    notes = [f"  {r['task']} n={r['n']} {r['method']}: {r['note']}" for r in rows if r.get("note")]
+    if notes:
+        p("# notes:")
+        for s in notes:
+            p(s)
+    chk = [(r["task"], r["n"], r["flops_per_product"], r["flops_ir"]) for r in rows
+           if r["method"] == "sphgrid" and r.get("flops_ir")]
+    if chk:
+        p("# SphGrid flops/product: analytic (sphgrid_flops) vs counted in the kernel's LLVM IR: " +
+          ", ".join(f"{t} n={n}: {a}/{b}" for t, n, a, b in chk))
+    p("")
+    p("# summary: us per product per core (wall time*threads/lanes) and speedups measured in this run; "
+      "SHFFT / Gaunt C++ anchors: the issue's single-core numbers for the truncated triple product; "
+      "(cpu) columns use process CPU time per product instead (robust when other jobs share the cores)")
+    common.print_table(summary_rows(rows), _sum_cols(rows), file=file)
+    os.makedirs(out_dir, exist_ok=True)
+    csv_path = os.path.join(out_dir, "products.csv")
+    common.write_csv(csv_path, rows, FIELDS)
+    p(f"# wrote {csv_path}")
+    if plot:
+        png = os.path.join(out_dir, "products.png")
+        plot_rows(header, rows, png)
+        p(f"# wrote {png}")
+
+
+def plot_rows(header, rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    tasks = [t for t in ("TP", "TPI") if any(r["task"] == t for r in rows)]
+    metrics = [("us_per_product_core", "µs per product × threads\n(wall clock, per core)"),
+               ("cpu_us_per_product", "CPU µs per product\n(process CPU time, all threads)")]
+    fig, axes = plt.subplots(len(metrics), len(tasks), figsize=(6.2 * len(tasks), 4.2 * len(metrics)),
+                             squeeze=False, sharex=True)
+    style = dict(sphgrid=("tab:red", "o", "SphGrid (Dr.Jit)"), gaunt=("tab:orange", "s", "Gaunt (Dr.Jit)"),
+                 gaunt_unrolled=("tab:olive", "v", "Gaunt unrolled (Dr.Jit)"),
+                 recursive=("tab:green", "^", "recursive (Dr.Jit)"), numpy=("tab:purple", "D", "SphGrid numpy/BLAS"))
+    titles = dict(TP="truncated triple product (k=2, p=n)", TPI="triple product integral (k=3, p=1)")
+    for i, (key, ylabel) in enumerate(metrics):
+        for ax, task in zip(axes[i], tasks):
+            for m, (col, mk, lab) in style.items():
+                rr = sorted((r for r in rows if r["task"] == task and r["method"] == m and r.get(key)),
+                            key=lambda r: r["n"])
+                if rr:
+                    ax.plot([r["n"] for r in rr], [r[key] for r in rr], marker=mk, color=col, label=lab)
+                    red = [r for r in rr if r["lanes"] < header["lanes"]]
+                    if red:
+                        ax.plot([r["n"] for r in red], [r[key] for r in red], ls="none", marker=mk,
+                                mfc="white", color=col)
+            if task == "TP":
+                ns = sorted(ANCHOR_SHFFT_US)
+                ax.plot(ns, [ANCHOR_SHFFT_US[n] for n in ns], "--", color="tab:blue", marker="x",
+                        label="SHFFT C++ (issue anchor, 1 core)")
+                ax.plot(ns, [ANCHOR_GAUNT_CPP_US[n] for n in ns], "--", color="tab:brown", marker="x",
+                        label="Gaunt C++ (issue anchor, 1 core)")
+            ax.set_yscale("log")
+            ax.set_ylabel(ylabel)
+            if i == 0:
+                ax.set_title(titles[task])
+            if i == len(metrics) - 1:
+                ax.set_xlabel("SH order n")
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.suptitle(f"{header['cpu']}, {header['threads']} thread(s), {header['lanes']} lanes, float32 "
+                 f"(hollow markers: fewer lanes); load avg {header.get('load_start', '?')}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    header, rows = run(args)
+    report(header, rows, args.out, plot=not args.no_plot)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,145 @@
+"""The rendering-like SH input generators of :mod:`mi_shprod.bench.inputs`:
+projections against closed forms and independent quadratures (fast: < 15 s)."""
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate, special
+
+import mi_shprod  # noqa: F401  (selects libLLVM before drjit loads)
+from mi_shprod import eval_sh
+from mi_shprod.bench import inputs as I
+
+
+def _zonal_ref(l, g, a, b):
+    """2π sqrt((2l+1)/4π) ∫_a^b g(x) P_l(x) dx: the (l, 0) coefficient about +z."""
+    v, _ = integrate.quad(lambda x: g(x) * special.eval_legendre(l, x), a, b, limit=200,
+                          epsabs=1e-14, epsrel=1e-13)
+    return 2 * math.pi * math.sqrt((2 * l + 1) / (4 * math.pi)) * v
+
+
+def _zonal_only(c, n):
+    """(zonal coefficients f_l0, max |non-zonal|) of one coefficient vector."""
+    idx = [l * l + l for l in range(n)]
+    rest = np.delete(c, idx)
+    return c[idx], (np.max(np.abs(rest)) if rest.size else 0.0)
+
+
+@pytest.mark.parametrize("alpha", [0.1, 0.7, math.pi / 2, 2.5])
+def test_cap_about_z_matches_closed_form(alpha):
+    n = 12
+    c = I.cap_coeffs(n, [[0.0, 0.0, 1.0]], alpha)[0]
+    z, rest = _zonal_only(c, n)
+    ref = [_zonal_ref(l, lambda x: 1.0, math.cos(alpha), 1.0) for l in range(n)]
+    np.testing.assert_allclose(z, ref, rtol=0, atol=1e-13)
+    assert rest < 1e-14
+    # f_00 = (cap area) / (2√π)
+    assert abs(c[0] - 2 * math.pi * (1 - math.cos(alpha)) / (2 * math.sqrt(math.pi))) < 1e-14
+
+
+def test_half_space_is_cap_of_90_degrees():
+    rng = np.random.default_rng(3)
+    d = I.random_directions(rng, 5)
+    np.testing.assert_allclose(I.half_spaces(np.random.default_rng(3), 5, 7), I.cap_coeffs(7, d, math.pi / 2),
+                               atol=1e-15)
+
+
+@pytest.mark.parametrize("s", [1, 2, 7, 40])
+def test_phong_lobe_about_z_matches_quadrature(s):
+    n = 10
+    c = I.lobe_coeffs(n, [[0.0, 0.0, 1.0]], s)[0]
+    z, rest = _zonal_only(c, n)
+    ref = [_zonal_ref(l, lambda x: x ** s, 0.0, 1.0) for l in range(n)]
+    np.testing.assert_allclose(z, ref, rtol=0, atol=1e-13)
+    assert rest < 1e-14
+
+
+def test_clamped_cosine_known_values():
+    # ∫_0^1 x P_0 = 1/2, ∫ x P_1 = 1/3, ∫ x P_2 = 1/8, ∫ x P_3 = 0
+    c = I.lobe_coeffs(4, [[0.0, 0.0, 1.0]], 1.0)[0]
+    for l, v in zip(range(4), (0.5, 1 / 3, 1 / 8, 0.0)):
+        assert abs(c[l * l + l] - 2 * math.pi * math.sqrt((2 * l + 1) / (4 * math.pi)) * v) < 1e-15
+
+
+@pytest.mark.parametrize("lam", [1.0, 20.0, 300.0])
+def test_gaussian_lobe_matches_bessel_closed_form(lam):
+    # ∫_{-1}^{1} e^{λ(x-1)} P_l(x) dx = 2 e^{-λ} i_l(λ) (modified spherical Bessel)
+    n = 16
+    c = I.gaussian_lobe_coeffs(n, [[0.0, 0.0, 1.0]], lam, amplitude=3.0, ambient=0.5)[0]
+    z, rest = _zonal_only(c, n)
+    ref = np.array([2 * math.pi * math.sqrt((2 * l + 1) / (4 * math.pi)) * 3.0 * 2 * math.exp(-lam)
+                    * special.spherical_in(l, lam) for l in range(n)])
+    ref[0] += 0.5 * 2 * math.sqrt(math.pi)
+    np.testing.assert_allclose(z, ref, rtol=1e-12, atol=1e-14)
+    assert rest < 1e-13
+
+
+def test_rotated_zonal_is_the_rotated_function():
+    """f_lm = g_l y_lm(d): the synthesized function equals Σ g_l (2l+1)/4π P_l(d·ω)."""
+    rng = np.random.default_rng(0)
+    n = 9
+    d = I.random_directions(rng, 6)
+    alpha = rng.uniform(0.2, 2.0, 6)
+    f = I.cap_coeffs(n, d, alpha)
+    gl = I.zonal_integrals(n, lambda x: np.ones_like(x), np.cos(alpha), 1.0, nodes=8)
+    w = I.random_directions(rng, 50)
+    got = eval_sh(n, w) @ f.T                                            # [50, 6]
+    P = I.legendre_p(n, w @ d.T)                                         # [50, 6, n]
+    want = np.einsum("wdl,dl->wd", P, gl * (2 * np.arange(n) + 1) / (4 * math.pi))
+    np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+def test_grid_projection_of_caps_is_accurate_and_converges():
+    rng = np.random.default_rng(1)
+    n = 8
+    d = I.random_directions(rng, 64)
+    alpha = rng.uniform(math.radians(10), math.radians(90), 64)
+    exact = I.cap_coeffs(n, d, alpha)
+
+    def err(t):
+        g = I.cap_on_grid(n, d, alpha, t=t)
+        return np.linalg.norm(g - exact, axis=1) / np.linalg.norm(exact, axis=1)
+
+    e128, e256 = err(None), err(256)          # default grid: t = max(128, 8n) = 128
+    assert e128.mean() < 2e-3 and e128.max() < 1e-2, (e128.mean(), e128.max())
+    assert e256.mean() < 0.5 * e128.mean()    # ~second order in the grid spacing
+
+
+def test_blockers_visibility_is_plausible():
+    rng = np.random.default_rng(2)
+    n = 6
+    V = I.blockers(rng, 40, n)
+    area = V[:, 0] * 2 * math.sqrt(math.pi)          # ∫ V dΩ
+    assert np.all(area > 0) and np.all(area <= 2 * math.pi + 1e-3)   # at most the upper hemisphere
+    # no blockers: exactly the horizon half-space (same normals: same random stream)
+    H = I.blockers(np.random.default_rng(5), 16, n, count=(0, 0))
+    np.testing.assert_allclose(H, I.half_spaces(np.random.default_rng(5), 16, n), atol=3e-3)
+    # without the horizon, one blocker: the complement of a cap
+    V1 = I.blockers(np.random.default_rng(7), 8, n, count=(1, 1), horizon=False)
+    assert np.all(np.abs(V1[:, 1:]).max(axis=1) < 2.0)
+    assert np.all(V1[:, 0] * 2 * math.sqrt(math.pi) > 4 * math.pi * (1 - 0.5 * (1 - math.cos(math.radians(45)))) - 1e-2)
+
+
+def test_hdr_lighting_spans_the_dynamic_range():
+    rng = np.random.default_rng(4)
+    n = 24
+    L = I.hdr_lighting(rng, 4, n, dynamic_range=1e4, sharpness=20.0)
+    # the band-limited lobe of λ = 20 is resolved at n = 24: peak ~1e4, floor ~1
+    w = I.random_directions(rng, 4000)
+    vals = eval_sh(n, w) @ L.T
+    assert 0.5 < vals.min() and vals.max() < 1.01e4
+    # some of the 4000 directions fall inside every lobe (width ~0.2 rad): bright there
+    assert np.all(vals.max(axis=0) > 1e3)
+
+
+@pytest.mark.parametrize("name", I.FAMILIES)
+def test_families_shapes(name):
+    orders = (3, 5, 4)
+    xs = I.family(name, np.random.default_rng(0), 7, orders)
+    assert len(xs) == 3
+    for x, n in zip(xs, orders):
+        assert x.shape == (7, n * n) and x.dtype == np.float64 and np.all(np.isfinite(x))
+    if name == "uniform":
+        assert all(np.all(np.abs(x) <= 1) for x in xs)
+    with pytest.raises(ValueError):
+        I.family("nope", np.random.default_rng(0), 2, (2,))
