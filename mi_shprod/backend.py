@@ -130,8 +130,7 @@ def prepare(coeffs, names=None) -> Prepared:
                 P.bcast.append((i, a.reshape(-1).astype(np.float64)))
             else:
                 full = np.broadcast_to(a, bshape + (n * n,)).reshape(N, n * n)
-                cols = np.ascontiguousarray(full.T.astype(dt))
-                P.lane.append((i, [P.Float(cols[k]) for k in range(n * n)]))
+                P.lane.append((i, [P.Float(_aligned(full[:, k], dt)) for k in range(n * n)]))
         return P
 
     # Dr.Jit inputs
@@ -201,6 +200,19 @@ def prepare(coeffs, names=None) -> Prepared:
                          + " neither match nor broadcast (each must be N or 1)")
     P.width = next(iter(widths.values())) if widths else 1
     return P
+
+
+def _aligned(a, dtype):
+    """A 64-byte aligned contiguous copy. Dr.Jit wraps numpy memory without a copy
+    and its generated code records the input's alignment, so unaligned arrays would
+    change the kernel hash and recompile at random."""
+    a = np.asarray(a)
+    nbytes = a.size * np.dtype(dtype).itemsize
+    buf = np.empty(nbytes + 64, dtype=np.uint8)
+    off = (-buf.ctypes.data) % 64
+    out = buf[off:off + nbytes].view(dtype)
+    out[...] = a.reshape(-1)
+    return out
 
 
 def _check_same(v, backend, vt, name):

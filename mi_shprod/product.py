@@ -112,6 +112,7 @@ def _run(P, p, t, channels=None):
     unroll = any(dr.grad_enabled(v) for cols in lane for v in cols)
     if p == 1 and (P.bcast or channels is not None):
         b = _bcast_coeffs(P, channels)
+        _warn_float32_hdr(P, orders, b, n_theta, n_phi)
         q = int(round(math.sqrt(b.shape[1])))
         outs = kernel.sphgrid_soa(lane, q, n_theta, n_phi, P.Float, dot=b, unroll=unroll)
     else:
@@ -121,6 +122,33 @@ def _run(P, p, t, channels=None):
         outs = [[v if dr.width(v) == P.width else v + dr.zeros(P.Float, P.width) for v in o]
                 for o in outs]
     return outs, p
+
+
+FLOAT32_HDR_LIMIT = 1e4
+_WARNED = set()
+
+
+def _warn_float32_hdr(P, orders, b, n_theta, n_phi):
+    """Warn when a float32 product integral cannot be accurate (measured by
+    ``python -m mi_shprod.bench stability``): with HDR broadcast lighting of
+    dynamic range DR = max|L| / median|L| on the grid, the integral's relative
+    error exceeds ~1e-4 once max(n_i) * DR >= 1e4 — mostly from rounding the
+    inputs themselves to float32, so only float64 inputs avoid it."""
+    import drjit as dr
+    if dr.type_v(P.Float) != dr.VarType.Float32:
+        return
+    vals = np.abs(SphGrid(n_theta, n_phi).forward(b))
+    med = float(np.median(vals))
+    dr_ = float(vals.max()) / med if med > 0 else float("inf")
+    key = (tuple(orders), round(math.log10(max(dr_, 1.0)), 1))
+    if max(orders) * dr_ >= FLOAT32_HDR_LIMIT and key not in _WARNED:
+        _WARNED.add(key)
+        import warnings
+        warnings.warn(
+            f"mi_shprod: float32 product integral with HDR broadcast lighting (dynamic range "
+            f"{dr_:.3g}, max order {max(orders)}): max(n_i) * DR >= {FLOAT32_HDR_LIMIT:g}, so expect "
+            "relative errors above 1e-4 (float32 rounding of the inputs alone); use Float64 / "
+            "float64 inputs for accurate integrals", RuntimeWarning, stacklevel=4)
 
 
 def _numpy_direct(P, p, t):

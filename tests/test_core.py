@@ -366,3 +366,22 @@ def test_sphgrid_at_3n_minus_2_beats_recursive(k, n):
     assert e_grid < e_rec, (e_grid, e_rec)
     # and the exact Gaunt triple product agrees with the exact SphGrid one
     assert rel(gaunt_product(fs[0], fs[1], n), ms.product(fs[0], fs[1], p=n)) < 1e-12
+
+
+def test_float32_hdr_integral_warns_and_float64_does_not():
+    """bench stability: float32 p = 1 integrals with HDR lighting lose accuracy once
+    max(n) * DR >= 1e4; the code says so (and stays quiet in float64 / LDR)."""
+    import warnings
+    n = 12
+    d = np.array([0.3, 0.2, 0.93]); d /= np.linalg.norm(d)
+    g = SphGrid(80)
+    dirs = g.directions()
+    L = g.inverse(1.0 + 1e4 * np.exp(10 * (dirs @ d - 1)), n)    # smooth lobe, DR ~ 1e4
+    V = [RNG.uniform(-1, 1, (8, 16)).astype(np.float32) for _ in range(2)]
+    lanes32 = [soa(v, dr.llvm.Float) for v in V]
+    with pytest.warns(RuntimeWarning, match="float32 product integral with HDR"):
+        ms.product_integral(L, *lanes32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ms.product_integral(L, *[soa(v.astype(np.float64), dr.llvm.Float64) for v in V])
+        ms.product_integral(np.r_[3.0, np.zeros(n * n - 1)], *lanes32)   # constant light
