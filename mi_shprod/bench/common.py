@@ -208,6 +208,8 @@ class _Tape:
         return _V(self.n)
 
     def _emit(self, key, cost):
+        if self.single:  # Dr.Jit literals are float32: equal after rounding = same operand (CSE)
+            key = tuple(float(np.float32(a)) if isinstance(a, float) else a for a in key)
         v = self.table.get(key)
         if v is None:
             v = self.table[key] = self.new()

@@ -9,8 +9,9 @@ On a GPU it runs, and writes as JSON to ``--out`` (default
 ``out/bench/cuda_check.json``) and prints:
 
 1. **exactness**: the core tests' exact cases on CUDA Float32 and Float64 against
-   the float64 numpy :class:`~mi_shprod.grid.SphGrid` reference (relative L2
-   error, max over the lanes; pass: < 1e-5 in float32, < 1e-11 in float64):
+   the float64 numpy :class:`~mi_shprod.grid.SphGrid` reference (L2 error, max
+   over the lanes, relative to the RMS norm of the reference over the lanes;
+   pass: < 1e-5 in float32, < 1e-11 in float64):
    round trip, truncated triple product, triple product integral, full-order
    product, the generalized products (4, 6, 8) -> 4 and (3, 5, 9) -> 9, a
    5-fold product, a broadcast (numpy vector) input, an explicit (N_theta,
@@ -96,10 +97,12 @@ def _reference(xs, p, t=None):
 
 
 def _rel_max(g, ref):
+    """max over lanes of |g - ref| / RMS over lanes of |ref| (a lane whose integral
+    cancels to ~0 would make a per-lane relative error meaningless in float32)."""
     g = np.asarray(g, np.float64).reshape(ref.shape[0], -1)
     ref = np.asarray(ref, np.float64).reshape(ref.shape[0], -1)
-    den = np.maximum(np.linalg.norm(ref, axis=1), 1e-300)
-    return float(np.max(np.linalg.norm(g - ref, axis=1) / den))
+    den = max(float(np.sqrt(np.mean(np.sum(ref * ref, axis=1)))), 1e-300)
+    return float(np.max(np.linalg.norm(g - ref, axis=1)) / den)
 
 
 def _soa(X, Float):
@@ -252,7 +255,8 @@ def benchmark(mod, lanes, orders, repeat, log):
 
 def _print_tables(res):
     print(f"# cuda-check on {res['device']} (backend {res['backend']}); Dr.Jit {res['drjit']}")
-    print("\n## exactness (max relative L2 error over %d lanes vs the float64 numpy SphGrid)" % CHECK_LANES)
+    print("\n## exactness (max over %d lanes of the L2 error / RMS reference norm, vs the float64 numpy SphGrid)"
+          % CHECK_LANES)
     w = max(len(r["case"]) for r in res["exactness"])
     print(f"{'case'.ljust(w)}  precision  max rel err  tol      result")
     for r in res["exactness"]:

@@ -13,8 +13,13 @@ by these methods:
   library's default exact grid: N_theta = ceil(t/2), N_phi = t rounded up to
   even for the kernel's 4-fold φ symmetry; ``n_theta``/``n_phi`` columns);
 * ``gaunt``     :func:`mi_shprod.baselines.gaunt_product` /
-  :func:`~mi_shprod.baselines.gaunt_triple_integral` (Dr.Jit; ``kernel="auto"``);
-* ``recursive`` :func:`mi_shprod.baselines.recursive_product` (TPI only: the
+  :func:`~mi_shprod.baselines.gaunt_triple_integral` (Dr.Jit) with the kernel
+  ``kernel="auto"`` picks for ``--lanes`` lanes on LLVM (the unrolled FMA kernel
+  for every n at 2^18 lanes), used for all calls of the row; above
+  ``--gaunt-unrolled-max-n`` (15) the gather-loop kernel instead, because the
+  unrolled kernel's cold compile at n = 20 takes minutes (``kernel`` column);
+* ``recursive`` :func:`mi_shprod.baselines.recursive_product` (same kernel
+  choice as ``gaunt``; TPI only: the
   fold ``(f1 ⊗_n f2) ⊗_1 f3``, i.e. truncate the intermediate to order n, then
   ``2√π g_0``; for k = 2 it *is* the Gaunt product, so no TP row);
 * ``gaunt_unrolled`` (opt-in via ``--methods``): the Gaunt baseline forced to
@@ -114,6 +119,9 @@ def build_parser(prog="python -m mi_shprod.bench products"):
                     help="use fewer pilot lanes where a pilot call is predicted longer (default 5)")
     ap.add_argument("--keep-cache", action="store_true",
                     help="use Dr.Jit's normal on-disk kernel cache (first calls may then be cache hits)")
+    ap.add_argument("--gaunt-unrolled-max-n", type=int, default=15,
+                    help="largest n for which the Gaunt baselines use the unrolled kernel where "
+                         "'auto' would (its cold compile at n=20 takes ~7-11 min; default 15)")
     ap.add_argument("--sgemm-size", type=int, default=2048,
                     help="matrix size of the sgemm ceiling measurement (default 2048)")
     ap.add_argument("--seed", type=int, default=0)
@@ -128,7 +136,29 @@ def _methods_for(task, n, wanted):
     return out
 
 
-def _call(method, task, n, jit_in, np_in, threads):
+def gaunt_kernel(method, n, lanes, args=None):
+    """The Gaunt kernel of a (method, n) row: what ``kernel="auto"`` picks for the
+    run's full ``lanes`` (LLVM, float32), fixed for every call of the row (pilot
+    and steady calls alike, whatever their lane count); "unrolled" is replaced by
+    "loop" above ``--gaunt-unrolled-max-n``. Returns (kernel, note)."""
+    if method == "gaunt_unrolled":
+        return "unrolled", ""
+    import drjit as dr
+    from .. import baselines
+    nnz = common.gaunt_nnz(n, n, n)
+    choose = getattr(baselines, "_choose_kernel", None)
+    if choose is not None:
+        k = choose(nnz, lanes, dr.llvm.Float)
+    else:  # older baselines: nnz rule only
+        k = "unrolled" if nnz <= baselines.UNROLL_MAX_NNZ else "loop"
+    limit = getattr(args, "gaunt_unrolled_max_n", None)
+    if k == "unrolled" and nnz > baselines.UNROLL_MAX_NNZ and limit is not None and n > limit:
+        return "loop", (f"gaunt kernel: loop instead of auto's unrolled (n > --gaunt-unrolled-max-n={limit}: "
+                        "the unrolled cold compile would take minutes)")
+    return k, ""
+
+
+def _call(method, task, n, jit_in, np_in, threads, gkernel="auto"):
     """A zero-argument callable running one (task, method) on the given inputs and
     returning its (evaluated) result."""
     from .. import product, product_integral
@@ -148,14 +178,12 @@ def _call(method, task, n, jit_in, np_in, threads):
     a, b, c = jit_in[0], jit_in[1], jit_in[2] if len(jit_in) > 2 else None
     if method == "sphgrid":
         return run(lambda: product(a, b, p=n)) if task == "TP" else run(lambda: product_integral(a, b, c))
-    if method == "gaunt":
-        return run(lambda: gaunt_product(a, b, n)) if task == "TP" else run(lambda: gaunt_triple_integral(a, b, c))
-    if method == "gaunt_unrolled":
-        kw = dict(kernel="unrolled")
+    if method in ("gaunt", "gaunt_unrolled"):
+        kw = dict(kernel=gkernel)
         return (run(lambda: gaunt_product(a, b, n, **kw)) if task == "TP"
                 else run(lambda: gaunt_triple_integral(a, b, c, **kw)))
     if method == "recursive":
-        return run(lambda: recursive_product(a, b, c, p=1)[0] * _SQRT4PI)
+        return run(lambda: recursive_product(a, b, c, p=1, kernel=gkernel)[0] * _SQRT4PI)
     raise ValueError(method)
 
 
@@ -174,16 +202,12 @@ def _to_numpy(out, lanes):
     return a[:lanes] if a.size > 1 else np.full(lanes, a[0])
 
 
-def _kernel_name(method, n, task):
+def _kernel_name(method, gkernel):
     if method == "sphgrid":
         return "while_loop(rows)"
     if method == "numpy":
         return "BLAS"
-    if method == "gaunt_unrolled":
-        return "unrolled"
-    from ..baselines import UNROLL_MAX_NNZ
-    nnz = common.gaunt_nnz(n, n, n)
-    return "unrolled" if nnz <= UNROLL_MAX_NNZ else "loop"
+    return gkernel
 
 
 def _flops(method, task, n):
@@ -239,6 +263,9 @@ def _cost(method, task, n):
 def _pilot_lanes(rows, task, method, n, lanes, args):
     W0 = max(1, min(lanes, int(args.pilot_lanes)))
     prev = [r for r in rows if r["task"] == task and r["method"] == method and r["n"] < n]
+    if method in ("gaunt", "gaunt_unrolled", "recursive"):
+        gk = gaunt_kernel(method, n, lanes, args)[0]
+        prev = [r for r in prev if r["kernel"] == gk]
     if not prev:
         return W0
     r = max(prev, key=lambda r: r["n"])
@@ -327,8 +354,10 @@ def run(args) -> list[dict]:
                 label = f"n={n} {task} {method}"
                 W0 = _pilot_lanes(rows, task, method, n, lanes, args)
                 small_np = [X[:W0] for X in np_in]
+                gk, gnote = (gaunt_kernel(method, n, lanes, args)
+                             if method in ("gaunt", "gaunt_unrolled", "recursive") else ("", ""))
                 fn0 = _call(method, task, n, jit_inputs(W0) if method != "numpy" else None,
-                            small_np, threads)
+                            small_np, threads, gk)
                 common.progress(f"{label}: first call ({W0} lanes, fresh kernel)")
                 common.clear_kernel_caches(cache_dir)
                 t_first, _ = common.timed(fn0)
@@ -347,7 +376,7 @@ def run(args) -> list[dict]:
                             f"{pred:.0f} s > {args.max_call_s:g} s")
                 if L != W0:
                     fn = _call(method, task, n, jit_inputs(L) if method != "numpy" else None,
-                               [X[:L] for X in np_in], threads)
+                               [X[:L] for X in np_in], threads, gk)
                 else:
                     fn = fn0
                 common.progress(f"{label}: {args.repeat} steady calls at {L} lanes "
@@ -361,7 +390,7 @@ def run(args) -> list[dict]:
                 flops = _flops(method, task, n)
                 row = dict(task=task, k=k, n=n, p=p, t=t_grid if nt else None, n_theta=nt, n_phi=nph,
                            method=method,
-                           kernel=_kernel_name(method, n, task), lanes=L, threads=threads,
+                           kernel=_kernel_name(method, gk), lanes=L, threads=threads,
                            first_lanes=W0, first_call_s=t_first, compile_s=max(0.0, t_first - t_pilot),
                            steady_s=best, repeats=max(1, args.repeat), products_per_s=L / best,
                            cpu_util=best_cpu / (best * threads),
@@ -370,7 +399,7 @@ def run(args) -> list[dict]:
                            flops_per_product=flops, gflops=flops * L / best / 1e9, rel_err=err,
                            shfft_cpp_us=ANCHOR_SHFFT_US.get(n) if task == "TP" else None,
                            gaunt_cpp_us=ANCHOR_GAUNT_CPP_US.get(n) if task == "TP" else None,
-                           note=note)
+                           note="; ".join(x for x in (gnote, note) if x))
                 if method == "sphgrid":
                     try:
                         row["flops_ir"] = _ir_flops(task, n, jit_inputs(W0))
