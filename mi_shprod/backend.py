@@ -38,6 +38,33 @@ class Prepared:
         self.batch_shape = ()
 
 
+def numpy_inputs(coeffs, names):
+    """Validate numpy-like inputs: real, finite, ``[..., n²]`` with a perfect-square
+    last axis and batch shapes that broadcast. Returns (arrays, orders, batch shape);
+    every error names the argument."""
+    arrs = []
+    for c, name in zip(coeffs, names):
+        try:
+            a = np.asarray(c)
+        except Exception as e:  # pragma: no cover - exotic objects
+            raise TypeError(f"{name}: expected a numpy array [..., n²], got {type(c).__name__}") from e
+        if a.dtype == object or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise TypeError(f"{name}: expected real SH coefficients (float or int array [..., n²]), "
+                            f"got dtype {a.dtype}")
+        if a.ndim == 0:
+            raise ValueError(f"{name}: expected an array shaped [..., n²] (n² = 1, 4, 9, ...), got a scalar")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name}: contains NaN or Inf; SH coefficients must be finite")
+        arrs.append(a)
+    orders = [order_of(a.shape[-1], name) for a, name in zip(arrs, names)]
+    try:
+        bshape = np.broadcast_shapes(*[a.shape[:-1] for a in arrs])
+    except ValueError:
+        raise ValueError("coeffs: batch shapes " + ", ".join(f"{n}: {a.shape[:-1]}" for a, n in zip(arrs, names))
+                         + " neither match nor broadcast (numpy rules on the leading dimensions)") from None
+    return arrs, orders, bshape
+
+
 def _is_drjit(x):
     import drjit as dr
     return dr.is_array_v(x)
@@ -102,22 +129,7 @@ def prepare(coeffs, names=None) -> Prepared:
 
     # determine backend/precision
     if P.kind == "numpy":
-        arrs = []
-        for c, name in zip(coeffs, names):
-            a = np.asarray(c)
-            if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-                raise TypeError(f"{name}: expected real numbers, got dtype {a.dtype}")
-            if a.ndim == 0:
-                raise ValueError(f"{name}: expected an array shaped [..., n²], got a scalar")
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"{name}: contains NaN or Inf; SH coefficients must be finite")
-            arrs.append(a)
-        orders = [order_of(a.shape[-1], name) for a, name in zip(arrs, names)]
-        try:
-            bshape = np.broadcast_shapes(*[a.shape[:-1] for a in arrs])
-        except ValueError:
-            raise ValueError("coeffs: batch shapes " + ", ".join(f"{n}={a.shape[:-1]}" for a, n in zip(arrs, names))
-                             + " neither match nor broadcast") from None
+        arrs, orders, bshape = numpy_inputs(coeffs, names)
         double = any(a.dtype == np.float64 or np.issubdtype(a.dtype, np.integer) for a in arrs)
         P.Float = float_type(default_backend(), double)
         P.batch_shape = bshape

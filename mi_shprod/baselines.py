@@ -105,28 +105,9 @@ def _check_kernel(kernel) -> str:
 
 def _np_inputs(coeffs, names):
     """Validated float64 arrays, their orders and the broadcast batch shape."""
-    arrs = []
-    for c, name in zip(coeffs, names):
-        try:
-            a = np.asarray(c)
-        except Exception as e:  # pragma: no cover - exotic objects
-            raise TypeError(f"{name}: expected a numpy array [..., n²], got {type(c).__name__}") from e
-        if a.dtype == object or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-            raise TypeError(f"{name}: expected real SH coefficients (float or int array [..., n²]), "
-                            f"got dtype {a.dtype}")
-        if a.ndim == 0:
-            raise ValueError(f"{name}: expected an array shaped [..., n²] (n² = 1, 4, 9, ...), got a scalar")
-        a = a.astype(np.float64, copy=False)
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name}: contains NaN or Inf; SH coefficients must be finite")
-        arrs.append(a)
-    orders = [order_of(a.shape[-1], name) for a, name in zip(arrs, names)]
-    try:
-        bshape = np.broadcast_shapes(*[a.shape[:-1] for a in arrs])
-    except ValueError:
-        raise ValueError("batch shapes " + ", ".join(f"{n}: {a.shape[:-1]}" for a, n in zip(arrs, names))
-                         + " neither match nor broadcast (numpy rules on the leading dimensions)") from None
-    return arrs, orders, bshape
+    from .backend import numpy_inputs
+    arrs, orders, bshape = numpy_inputs(coeffs, names)
+    return [a.astype(np.float64, copy=False) for a in arrs], orders, bshape
 
 
 # ----------------------------------------------------------------------------- numpy kernels

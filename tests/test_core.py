@@ -298,7 +298,7 @@ def test_bad_inputs():
         ms.product_integral(a, b)
     with pytest.raises(TypeError, match="mixed precisions"):
         ms.product_integral(a, soa(f3, dr.llvm.Float64))
-    with pytest.raises(TypeError, match=r"coeffs\[0\]: expected real numbers"):
+    with pytest.raises(TypeError, match=r"coeffs\[0\]: expected real SH coefficients"):
         ms.product_integral("abc", f3)
     with pytest.raises(TypeError, match=r"coeffs\[1\]: unsupported input type"):
         ms.product_integral(f3, {"a": 1})
