@@ -31,3 +31,14 @@ def float_t(backend, double=False, ad=True):
 @pytest.fixture(params=BACKENDS)
 def backend(request):
     return request.param
+
+
+@pytest.fixture(scope="module")
+def llvm_rgb_variant():
+    """Run a test module under Mitsuba's llvm_ad_rgb variant, restoring the previous one."""
+    import mitsuba as mi
+    old = mi.variant()
+    mi.set_variant("llvm_ad_rgb")
+    yield
+    if old:
+        mi.set_variant(old)

@@ -12,13 +12,7 @@ from mi_shprod import brdf as B
 from mi_shprod import orders as O
 
 
-@pytest.fixture(autouse=True, scope="module")
-def variant():
-    old = mi.variant()
-    mi.set_variant("llvm_ad_rgb")
-    yield
-    if old:
-        mi.set_variant(old)
+pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")
 
 
 def _random_frames(N, seed=0):

@@ -13,13 +13,7 @@ from mi_shprod import lighting as LT
 ASSETS = os.path.join(os.path.dirname(__file__), "..", "scenes", "assets")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def variant():
-    old = mi.variant()
-    mi.set_variant("llvm_ad_rgb")
-    yield
-    if old:
-        mi.set_variant(old)
+pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")
 
 
 def _env_scene(img, **kw):

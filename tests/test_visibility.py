@@ -20,13 +20,7 @@ needs_assets = pytest.mark.skipif(not (os.path.isfile(SPHERE_PLY) and os.path.is
                                   reason="scene assets not generated")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def variant():
-    old = mi.variant()
-    mi.set_variant("llvm_ad_rgb")
-    yield
-    if old:
-        mi.set_variant(old)
+pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")
 
 
 def _scene(**shapes):
