@@ -574,6 +574,10 @@ def plot_rows(header, rows, path):
                     if red:
                         ax.plot([r["n"] for r in red], [r[key] for r in red], ls="none", marker=mk,
                                 mfc="white", color=col)
+                    for r in rr:
+                        if r.get("kernel") == "loop" and m == "gaunt":
+                            ax.annotate("loop kernel", (r["n"], r[key]), textcoords="offset points",
+                                        xytext=(-62, -4), fontsize=7, color=col)
             if task == "TP":
                 ns = sorted(ANCHOR_SHFFT_US)
                 ax.plot(ns, [ANCHOR_SHFFT_US[n] for n in ns], "--", color="tab:blue", marker="x",
@@ -589,10 +593,32 @@ def plot_rows(header, rows, path):
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=7)
     fig.suptitle(f"{header['cpu']}, {header['threads']} thread(s), {header['lanes']} lanes, float32 "
-                 f"(hollow markers: fewer lanes); load avg {header.get('load_start', '?')}", fontsize=9)
+                 f"(hollow markers: fewer lanes); load avg at start {header.get('load_start', '?')}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def replot(csv_path, png_path, header):
+    """Redraw ``products.png`` from a ``products.csv`` (``header``: cpu, threads, lanes, load_start)."""
+    import csv
+    rows = []
+    with open(csv_path) as f:
+        for r in csv.DictReader(f):
+            d = {}
+            for k, v in r.items():
+                if v == "":
+                    d[k] = None
+                    continue
+                try:
+                    d[k] = int(v)
+                except ValueError:
+                    try:
+                        d[k] = float(v)
+                    except ValueError:
+                        d[k] = v
+            rows.append(d)
+    plot_rows(header, rows, png_path)
 
 
 def main(argv=None) -> int:
