@@ -35,6 +35,14 @@ from .resolution import grid_shape
 from .sh import legendre_table, order_of, check_order
 
 
+def _legendre_and_derivative(n: int, x: np.ndarray):
+    """(P_n(x), P_n'(x)) by the three-term recurrence."""
+    p0, p1 = np.ones_like(x), x.copy()
+    for j in range(2, n + 1):
+        p0, p1 = p1, ((2 * j - 1) * x * p1 - (j - 1) * p0) / j
+    return p1, n * (x * p1 - p0) / (x * x - 1.0)
+
+
 @lru_cache(maxsize=None)
 def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
     """(x, w): the n Gauss–Legendre nodes (descending) and weights, float64."""
@@ -44,23 +52,12 @@ def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
     # Tricomi's initial guess, descending in x
     x = np.cos(math.pi * (k - 0.25) / (n + 0.5)) * (1 - (n - 1) / (8.0 * n ** 3))
     for _ in range(100):
-        p0, p1 = np.ones_like(x), x.copy()
-        for j in range(2, n + 1):
-            p0, p1 = p1, ((2 * j - 1) * x * p1 - (j - 1) * p0) / j
-        if n == 1:
-            p1, p0 = x, np.ones_like(x)
-        dp = n * (x * p1 - p0) / (x * x - 1.0)
+        p1, dp = _legendre_and_derivative(n, x)
         dx = p1 / dp
         x = x - dx
         if np.max(np.abs(dx)) < 1e-16:
             break
-    # final derivative at the converged nodes
-    p0, p1 = np.ones_like(x), x.copy()
-    for j in range(2, n + 1):
-        p0, p1 = p1, ((2 * j - 1) * x * p1 - (j - 1) * p0) / j
-    if n == 1:
-        p1, p0 = x, np.ones_like(x)
-    dp = n * (x * p1 - p0) / (x * x - 1.0)
+    _, dp = _legendre_and_derivative(n, x)  # at the converged nodes
     w = 2.0 / ((1.0 - x * x) * dp * dp)
     # enforce exact symmetry x_{n-1-i} = -x_i
     x = 0.5 * (x - x[::-1])

@@ -535,3 +535,19 @@ def write_csv(path, rows, fields):
 
 def progress(msg):
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def publish(paths, docs=None):
+    """Copy result files into ``docs`` (if given) and print every path written."""
+    import os
+    import shutil
+    written = list(paths)
+    if docs:
+        os.makedirs(docs, exist_ok=True)
+        for src in list(paths):
+            dst = os.path.join(docs, os.path.basename(src))
+            shutil.copyfile(src, dst)
+            written.append(dst)
+    for w in written:
+        print(f"# wrote {w}")
+    return written

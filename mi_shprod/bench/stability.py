@@ -63,7 +63,6 @@ import argparse
 import io
 import math
 import os
-import shutil
 import sys
 import time
 
@@ -509,15 +508,8 @@ def main(argv=None) -> int:
         plot(rows, drrows, args.threshold, f"mi_shprod stability: float32 vs float64 ({common.cpu_model()}, "
              f"Dr.Jit {dr.__version__} LLVM / numpy BLAS)", png)
         paths.append(png)
-    written = list(paths)
-    if not args.no_docs:
-        os.makedirs(args.docs, exist_ok=True)
-        for src in paths:
-            dst = os.path.join(args.docs, os.path.basename(src))
-            shutil.copyfile(src, dst)
-            written.append(dst)
-    for w in written:
-        print(f"# wrote {w}")
+    from .common import publish
+    publish(paths, None if args.no_docs else args.docs)
     return 0
 
 

@@ -59,7 +59,6 @@ import argparse
 import io
 import math
 import os
-import shutil
 import sys
 import time
 import zlib
@@ -625,14 +624,8 @@ def main(argv=None) -> int:
         plot(rows, mrows, families, title, paths["png"], paths["mpng"])
         written += [paths["png"]] if rows else []
         written += [paths["mpng"]] if mrows else []
-    if not args.no_docs:
-        os.makedirs(args.docs, exist_ok=True)
-        for src in list(written):
-            dst = os.path.join(args.docs, os.path.basename(src))
-            shutil.copyfile(src, dst)
-            written.append(dst)
-    for w in written:
-        print(f"# wrote {w}")
+    from .common import publish
+    publish(written, None if args.no_docs else args.docs)
     return 0
 
 
