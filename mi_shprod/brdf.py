@@ -52,7 +52,8 @@ class BSDFError(ValueError):
 
 
 def bsdf_class(bsdf) -> str:
-    return str(bsdf).split("[")[0].split(":")[0].strip().replace(" BSDF", "")
+    """The BSDF's plugin class (Mitsuba's ``class_name()``, e.g. 'RoughConductor')."""
+    return bsdf.class_name()
 
 
 class BRDFInfo:
@@ -84,11 +85,14 @@ def classify(bsdf, shape_name: str) -> BRDFInfo:
             f"shprt: shape '{shape_name}' has BSDF '{cls}', which is perfectly specular "
             "(only Dirac lobes). PRT represents low-frequency reflectance only: use a "
             "rough BSDF ('roughconductor', 'roughplastic', 'principled') or 'diffuse'.")
-    two_sided = cls == "TwoSided"
     F = mi.BSDFFlags
+    # shaded from both sides (``twosided`` and BSDFs that reflect on their back
+    # side): visibility must then cover both hemispheres (see visibility.py)
+    two_sided = mi.has_flag(flags, F.BackSide)
     ignore = int(F.FrontSide) | int(F.BackSide) | int(F.SpatiallyVarying) | int(F.NonSymmetric)
-    if cls in ("SmoothDiffuse", "TwoSided") and (int(flags) & ~ignore) == int(F.DiffuseReflection):
-        return BRDFInfo("diffuse", "TwoSided(SmoothDiffuse)" if two_sided else cls, True, two_sided)
+    if cls in ("SmoothDiffuse", "TwoSidedBRDF") and (int(flags) & ~ignore) == int(F.DiffuseReflection):
+        return BRDFInfo("diffuse", "TwoSided(SmoothDiffuse)" if cls == "TwoSidedBRDF" else cls, True,
+                        two_sided)
     note = ""
     if delta:
         note = f"'{cls}' has a Dirac lobe that is not represented (only its smooth lobes are)"

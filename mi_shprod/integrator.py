@@ -7,6 +7,7 @@ can say ``<integrator type="shprt"/>``. Its documentation (the XML properties) i
 """
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import time
@@ -18,8 +19,10 @@ from . import lighting as _lighting
 from . import orders as _orders
 from . import visibility as _vis
 from .cache import Cache, Hasher, scene_geometry_hash
+from .changes import fingerprint
+from .logs import warn
 from .orders import PropertyError
-from .resolution import exact_resolution, grid_shape
+from .resolution import exact_resolution
 
 log = logging.getLogger("mi_shprod")
 SQRT4PI = 2.0 * math.sqrt(math.pi)
@@ -112,14 +115,36 @@ Spherical-harmonics PRT (:monosp:`shprt`)
    - Offset of the visibility rays' origins along the vertex normal; 0 picks
      1e-4 of the scene's bounding-box diagonal. (Default: 0)
 
+ * - light_window
+   - |string|
+   - Ringing control for the truncated lighting: ``none`` (the exact truncation),
+     ``hann`` or ``lanczos`` (per-band factors σ_l that taper bands toward n_L,
+     trading sharpness for less overshoot around compact bright sources; see
+     ``mi_shprod.lighting.band_window``). (Default: ``none``)
+
+ * - clamp_negative
+   - |bool|
+   - Clamp the exitant radiance at zero. A truncated SH product can be negative
+     where the truncated lighting rings (a sharp sun at a low n_L); radiance
+     cannot. (Default: |true|)
+
+ * - max_wavefront
+   - |int|
+   - Largest number of camera samples shaded at once. Larger renders are split
+     into passes of ``max(1, max_wavefront // pixels)`` samples per pixel (with
+     distinct seeds) and averaged, so memory stays bounded as spp grows; 0 renders
+     every sample in one pass. (Default: 1048576)
+
  * - cache
    - |bool|
    - Cache precomputed visibility vectors on disk, keyed by the scene geometry,
-     shape, order and sample counts. (Default: |true|)
+     shape, shaded side(s), order, what the entry holds and sample counts; entries
+     are validated on load and recomputed when they do not match. (Default: |true|)
 
  * - cache_dir
    - |string|
-   - Cache directory. (Default: ``$MI_SHPROD_CACHE``, else ``.cache/mi_shprod``)
+   - Cache directory; an unusable one turns the cache off with a warning.
+     (Default: ``$MI_SHPROD_CACHE``, else ``.cache/mi_shprod``)
 
  * - progress
    - |bool|
@@ -146,6 +171,15 @@ them. Requires a JIT variant (``llvm_*`` or ``cuda_*``) in RGB or monochrome mod
 Load scenes with ``mi.load_file(path, optimize=False)`` to keep shape ids
 (Mitsuba merges meshes sharing a BSDF by default); merged meshes still render.
 
+Changing the scene between frames the Mitsuba way (``params = mi.traverse(scene)``,
+``params[...] = ...``, ``params.update()``) is noticed at O(1) cost per frame (see
+``mi_shprod.changes``) and redoes only what depends on the change: the lighting
+for emitter parameters, one shape's BRDF for its BSDF parameters, visibility for
+geometry. Gradients: the SH lighting and the visibility are precomputed on the
+host, so a render whose emitter or shape-geometry parameters have gradients
+enabled raises an error instead of returning zero gradients; BSDF parameters
+(e.g. a diffuse reflectance) do receive gradients.
+
 .. tabs::
 
     .. code-tab:: xml
@@ -168,8 +202,8 @@ PROPERTIES = {
     "visibility_orders": "", "brdf_orders": "", "tolerance": 0.01, "max_order": 12,
     "grid_t": "exact", "method": "sphgrid", "visibility_samples": 2048,
     "pixel_visibility_samples": 512, "brdf_samples": 1.0,
-    "pixel_visibility": "", "ray_offset": 0.0, "cache": True, "cache_dir": "",
-    "progress": True, "hide_emitters": False,
+    "pixel_visibility": "", "ray_offset": 0.0, "light_window": "none", "clamp_negative": True,
+    "max_wavefront": 1 << 20, "cache": True, "cache_dir": "", "progress": True, "hide_emitters": False,
 }
 
 
@@ -212,7 +246,9 @@ class Config:
             raise PropertyError(f"shprt: property 'ray_offset' must be a number >= 0, got {v['ray_offset']!r}")
         if not (self.ray_offset >= 0 and math.isfinite(self.ray_offset)):
             raise PropertyError(f"shprt: property 'ray_offset' must be a number >= 0, got {self.ray_offset}")
-        for b in ("cache", "progress", "hide_emitters"):
+        self.light_window = _orders.parse_choice(v["light_window"], "light_window", _lighting.WINDOWS)
+        self.max_wavefront = _orders.parse_positive_int(v["max_wavefront"], "max_wavefront", 0, 1 << 30)
+        for b in ("cache", "progress", "hide_emitters", "clamp_negative"):
             if not isinstance(v[b], (bool, np.bool_)):
                 raise PropertyError(f"shprt: property '{b}' must be a boolean, got {v[b]!r}")
             setattr(self, b, bool(v[b]))
@@ -243,6 +279,45 @@ class Config:
 # ---------------------------------------------------------------------------
 # per-scene precomputation
 
+class SceneFingerprints:
+    """What a frame's precomputation depends on, read in O(1) per object
+    (:mod:`mi_shprod.changes`): the shapes (identity and geometry), their BSDFs
+    and the emitters."""
+
+    def __init__(self, scene):
+        import mitsuba as mi
+        shapes = list(scene.shapes())
+        self.scene = scene                      # kept alive: id() stays unique
+        self.shape_ptrs = tuple(_ptr_id(mi.ShapePtr(s)) for s in shapes)
+        self.geometry = tuple(fingerprint(s, exclude_nested=True) for s in shapes)
+        self.bsdfs = tuple(fingerprint(s.bsdf()) for s in shapes)
+        self.emitters = tuple(fingerprint(e) for e in scene.emitters())
+
+    def __eq__(self, other):
+        return (isinstance(other, SceneFingerprints) and self.scene is other.scene
+                and self.shape_ptrs == other.shape_ptrs and self.geometry == other.geometry
+                and self.bsdfs == other.bsdfs and self.emitters == other.emitters)
+
+    def check_gradients(self, scene):
+        """Raise where a parameter with gradients enabled cannot receive any."""
+        bad = []
+        for em, fp in zip(scene.emitters(), self.emitters):
+            bad += [f"emitter '{em.id()}': {k}" for k in fp.grad_params]
+        for sh, fp in zip(scene.shapes(), self.geometry):
+            bad += [f"shape '{sh.id()}': {k}" for k in fp.grad_params]
+        if bad:
+            raise GradientError(
+                "shprt: gradients are enabled on " + ", ".join(bad) + ", which cannot receive "
+                "any: the SH lighting projection and the visibility precomputation run on the host "
+                "(not differentiable), so their gradients would be silently zero. Disable them "
+                "(dr.disable_grad) or use Mitsuba's 'prb'/'direct' integrators for these parameters; "
+                "BSDF parameters (e.g. a diffuse reflectance) do receive gradients through shprt.")
+
+
+class GradientError(RuntimeError):
+    """A gradient-enabled parameter that the PRT integrator cannot differentiate."""
+
+
 class ShapeEntry:
     def __init__(self, index, shape, name):
         self.index = index
@@ -250,11 +325,13 @@ class ShapeEntry:
         self.name = name
         self.cls = _vis.shape_class(shape)
         self.brdf = None           # BRDFInfo
-        self.brdf_order = None
+        self.brdf_order_raw = None # the order as chosen (auto or explicit), before caps
+        self.brdf_order = None     # after caps
         self.brdf_captured = 1.0
         self.brdf_reached = True
         self.kappa = 0.0
-        self.vis = None            # ShapeVisibility
+        self.vis_raw = None        # ShapeVisibility as computed (shared across frames)
+        self.vis = None            # this frame's copy (order after caps)
         self.vis_auto = False
         self.brdf_auto = False
         self.brdf_capped = False
@@ -265,10 +342,11 @@ class ShapeEntry:
 class Group:
     """Shading points of shapes sharing (visibility mode, n_V, n_ρ, BRDF path)."""
 
-    def __init__(self, key, n_L, n_V, n_rho, vmode, kind, gray, kappa, grid_t):
+    def __init__(self, key, n_L, n_V, n_rho, vmode, kind, gray, kappa, grid_t, two_sided=False):
         self.key = key
         self.n_L, self.n_V, self.n_rho = n_L, n_V, n_rho
         self.vmode, self.kind, self.gray, self.kappa = vmode, kind, gray, kappa
+        self.two_sided = two_sided
         self.members = []
         orders = [n_L, n_rho] + ([n_V] if vmode != "none" else [])
         self.t_exact = exact_resolution(orders, 1)
@@ -291,23 +369,45 @@ class Group:
         return f"t={self.t}: {nt}x{nph}" + ("" if self.t == self.t_exact else f" (exact t={self.t_exact})")
 
 
-class PRTScene:
-    """Everything precomputed for one scene: lighting, per-shape orders/visibility, groups."""
+PROBE_POINTS = 1024   # points sampled on a render-time-visibility shape to decide occlusion / auto n_V
 
-    def __init__(self, config: Config, scene):
+
+class PRTScene:
+    """Everything precomputed for one scene: lighting, per-shape orders/visibility, groups.
+
+    ``previous``: the PRTScene of the last frame; parts whose inputs did not change
+    (``fps`` against ``previous.fps``) are reused: the lighting when no emitter
+    changed, a shape's BRDF when its BSDF did not, all visibility when no geometry
+    did (and the shape's shaded side(s) are the same).
+    """
+
+    def __init__(self, config: Config, scene, fps: SceneFingerprints | None = None, previous=None):
         import mitsuba as mi
+        import drjit as dr
         self.config = config
+        self.fps = fps if fps is not None else SceneFingerprints(scene)
         self.timings = {}
+        self.warnings = []
+        self.reused = []
         t0 = time.perf_counter()
         cfg = config
-        self.cache = Cache(cfg.cache_dir, cfg.cache)
-        self.channels = max(1, __import__("drjit").size_v(mi.Spectrum))
+        self.cache = previous.cache if previous is not None else Cache(cfg.cache_dir, cfg.cache)
+        self.channels = max(1, dr.size_v(mi.Spectrum))
+        prev = previous
+        if prev is not None and prev.fps.scene is not self.fps.scene:
+            prev = None
 
-        # -- lighting
-        self.lighting = _lighting.project_lighting(scene, cfg.light_order, cfg.tolerance, cfg.max_order)
-        self.light = self.lighting.truncated()
+        # -- lighting (reprojected only when an emitter changed)
+        if prev is not None and prev.fps.emitters == self.fps.emitters:
+            self.lighting = copy.copy(prev.lighting)
+            self.lighting.order, self.lighting.capped = prev.light_order_raw, False
+            self.reused.append("lighting")
+            self.timings["lighting"] = 0.0
+        else:
+            self.lighting = _lighting.project_lighting(scene, cfg.light_order, cfg.tolerance, cfg.max_order)
+            self.timings["lighting"] = self.lighting.time
+        self.light_order_raw = self.lighting.order
         self.env = self.lighting.emitter
-        self.timings["lighting"] = self.lighting.time
 
         # -- shapes
         shapes = list(scene.shapes())
@@ -341,26 +441,45 @@ class PRTScene:
                     raise PropertyError(
                         f"shprt: property 'pixel_visibility' names shape id '{sid}', which is not in "
                         f"the scene (shape ids: {', '.join(ids) if ids else 'none'})")
+        same_shapes = prev is not None and prev.fps.shape_ptrs == self.fps.shape_ptrs
 
-        # -- BRDFs (classification errors first: they are cheap)
+        # -- BRDFs (classification errors first: they are cheap); redone per changed BSDF
         t1 = time.perf_counter()
         for e in self.entries:
+            old = prev.entries[e.index] if same_shapes else None
+            if old is not None and prev.fps.bsdfs[e.index] == self.fps.bsdfs[e.index]:
+                for f in ("brdf", "kappa", "brdf_auto", "brdf_order_raw", "brdf_captured", "brdf_reached"):
+                    setattr(e, f, getattr(old, f))
+                continue
             e.brdf = _brdf.classify(e.shape.bsdf(), e.name)
-        for e in self.entries:
             self._brdf_order(e)
+            if old is not None:
+                self.reused.append(f"BRDF of '{e.name}' recomputed")
+        for e in self.entries:
+            e.brdf_order = e.brdf_order_raw
         self.timings["brdf"] = time.perf_counter() - t1
 
-        # -- visibility
+        # -- visibility (recomputed when any geometry changed)
         t2 = time.perf_counter()
-        self.geometry_hash = scene_geometry_hash(scene)
-        self.eps = cfg.ray_offset if cfg.ray_offset > 0 else _vis.default_eps(scene)
+        same_geometry = same_shapes and prev.fps.geometry == self.fps.geometry
+        if same_geometry:
+            self.geometry_hash, self.eps = prev.geometry_hash, prev.eps
+        else:
+            self.geometry_hash = scene_geometry_hash(scene)
+            self.eps = cfg.ray_offset if cfg.ray_offset > 0 else _vis.default_eps(scene)
         for e in self.entries:
-            self._visibility(scene, e)
+            old = prev.entries[e.index] if same_geometry else None
+            if old is not None and old.brdf.two_sided == e.brdf.two_sided:
+                e.vis_raw, e.vis_auto = old.vis_raw, old.vis_auto
+            else:
+                self._visibility(scene, e)
+            e.vis = _frame_view(e.vis_raw)
+        if same_geometry:
+            self.reused.append("visibility")
         self._apply_caps()
         for e in self.entries:
-            if e.vis.mode == "vertex":
-                e.vis.buffers_for_render()
-        self.light = self.lighting.truncated()
+            _attach_buffers(e.vis, e.vis_raw)
+        self.light = self.lighting.truncated(window=cfg.light_window)
         self.timings["visibility"] = time.perf_counter() - t2
 
         # -- groups
@@ -369,16 +488,18 @@ class PRTScene:
             vmode = e.vis.mode
             nV = e.vis.order if vmode != "none" else 1
             kappa = round(e.kappa, 2) if e.brdf.kind == "projected" else 0.0
-            key = (vmode, nV, e.brdf_order, e.brdf.kind, e.brdf.gray, kappa)
+            two = bool(e.brdf.two_sided) if vmode == "pixel" else False
+            key = (vmode, nV, e.brdf_order, e.brdf.kind, e.brdf.gray, kappa, two)
             g = self.groups.get(key)
             if g is None:
                 g = Group(key, self.lighting.order, nV, e.brdf_order, vmode, e.brdf.kind,
-                          e.brdf.gray, kappa, cfg.grid_t)
+                          e.brdf.gray, kappa, cfg.grid_t, two)
                 if vmode == "pixel":
                     g.rule = _vis.SphereRule(nV, cfg.pixel_visibility_samples)
                 self.groups[key] = g
             g.members.append(e)
             e.group = g
+        self._collect_warnings()
         self.timings["precompute"] = time.perf_counter() - t0
 
     # .....................................................................
@@ -413,16 +534,18 @@ class PRTScene:
         cfg = self.config
         order = cfg.brdf_orders.get(e.shape.id(), cfg.brdf_order) if e.shape.id() in cfg.brdf_orders \
             else cfg.brdf_order
+        e.kappa = 0.0
         if e.brdf.kind == "projected":
             e.kappa = _brdf.kappa_for_width(_brdf.lobe_width(e.shape.bsdf()))
         e.brdf_auto = order is None
         if order is None:
-            e.brdf_order, e.brdf_captured, e.brdf_reached = _brdf.lobe_spectrum_order(
+            e.brdf_order_raw, e.brdf_captured, e.brdf_reached = _brdf.lobe_spectrum_order(
                 e.shape.bsdf(), e.brdf, cfg.tolerance, cfg.max_order, kappa=e.kappa)
         else:
-            e.brdf_order = order
+            e.brdf_order_raw, e.brdf_captured, e.brdf_reached = order, 1.0, True
 
     def _visibility(self, scene, e: ShapeEntry):
+        """Compute (or load from the disk cache) the shape's visibility: ``e.vis_raw``."""
         cfg = self.config
         sid = e.shape.id()
         order = cfg.visibility_orders[sid] if sid in cfg.visibility_orders else cfg.visibility_order
@@ -431,61 +554,81 @@ class PRTScene:
         n_pre = cfg.max_order if auto else order
         pixel = (not _vis.uses_vertices(e.shape)) or cfg.pixel_visibility is True \
             or (sid and sid in cfg.pixel_visibility)
+        two = bool(e.brdf.two_sided)
+        mode = "pixel" if pixel else "vertex"
+        # what the entry holds: render-time shapes store the occlusion probe, plus
+        # its coefficients only when they choose an auto order
+        holds = ("probe+coeffs" if auto else "probe") if pixel else "vertex coeffs"
         t0 = time.perf_counter()
         rule = _vis.SphereRule(n_pre, cfg.visibility_samples)
-        key = Hasher("visibility", self.geometry_hash, e.index, sid, "pixel" if pixel else "vertex",
-                     n_pre, rule.n_theta, rule.n_phi, float(self.eps)).hexdigest()
-        hit = self.cache.load(key)
-        progress = None
-        if cfg.progress:
-            try:
-                from tqdm.auto import tqdm as progress
-            except Exception:  # pragma: no cover
-                progress = None
         if pixel:
-            # probe points sampled on the shape decide occlusion and the 'auto' order
-            if hit is not None:
-                coeffs, occluded = hit[0]["coeffs"], bool(hit[1].get("occluded", True))
-            else:
-                P, Nn = _vis.sample_shape_points(e.shape, 1024)
-                occluded = _vis.probe_occluded(scene, P, Nn, self.eps)
-                coeffs = np.zeros((0, n_pre * n_pre), np.float32)
-                if occluded and auto:
-                    coeffs, _ = _vis.project_points(scene, P, Nn, n_pre, rule, self.eps)
-                self.cache.save(key, {"coeffs": coeffs}, {"occluded": occluded})
-            if not occluded:
-                e.vis = _vis.ShapeVisibility("none", 1, seconds=time.perf_counter() - t0, cached=hit is not None)
-                return
-            n, cap, reached = (_orders.visibility_order(coeffs, cfg.tolerance, cfg.max_order)
-                               if auto else (order, 1.0, True))
-            e.vis = _vis.ShapeVisibility("pixel", n, seconds=time.perf_counter() - t0,
-                                         cached=hit is not None, captured=cap, reached=reached,
-                                         occluded_fraction=_vis.occluded_fraction(coeffs) if coeffs.size else 0.0)
-            return
-        P, Nn, F = _vis.mesh_vertex_data(e.shape)
-        if hit is not None:
-            coeffs, occluded = hit[0]["coeffs"], bool(hit[1].get("occluded", True))
+            P, Nn = _vis.sample_shape_points(e.shape, PROBE_POINTS)
+            F = None
         else:
-            occluded = _vis.probe_occluded(scene, P, Nn, self.eps)
-            if occluded:
+            P, Nn, F = _vis.mesh_vertex_data(e.shape)
+        needs_coeffs = holds != "probe"
+        key = Hasher("visibility", self.geometry_hash, e.index, sid, e.cls, mode, holds, two,
+                     n_pre, rule.n_theta, rule.n_phi, float(self.eps)).hexdigest()
+        expect = {"kind": "visibility", "shape": e.name, "index": e.index, "mode": mode, "holds": holds,
+                  "two_sided": two, "order": n_pre, "rule": [rule.n_theta, rule.n_phi],
+                  "rows": int(P.shape[0]), "dtype": "float32"}
+        hit = self.cache.load(key, expect, _visibility_check(n_pre, int(P.shape[0]), needs_coeffs))
+        progress = _progress_bar() if cfg.progress else None
+        if hit is not None:
+            coeffs, occluded = hit[0]["coeffs"], bool(hit[1]["occluded"])
+        else:
+            occluded = _vis.probe_occluded(scene, P, Nn, self.eps, two_sided=two)
+            coeffs = np.zeros((0, n_pre * n_pre), np.float32)
+            if occluded and needs_coeffs:
                 coeffs, _ = _vis.project_points(scene, P, Nn, n_pre, rule, self.eps,
-                                                progress=progress, desc=f"visibility {e.name}")
-            else:
-                coeffs = np.zeros((0, n_pre * n_pre), np.float32)
-            self.cache.save(key, {"coeffs": coeffs}, {"occluded": occluded})
+                                                progress=None if pixel else progress,
+                                                desc=f"visibility {e.name}", two_sided=two)
+            self.cache.save(key, {"coeffs": np.ascontiguousarray(coeffs, dtype=np.float32)},
+                            dict(expect, occluded=bool(occluded)))
+        secs = time.perf_counter() - t0
+        cached = hit is not None
         if not occluded:
-            e.vis = _vis.ShapeVisibility("none", 1, seconds=time.perf_counter() - t0, cached=hit is not None)
+            e.vis_raw = _vis.ShapeVisibility("none", 1, seconds=secs, cached=cached)
             return
         n, cap, reached = (_orders.visibility_order(coeffs, cfg.tolerance, cfg.max_order)
                            if auto else (order, 1.0, True))
+        if pixel:
+            e.vis_raw = _vis.ShapeVisibility(
+                "pixel", n, seconds=secs, cached=cached, captured=cap, reached=reached,
+                occluded_fraction=_vis.occluded_fraction(coeffs) if coeffs.size else 0.0)
+            return
         import mitsuba as mi
-        e.vis = _vis.ShapeVisibility("vertex", n, coeffs=coeffs,
-                                     faces=mi.UInt32(np.ascontiguousarray(F.reshape(-1), dtype=np.uint32)),
-                                     rule=rule, seconds=time.perf_counter() - t0, cached=hit is not None,
-                                     captured=cap, reached=reached,
-                                     occluded_fraction=_vis.occluded_fraction(coeffs))
+        e.vis_raw = _vis.ShapeVisibility("vertex", n, coeffs=coeffs,
+                                         faces=mi.UInt32(np.ascontiguousarray(F.reshape(-1), dtype=np.uint32)),
+                                         rule=rule, seconds=secs, cached=cached,
+                                         captured=cap, reached=reached,
+                                         occluded_fraction=_vis.occluded_fraction(coeffs))
 
     # .....................................................................
+    def _collect_warnings(self):
+        """Situations a user cannot see in the image: surfaced as warnings."""
+        cfg = self.config
+        L = self.lighting
+        w = self.warnings
+        if cfg.light_order is None and not L.reached:
+            w.append(f"lighting order n_L={L.order} captures {100 * L.captured:.1f}% of the lighting's "
+                     f"energy, less than the {100 * (1 - cfg.tolerance):.1f}% that tolerance={cfg.tolerance} "
+                     "asks (a compact bright source such as a sun?): expect ringing"
+                     + ("" if cfg.light_window != "none" else "; light_window='hann' reduces it")
+                     + ("" if cfg.clamp_negative else ", and negative radiance since clamp_negative is off"))
+        for e in self.entries:
+            lim = [x for x, hit in (("n_rho", e.brdf_auto and not e.brdf_reached and not e.brdf_capped),
+                                    ("n_V", e.vis_auto and not e.vis.reached and not e.vis.capped)) if hit]
+            if lim:
+                w.append(f"shape '{e.name}': auto {' and '.join(lim)} limited by max_order={cfg.max_order} "
+                         "(tolerance not reached)")
+        if cfg.grid_t is not None:
+            low = sorted({g.t_exact for g in self.groups.values() if 2 * g.t < g.t_exact})
+            if low:
+                w.append(f"grid_t={cfg.grid_t} is far below the exact bound (t={', '.join(map(str, low))} "
+                         "for these orders): the approximate products will be far from exact; use "
+                         "grid_t='exact' or a t near the bound")
+
     def summary(self) -> str:
         L = self.lighting
         cfg = self.config
@@ -494,7 +637,8 @@ class PRTScene:
             f"tolerance {cfg.tolerance}",
             f"  lighting: {L.kind}, order n_L={L.order} (captures {100 * L.captured:.2f}% of its energy"
             f"{'' if L.reached else ', max_order reached'}"
-            f"{'; capped at max(n_V + n_rho - 1), exact' if getattr(L, 'capped', False) else ''}); "
+            f"{'; capped at max(n_V + n_rho - 1), exact' if getattr(L, 'capped', False) else ''}"
+            f"{'' if cfg.light_window == 'none' else f'; {cfg.light_window} window'}); "
             f"{L.quadrature}; {L.time:.2f} s",
         ]
         hdr = f"  {'shape':<24} {'type':<10} {'BSDF':<20} {'n_L':>3} {'n_V':>3} {'n_rho':>5}  " \
@@ -509,6 +653,8 @@ class PRTScene:
                 vdesc = f"per vertex ({e.shape.vertex_count()})"
             else:
                 vdesc = "render time"
+            if e.brdf.two_sided and v.mode != "none":
+                vdesc += ", 2-sided"
             if v.cached:
                 vdesc += " [cache]"
             nv = "1" if v.mode == "none" else str(v.order)
@@ -532,15 +678,13 @@ class PRTScene:
             if caps:
                 notes.append(f"note: shape '{e.name}': auto {' and '.join(caps)} capped where higher bands "
                              "integrate to zero against the other factors (exact)")
-            lim = [w for w, hit in (("n_rho", e.brdf_auto and not e.brdf_reached and not e.brdf_capped),
-                                    ("n_V", e.vis_auto and not e.vis.reached and not e.vis.capped)) if hit]
-            if lim:
-                notes.append(f"note: shape '{e.name}': auto {' and '.join(lim)} limited by "
-                             f"max_order={cfg.max_order} (tolerance not reached)")
+        if self.reused:
+            notes.append("reused from the previous frame: " + ", ".join(self.reused))
         lines.append(f"  groups: {len(self.groups)} (orders / BSDF path); "
                      f"precompute total {self.timings.get('precompute', 0):.2f} s "
                      f"(lighting {self.timings.get('lighting', 0):.2f}, BRDF {self.timings.get('brdf', 0):.2f}, "
                      f"visibility {self.timings.get('visibility', 0):.2f})")
+        lines += ["  WARNING: " + w for w in self.warnings]
         lines += ["  " + n for n in notes]
         return "\n".join(lines)
 
@@ -575,6 +719,8 @@ class PRTScene:
                 sig = dr.gather(mi.SurfaceInteraction3f, si, sub)
                 uvg = dr.gather(mi.Point2f, prim_uv, sub)
                 col = self._shade_group(g, scene, sig, uvg)
+                if self.config.clamp_negative:
+                    col = dr.maximum(col, 0.0)
                 dr.scatter(result, col, sub)
                 dr.eval(result)
         return result, valid
@@ -584,7 +730,7 @@ class PRTScene:
         if g.vmode == "none":
             return None
         if g.vmode == "pixel":
-            return _vis.shading_point_visibility(scene, si, g.n_V, g.rule)
+            return _vis.shading_point_visibility(scene, si, g.n_V, g.rule, two_sided=g.two_sided)
         V = None
         for e in g.members:
             bufs = e.vis.buffers_for_render()
@@ -657,6 +803,61 @@ class PRTScene:
         return res
 
 
+def _ptr_id(ptr) -> int:
+    import mitsuba as mi
+    import drjit as dr
+    return int(np.asarray(dr.reinterpret_array(mi.UInt32, ptr)).reshape(-1)[0])
+
+
+def _frame_view(raw):
+    """This frame's copy of a shape's visibility: caps change ``order`` on the copy."""
+    v = copy.copy(raw)
+    v.capped = False
+    v.buffers = None
+    return v
+
+
+def _attach_buffers(v, raw):
+    """Per-vertex buffers at the frame's order, uploaded once per (shape, order)."""
+    if v.mode != "vertex":
+        return
+    store = raw.__dict__.setdefault("_buffers_by_order", {})
+    if v.order not in store:
+        store.clear()                  # one order at a time: no stale uploads kept
+        v.buffers = None
+        store[v.order] = v.buffers_for_render()
+    v.buffers = store[v.order]
+
+
+def _visibility_check(n_pre, rows, needs_coeffs):
+    """Validator of a cached visibility entry (see :meth:`Cache.load`)."""
+    def check(arrays, meta):
+        c = arrays.get("coeffs")
+        if c is None:
+            return "no 'coeffs' array"
+        if not isinstance(meta.get("occluded"), bool):
+            return "no 'occluded' flag"
+        if c.dtype != np.float32:
+            return f"coeffs dtype {c.dtype}, expected float32"
+        want = (rows if (meta["occluded"] and needs_coeffs) else 0, n_pre * n_pre)
+        if c.shape != want:
+            return f"coeffs shape {c.shape}, expected {want}"
+        if not np.all(np.isfinite(c)):
+            return "coeffs contain NaN or Inf"
+        if c.size and not (c[:, 0].min() >= -1e-3 and c[:, 0].max() <= SQRT4PI * (1 + 1e-3)):
+            return "coeffs are not those of a binary visibility (v_00 outside [0, 2√π])"
+        return None
+    return check
+
+
+def _progress_bar():
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+    return tqdm
+
+
 def _fmt_bytes(b):
     if b <= 0:
         return "-"
@@ -711,26 +912,34 @@ def _define_class():
             _check_variant(mi.variant())
             self.config = Config.from_props(props)
             self._state = None
+            self._frame = None
             self._in_render = False
             self.timings = {}
             self.last_summary = ""
 
-        # -- precomputation (once per scene; redone when geometry or lighting change)
+        # -- precomputation (once per scene; the parts a change touches are redone)
         def prepare_scene(self, scene):
-            """Precompute (or fetch) everything for ``scene``; returns the PRTScene."""
-            key = (id(scene), _shape_ids(scene), scene_geometry_hash(scene), _lighting_key(scene))
-            if self._state is not None and self._state[0] == key:
-                return self._state[1]
-            self._state = None
-            state = PRTScene(self.config, scene)
-            self._state = (key, state)
+            """Precompute (or fetch) everything for ``scene``; returns the PRTScene.
+
+            Change detection costs O(1) per object (:mod:`mi_shprod.changes`); when
+            something changed, only what depends on it is recomputed.
+            """
+            fps = SceneFingerprints(scene)
+            fps.check_gradients(scene)
+            prev = self._state
+            if prev is not None and prev.fps == fps:
+                return prev
+            state = PRTScene(self.config, scene, fps, previous=prev)
+            self._state = state
             self.last_summary = state.summary()
             log.info("%s", self.last_summary)
+            for w in state.warnings:
+                warn("shprt: " + w)
             return state
 
         @property
         def state(self):
-            return None if self._state is None else self._state[1]
+            return self._state
 
         def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
             if self._in_render:   # the C++ render re-enters through this override
@@ -738,21 +947,35 @@ def _define_class():
             t0 = time.perf_counter()
             state = self.prepare_scene(scene)
             t1 = time.perf_counter()
+            passes = _passes(scene, sensor, spp, self.config.max_wavefront) if develop else [int(spp)]
             self._in_render = True
+            self._frame = state
             try:
-                img = mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
-                if evaluate:
-                    dr.eval(img)
-                    dr.sync_thread()
+                if len(passes) == 1:
+                    img = mi.SamplingIntegrator.render(self, scene, sensor, seed, passes[0], develop, evaluate)
+                else:
+                    acc = None
+                    for i, n in enumerate(passes):
+                        part = mi.SamplingIntegrator.render(self, scene, sensor, _pass_seed(seed, i), n,
+                                                            True, True)
+                        acc = part * float(n) if acc is None else acc + part * float(n)
+                        dr.eval(acc)
+                    img = acc * (1.0 / float(sum(passes)))
+                # shading time = until the image exists (mi.render asks for a lazy
+                # image; PRT evaluates its shading anyway, so evaluating is free)
+                dr.eval(img)
+                dr.sync_thread()
             finally:
                 self._in_render = False
+                self._frame = None
             t2 = time.perf_counter()
-            self.timings = {"prepare": t1 - t0, "shading": t2 - t1, "total": t2 - t0}
+            self.timings = {"prepare": t1 - t0, "shading": t2 - t1, "total": t2 - t0,
+                            "passes": len(passes)}
             self.timings.update({f"precompute.{k}": v for k, v in state.timings.items()})
             return img
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
-            state = self.prepare_scene(scene)
+            state = self._frame if self._frame is not None else self.prepare_scene(scene)
             L, valid = state.shade(scene, ray, active)
             return L, valid, []
 
@@ -767,29 +990,25 @@ def _define_class():
     return SHPRTIntegrator
 
 
-def _shape_ids(scene):
-    """Registry ids of the scene's shapes (distinguishes scenes reusing an address)."""
-    import mitsuba as mi
-    import drjit as dr
-    return tuple(int(np.asarray(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))).reshape(-1)[0])
-                 for s in scene.shapes())
+def _passes(scene, sensor, spp, max_wavefront) -> list:
+    """Samples per pixel of each pass: at most ``max_wavefront`` camera samples at once."""
+    s = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+    spp = int(spp) if spp else int(s.sampler().sample_count())
+    if max_wavefront <= 0:
+        return [spp]
+    size = s.film().crop_size()
+    pixels = max(1, int(size[0]) * int(size[1]))
+    per = max(1, int(max_wavefront) // pixels)
+    if per >= spp:
+        return [spp]
+    n = -(-spp // per)
+    base, extra = divmod(spp, n)       # n near-equal passes
+    return [base + (1 if i < extra else 0) for i in range(n)]
 
 
-def _lighting_key(scene) -> str:
-    """Hash of the environment emitter's parameters (a changed envmap re-projects)."""
-    import mitsuba as mi
-    h = Hasher("lighting")
-    for e in scene.emitters():
-        h.update(str(e).split("[")[0])
-        try:
-            for k, v in mi.traverse(e).items():
-                try:
-                    h.update((k, np.asarray(v).astype(np.float32)))
-                except Exception:
-                    h.update((k, str(v)))
-        except Exception:
-            h.update(str(e))
-    return h.hexdigest()
+def _pass_seed(seed: int, i: int) -> int:
+    """Distinct, decorrelated seeds per pass (pass 0 keeps the caller's seed)."""
+    return int(seed) if i == 0 else (int(seed) * 0x9E3779B1 + i * 0x85EBCA6B) & 0x7FFFFFFF
 
 
 def _factory(props):

@@ -23,6 +23,7 @@ is not distant lighting that a PRT lighting vector can represent: a
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import numpy as np
@@ -38,7 +39,16 @@ class LightingError(ValueError):
 
 
 def emitter_class(emitter) -> str:
-    return str(emitter).split("[")[0].strip()
+    """The emitter's plugin class (Mitsuba's ``class_name()``, e.g. 'EnvironmentMapEmitter')."""
+    return emitter.class_name()
+
+
+def emitter_label(emitter) -> str:
+    """'envmap 'env' (file sky.exr)'-style description for error messages."""
+    kind = _SUPPORTED.get(emitter_class(emitter), emitter_class(emitter))
+    txt = f"{kind} '{emitter.id()}'" if emitter.id() else kind
+    m = re.search(r'filename\s*=\s*"([^"]*)"', str(emitter))   # only for the message
+    return txt + (f" (file {m.group(1)})" if m else "")
 
 
 _SUPPORTED = {"EnvironmentMapEmitter": "envmap", "ConstantBackgroundEmitter": "constant"}
@@ -94,14 +104,20 @@ def _eval_env(emitter, d_world: np.ndarray) -> np.ndarray:
 
 
 def _to_world_matrix(emitter) -> np.ndarray:
+    """The 3x3 linear part of the emitter's ``to_world`` (raises, never guesses)."""
     import mitsuba as mi
-    try:
-        T = mi.traverse(emitter)["to_world"]
-        M = np.array(T.matrix, dtype=np.float64)
-        M = M.reshape(4, 4) if M.size == 16 else M[..., 0]
-        return M[:3, :3]
-    except Exception:
-        return np.eye(3)
+    params = mi.traverse(emitter)
+    if "to_world" not in params:
+        raise LightingError(f"shprt: cannot read the 'to_world' transform of {emitter_label(emitter)} "
+                            f"(its parameters: {', '.join(params.keys())}); the lighting's orientation "
+                            "would be unknown")
+    M = np.array(params["to_world"].matrix, dtype=np.float64)
+    M = M.reshape(4, 4) if M.size == 16 else M[..., 0]
+    R = M[:3, :3]
+    if not (np.all(np.isfinite(R)) and abs(np.linalg.det(R)) > 1e-12):
+        raise LightingError(f"shprt: the 'to_world' transform of {emitter_label(emitter)} is singular "
+                            f"or not finite:\n{R}")
+    return R
 
 
 def _gauss01(q: int):
@@ -124,15 +140,6 @@ def envmap_quadrature(H: int, W: int, q: int = 3):
     ph = ((np.arange(W)[:, None] + 0.5 + u[None, :]).ravel() * dph) % (2 * math.pi)
     wph = np.tile(wu, W) * dph
     return th, wth, ph, wph
-
-
-def gl_quadrature(n_theta: int, n_phi: int):
-    """Gauss–Legendre (in cos θ) × uniform φ full-sphere rule in the local frame."""
-    from .grid import gauss_legendre
-    x, w = gauss_legendre(n_theta)
-    th = np.arccos(np.clip(x, -1.0, 1.0))
-    ph = 2.0 * math.pi * (np.arange(n_phi) + 0.5) / n_phi
-    return th, w, ph, np.full(n_phi, 2.0 * math.pi / n_phi)
 
 
 class Lighting:
@@ -161,12 +168,16 @@ class Lighting:
     def channels(self) -> int:
         return self.coeffs.shape[0]
 
-    def truncated(self, n: int | None = None) -> np.ndarray:
-        """Coefficients [C, n²] (float64) at order n (default: the chosen order)."""
+    def truncated(self, n: int | None = None, window: str = "none") -> np.ndarray:
+        """Coefficients [C, n²] (float64) at order n (default: the chosen order),
+        tapered by :func:`band_window` ``window``."""
         n = self.order if n is None else n
         out = np.zeros((self.channels, n * n))
         m = min(n * n, self.coeffs.shape[1])
         out[:, :m] = self.coeffs[:, :m]
+        if window != "none":
+            sig = band_window(window, n)
+            out *= np.repeat(sig, 2 * np.arange(n) + 1)[None, :]
         return out
 
     def __repr__(self):
@@ -180,11 +191,14 @@ def project_envmap(emitter, n: int, q: int | None = None, chunk: int = 1 << 15):
     Returns ``(coeffs float64 [C, n²], energy float [C] = ∫L_c² dΩ, description)``.
     """
     import mitsuba as mi
-    data = mi.traverse(emitter)["data"]
+    params = mi.traverse(emitter)
+    data = params["data"]
     H, W2 = int(data.shape[0]), int(data.shape[1])
     W = W2 - 2  # one wrap column each side (Mitsuba 3.9.1)
     if H < 2 or W < 1:
-        raise LightingError(f"shprt: envmap of unexpected shape {tuple(data.shape)}")
+        raise LightingError(f"shprt: {emitter_label(emitter)} has a bitmap of unexpected shape "
+                            f"{tuple(data.shape)}")
+    _check_finite_data(emitter, np.asarray(data), params)
     if q is None:
         q = 3 if (H - 1) * W <= 512 * 1024 else (2 if (H - 1) * W <= 2048 * 4096 else 1)
         # cells large compared with the basis wavelength (tiny maps): more nodes per cell
@@ -196,11 +210,43 @@ def project_envmap(emitter, n: int, q: int | None = None, chunk: int = 1 << 15):
         f"({th.size}x{ph.size} nodes)",)
 
 
-def project_emitter_grid(emitter, n: int, n_theta: int, n_phi: int, chunk: int = 1 << 15):
-    """Project any environment emitter with a GL × uniform rule in its local frame."""
-    th, wth, ph, wph = gl_quadrature(n_theta, n_phi)
-    return _project_any(emitter, n, th, wth, ph, wph, _to_world_matrix(emitter), chunk) + (
-        f"Gauss-Legendre x uniform {n_theta}x{n_phi}",)
+def _check_finite_data(emitter, data: np.ndarray, params):
+    """NaN/Inf pixels (or scale) would make every shading point NaN: name them."""
+    bad = ~np.isfinite(data)
+    if bad.any():
+        idx = np.argwhere(bad)
+        r, c = int(idx[0][0]), int(idx[0][1]) - 1      # column 0 is Mitsuba's wrap column
+        n_bad = int(np.any(bad.reshape(data.shape[0], data.shape[1], -1), axis=-1)[:, 1:-1].sum())
+        raise LightingError(
+            f"shprt: {emitter_label(emitter)}: {max(n_bad, 1)} pixel(s) are NaN or Inf (first at row {r}, "
+            f"column {max(c, 0)}); fix or clamp the bitmap (e.g. np.nan_to_num) before rendering")
+    if "scale" in params:
+        sc = np.asarray(params["scale"], dtype=np.float64)
+        if not np.all(np.isfinite(sc)):
+            raise LightingError(f"shprt: {emitter_label(emitter)}: 'scale' is {sc.reshape(-1)[0]}, "
+                                "must be finite")
+
+
+WINDOWS = ("none", "hann", "lanczos")
+
+
+def band_window(kind: str, n: int) -> np.ndarray:
+    r"""Per-band factors σ_l (l < n) that taper truncated lighting against ringing.
+
+    ``none``: σ_l = 1 (the exact truncation; default). ``hann``: σ_l = ½(1 + cos(π l / n)).
+    ``lanczos``: σ_l = sinc(l / n) = sin(π l / n) / (π l / n). Both keep σ_0 = 1 (the
+    lighting's mean, so a constant environment is unchanged) and fall to 0 toward band
+    n, trading sharpness for less Gibbs overshoot (negative lobes) around compact bright
+    sources such as a sun (Sloan 2008, "Stupid SH tricks").
+    """
+    l = np.arange(n, dtype=np.float64)
+    if kind == "none":
+        return np.ones(n)
+    if kind == "hann":
+        return 0.5 * (1.0 + np.cos(math.pi * l / n))
+    if kind == "lanczos":
+        return np.sinc(l / n)
+    raise ValueError(f"light_window: must be one of {', '.join(WINDOWS)}, got {kind!r}")
 
 
 def _project_any(emitter, n, th, wth, ph, wph, R, chunk):

@@ -1,0 +1,365 @@
+"""shprt across frames and runs: the disk cache, change detection (O(1) per frame,
+only the changed part redone), gradients, shaded sides, ringing, bounded memory.
+
+Each test reproduces a defect that once gave a silently wrong image."""
+import json
+import logging
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import mi_shprod  # noqa: F401  (registers 'shprt')
+import drjit as dr
+import mitsuba as mi
+
+from mi_shprod import integrator as IG
+from mi_shprod import lighting as LG
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ASSETS = os.path.join(ROOT, "scenes", "assets")
+SPHERE_PLY = os.path.join(ASSETS, "sphere.ply")
+PLANE_PLY = os.path.join(ASSETS, "plane.ply")
+pytestmark = [pytest.mark.usefixtures("llvm_rgb_variant"),
+              pytest.mark.skipif(not os.path.isfile(SPHERE_PLY), reason="scene assets not generated")]
+def T():
+    return mi.ScalarTransform4f()
+
+
+def sensor(w=32, h=24, spp=1, origin=(0, -4, 2.0), target=(0, 0, 0.5), rfilter="box"):
+    return {"type": "perspective", "fov": 45,
+            "to_world": T().look_at(origin=list(origin), target=list(target), up=[0, 0, 1]),
+            "sampler": {"type": "independent", "sample_count": spp},
+            "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": rfilter}}}
+
+
+def env_image(seed=0, H=16, W=32):
+    rng = np.random.default_rng(seed)
+    img = (0.5 + rng.random((H, W, 3))).astype(np.float32)
+    img[: H // 3] *= 3.0
+    return img
+
+
+def scene_dict(floor="rectangle", ball_bsdf=None, env=None, **extra):
+    d = {"type": "scene", "sensor": sensor(),
+         "env": {"type": "envmap", "bitmap": mi.Bitmap(env_image() if env is None else env)},
+         "ball": {"type": "ply", "filename": SPHERE_PLY,
+                  "to_world": T().translate([0, 0, 0.8]).scale(0.5),
+                  "bsdf": ball_bsdf or {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.4, 0.3]}}}}
+    if floor == "rectangle":
+        d["floor"] = {"type": "rectangle", "to_world": T().scale(3),
+                      "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.6, 0.6]}}}
+    elif floor == "mesh":
+        d["floor"] = {"type": "ply", "filename": PLANE_PLY, "to_world": T().scale(3),
+                      "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.6, 0.6]}}}
+    d.update(extra)
+    return d
+
+
+def shprt(**props):
+    return mi.load_dict({"type": "shprt", "progress": False, "visibility_samples": 256,
+                         "pixel_visibility_samples": 256, **props})
+
+
+def render(scene, integ, spp=1, seed=0):
+    return np.array(mi.render(scene, integrator=integ, spp=spp, seed=seed))
+
+
+def vis_orders(integ):
+    return {e.name: (e.vis.mode, e.vis.order) for e in integ.state.entries}
+
+
+def rel_mse(a, b):
+    return float(np.sum((a - b) ** 2) / np.sum(b ** 2))
+
+
+def path_reference(scene, spp=256):
+    return render(scene, mi.load_dict({"type": "path", "max_depth": 2}), spp=spp, seed=7)
+
+
+# ------------------------------------------------------------------------- the disk cache
+
+@pytest.mark.parametrize("explicit", [12, 4])     # 12 = max_order: the order an auto run projects at
+def test_explicit_then_auto_on_a_shared_cache_matches_a_cold_cache(tmp_path, explicit):
+    """An explicit visibility_order run must not leave entries that a later 'auto'
+    run of the same scene reads (they hold no probe coefficients): the auto orders and
+    the image must be those of a cold cache."""
+    scene = mi.load_dict(scene_dict("rectangle"))
+    cold = shprt(cache_dir=str(tmp_path / "cold"))
+    img_cold = render(scene, cold)
+    want = vis_orders(cold)
+    assert want["floor"][0] == "pixel" and want["floor"][1] > 1       # the ball shadows the floor
+    shared = str(tmp_path / "shared")
+    render(scene, shprt(cache_dir=shared, visibility_order=explicit))
+    warm = shprt(cache_dir=shared)
+    img = render(scene, warm)
+    assert vis_orders(warm) == want
+    np.testing.assert_allclose(img, img_cold, rtol=1e-6, atol=1e-7)
+
+
+def _entries(d):
+    return sorted(p for p in d.rglob("*.npz"))
+
+
+@pytest.mark.parametrize("damage", ["truncated", "random bytes", "wrong shape", "nan", "wrong meta"])
+def test_damaged_cache_entries_are_recomputed_with_a_note(tmp_path, caplog, damage):
+    scene = mi.load_dict(scene_dict("mesh"))
+    props = dict(cache_dir=str(tmp_path), visibility_order=5, light_order=4)
+    ref = render(scene, shprt(**props))
+    files = _entries(tmp_path)
+    assert files
+    for p in files:
+        raw = p.read_bytes()
+        with np.load(p) as z:
+            meta = json.loads(str(z["__meta__"]))
+            coeffs = z["coeffs"]
+        if damage == "truncated":
+            p.write_bytes(raw[: len(raw) // 2])
+        elif damage == "random bytes":
+            p.write_bytes(np.random.default_rng(0).bytes(len(raw)))
+        else:
+            if damage == "wrong shape":
+                coeffs = np.zeros((3, coeffs.shape[1]), np.float32)
+            elif damage == "nan":
+                coeffs = np.full_like(coeffs, np.nan)
+            else:
+                meta["order"] = meta["order"] + 1
+            with open(p, "wb") as f:
+                np.savez(f, __meta__=np.array(json.dumps(meta)), coeffs=coeffs)
+    integ = shprt(**props)
+    with caplog.at_level(logging.WARNING, logger="mi_shprod"):
+        img = render(scene, integ)
+    if damage == "nan" or damage == "wrong shape":
+        # only entries that held coefficients are damaged by these
+        assert any("invalid" in r.getMessage() for r in caplog.records)
+    else:
+        assert sum("invalid" in r.getMessage() for r in caplog.records) >= len(files)
+    assert not any(e.vis.cached for e in integ.state.entries if e.vis.mode == "vertex")
+    np.testing.assert_allclose(img, ref, rtol=1e-6, atol=1e-7)
+    # and the entries were overwritten with valid ones: a third run hits them all
+    again = shprt(**props)
+    np.testing.assert_allclose(render(scene, again), ref, rtol=1e-6, atol=1e-7)
+    assert all(e.vis.cached for e in again.state.entries)
+
+
+def test_unusable_cache_directory_falls_back_with_a_warning(tmp_path, caplog):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    scene = mi.load_dict(scene_dict("mesh"))
+    with caplog.at_level(logging.WARNING, logger="mi_shprod"):
+        img = render(scene, shprt(cache_dir=str(blocker / "cache"), visibility_order=3, light_order=3))
+    assert np.all(np.isfinite(img)) and img.max() > 0
+    assert any("without the disk cache" in r.getMessage() for r in caplog.records)
+
+
+# ------------------------------------------------------------------------- change detection
+
+class _Counter:
+    def __init__(self, fn):
+        self.fn, self.calls = fn, 0
+
+    def __call__(self, *a, **k):
+        self.calls += 1
+        return self.fn(*a, **k)
+
+
+@pytest.fixture
+def counters(monkeypatch):
+    c = {"lighting": _Counter(LG.project_lighting), "geometry": _Counter(IG.scene_geometry_hash),
+         "brdf": _Counter(IG._brdf.classify)}
+    monkeypatch.setattr(IG._lighting, "project_lighting", c["lighting"])
+    monkeypatch.setattr(IG, "scene_geometry_hash", c["geometry"])
+    monkeypatch.setattr(IG._brdf, "classify", c["brdf"])
+    return c
+
+
+def _calls(c):
+    return {k: v.calls for k, v in c.items()}
+
+
+def _fresh(scene, **props):
+    return render(scene, shprt(cache=False, **props))
+
+
+def test_warm_frames_hash_nothing_and_each_change_redoes_only_its_part(counters):
+    props = dict(light_order=4, visibility_order=4)
+    scene = mi.load_dict(scene_dict("mesh", ball_bsdf={"type": "roughconductor", "alpha": 0.6}))
+    integ = shprt(cache=False, **props)
+    render(scene, integ)
+    first = integ.state
+    base = _calls(counters)
+    assert base == {"lighting": 1, "geometry": 1, "brdf": 2}
+    for _ in range(3):                                   # warm frames: nothing recomputed or hashed
+        render(scene, integ)
+    assert integ.state is first and _calls(counters) == base
+
+    params = mi.traverse(scene)
+    steps = [
+        ("env.data", lambda: mi.TensorXf(np.ascontiguousarray(np.array(params["env.data"])[::-1])),
+         {"lighting": 1}),
+        ("env.to_world", lambda: mi.Transform4f().rotate([0, 0, 1], 40) @ params["env.to_world"], {"lighting": 1}),
+        ("env.scale", lambda: 2.5, {"lighting": 1}),
+        ("ball.bsdf.alpha.value", lambda: 0.1, {"brdf": 1}),
+        ("ball.vertex_positions", lambda: params["ball.vertex_positions"] + 0.15, {"geometry": 1}),
+    ]
+    for key, value, delta in steps:
+        before = _calls(counters)
+        params[key] = value()
+        params.update()
+        img = render(scene, integ)
+        got = {k: _calls(counters)[k] - before[k] for k in before}
+        assert got == {k: delta.get(k, 0) for k in before}, (key, got)
+        fresh = _fresh(scene, **props)
+        np.testing.assert_allclose(img, fresh, rtol=2e-5, atol=2e-6, err_msg=key)
+
+
+def test_bsdf_changes_through_traverse_update_order_lobe_and_colour():
+    """A rough conductor made sharper (alpha 0.6 -> 0.1) must get the auto BRDF order
+    and lobe width of a fresh integrator, and a grey one made red must stop sharing
+    one product for all channels."""
+    scene = mi.load_dict(scene_dict("mesh", ball_bsdf={
+        "type": "roughconductor", "alpha": 0.6, "material": "none",
+        "specular_reflectance": {"type": "rgb", "value": [0.8, 0.8, 0.8]}}))
+    integ = shprt(cache=False, light_order=5, visibility_order=3)
+    render(scene, integ)
+    ball = lambda i: next(e for e in i.state.entries if e.name == "ball")  # noqa: E731
+    n0, k0 = ball(integ).brdf_order_raw, ball(integ).kappa
+    assert ball(integ).brdf.gray
+    params = mi.traverse(scene)
+    params["ball.bsdf.alpha.value"] = 0.1
+    params["ball.bsdf.specular_reflectance.value"] = mi.Color3f(0.9, 0.2, 0.2)
+    params.update()
+    img = render(scene, integ)
+    fresh = shprt(cache=False, light_order=5, visibility_order=3)
+    ref = render(scene, fresh)
+    assert ball(integ).brdf_order_raw == ball(fresh).brdf_order_raw > n0
+    assert ball(integ).kappa == ball(fresh).kappa != k0
+    assert not ball(integ).brdf.gray
+    np.testing.assert_allclose(img, ref, rtol=2e-5, atol=2e-6)
+
+
+def test_gradient_enabled_lighting_raises_instead_of_zero_gradients():
+    scene = mi.load_dict(scene_dict("mesh"))
+    integ = shprt(cache=False, light_order=3, visibility_order=3)
+    params = mi.traverse(scene)
+    dr.enable_grad(params["env.data"])
+    params.update()
+    with pytest.raises(Exception) as ex:
+        render(scene, integ)
+    msg = str(ex.value) + str(getattr(ex.value, "__cause__", ""))
+    assert "env" in msg and "data" in msg and "not differentiable" in msg
+
+
+def test_diffuse_reflectance_still_receives_gradients():
+    scene = mi.load_dict(scene_dict("mesh"))
+    integ = shprt(cache=False, light_order=3, visibility_order=3)
+    params = mi.traverse(scene)
+    key = "floor.bsdf.reflectance.value"
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, integrator=integ, spp=1)
+    dr.backward(dr.mean(img.array))
+    g = np.array(dr.grad(params[key]))
+    assert np.all(np.isfinite(g)) and np.all(g > 0)
+    # finite differences on the red channel
+    dr.disable_grad(params[key])
+    base = np.array(params[key])
+
+    def mean_at(v):
+        params[key] = mi.Color3f(*v)
+        params.update()
+        return float(np.mean(render(scene, integ)))
+    h = 0.05
+    up, dn = base.copy(), base.copy()
+    up[0] += h
+    dn[0] -= h
+    fd = (mean_at(up) - mean_at(dn)) / (2 * h)
+    assert abs(g.reshape(-1)[0] - fd) < 0.02 * abs(fd)
+
+
+# ------------------------------------------------------------------------- ringing
+
+def _sun_env():
+    from mi_shprod.scenegen.envmaps import sky_envmap
+    return sky_envmap(64, 128, sun_radius_deg=3.0).astype(np.float32)
+
+
+def test_sharp_sun_warns_and_radiance_is_clamped_at_zero(caplog):
+    scene = mi.load_dict(scene_dict("mesh", env=_sun_env(),
+                                    ball_bsdf={"type": "roughconductor", "alpha": 0.05}))
+    common = dict(cache=False, visibility_order=4, max_order=8)
+    with caplog.at_level(logging.WARNING, logger="mi_shprod"):
+        integ = shprt(**common)
+        img = render(scene, integ)
+    assert "WARNING" in integ.last_summary and "captures" in integ.last_summary
+    assert any("captures" in r.getMessage() for r in caplog.records)
+    assert img.min() >= 0.0
+    raw = render(scene, shprt(clamp_negative=False, **common))
+    neg = float(np.mean(raw < 0))
+    assert neg > 0.0                                           # ringing gives negatives without the clamp
+    np.testing.assert_allclose(img, np.maximum(raw, 0.0), rtol=1e-6, atol=1e-7)
+    hann = render(scene, shprt(clamp_negative=False, light_window="hann", **common))
+    assert float(np.mean(hann < 0)) < neg
+    assert "hann" in shprt(light_window="hann", **common).config.light_window
+
+
+def test_light_window_factors():
+    n = 9
+    for kind in ("hann", "lanczos"):
+        s = LG.band_window(kind, n)
+        assert s[0] == 1.0 and np.all(np.diff(s) < 0) and 0 < s[-1] < 0.25
+    np.testing.assert_array_equal(LG.band_window("none", n), np.ones(n))
+    with pytest.raises(Exception, match="light_window"):
+        shprt(light_window="blackman")
+
+
+# ------------------------------------------------------------------------- bounded memory
+
+def test_render_is_split_into_passes_with_the_same_estimate():
+    scene = mi.load_dict({"type": "scene", "sensor": sensor(16, 12, origin=(0, -3, 0), target=(0, 0, 0)),
+                          "env": {"type": "constant"},
+                          "ball": {"type": "sphere", "to_world": T().scale(2.0)}})
+    one = shprt(cache=False, max_wavefront=0)
+    many = shprt(cache=False, max_wavefront=16 * 12 * 3)           # 3 spp per pass
+    a = render(scene, one, spp=16)
+    b = render(scene, many, spp=16)
+    assert one.timings["passes"] == 1 and many.timings["passes"] == 6
+    # the ball covers the whole film and the constant lighting makes shading exact
+    np.testing.assert_allclose(b, a, rtol=1e-5)
+
+
+_MEM_SCRIPT = r"""
+import resource, sys
+import mi_shprod, mitsuba as mi, drjit as dr, numpy as np
+mi.set_variant('llvm_ad_rgb')
+spp, wave = int(sys.argv[1]), int(sys.argv[2])
+def T():
+    return mi.ScalarTransform4f()
+scene = mi.load_dict({'type': 'scene',
+    'sensor': {'type': 'perspective', 'to_world': T().look_at(origin=[0, -3, 0], target=[0, 0, 0], up=[0, 0, 1]),
+               'film': {'type': 'hdrfilm', 'width': 128, 'height': 128}},
+    'env': {'type': 'constant'}, 'ball': {'type': 'sphere'}})
+integ = mi.load_dict({'type': 'shprt', 'cache': False, 'max_wavefront': wave})
+img = mi.render(scene, integrator=integ, spp=spp)
+dr.eval(img)
+print('RSS_MB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+"""
+
+
+def _peak_mb(spp, wave):
+    r = subprocess.run([sys.executable, "-c", _MEM_SCRIPT, str(spp), str(wave)], capture_output=True,
+                       text=True, timeout=300, env=dict(os.environ, PYTHONPATH=ROOT))
+    assert r.returncode == 0, r.stderr
+    return float(r.stdout.split("RSS_MB")[-1])
+
+
+def test_peak_memory_stays_bounded_as_spp_grows():
+    wave = 1 << 16
+    small = _peak_mb(8, wave)
+    large = _peak_mb(256, wave)                  # 32x the samples, same wavefront
+    unbounded = _peak_mb(256, 0)                 # one pass: what the split avoids
+    # 128x128x256 = 4.2M samples; one pass holds ~100+ B per sample
+    assert unbounded > small + 250, (small, unbounded)
+    assert large < small + 100, (small, large)
