@@ -26,6 +26,16 @@ def _props(items):
     return out
 
 
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer (>= 1), got {v}")
+    return v
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mi_shprod",
                                  description="SH PRT rendering with generalized SH products (Mitsuba 3).")
@@ -33,18 +43,18 @@ def main(argv=None) -> int:
     r = sub.add_parser("render", help="render a scene file with the shprt integrator")
     r.add_argument("scene", help="Mitsuba scene XML")
     r.add_argument("-o", "--output", help="output EXR (a PNG is written next to it); default out/<scene>.exr")
-    r.add_argument("--spp", type=int, help="samples per pixel (default: the scene's sampler)")
+    r.add_argument("--spp", type=_positive_int, help="samples per pixel >= 1 (default: the scene's sampler)")
     r.add_argument("--variant", help="Mitsuba variant (default: cuda_ad_rgb if available, else llvm_ad_rgb)")
     r.add_argument("--reference", action="store_true",
                    help="also render path (max_depth=2) and print relative MSE, PSNR and speed ratio")
-    r.add_argument("--ref-spp", type=int, default=1024, help="reference samples per pixel (default 1024)")
+    r.add_argument("--ref-spp", type=_positive_int, default=1024, help="reference samples per pixel (default 1024)")
     r.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="shprt property, e.g. --set brdf_orders='teapot:11' --set method=gaunt "
                         "(replaces the scene's integrator)")
     r.add_argument("-q", "--quiet", action="store_true")
     d = sub.add_parser("demo", help="render the default scene and compare with the path tracer")
-    d.add_argument("--spp", type=int, default=16)
-    d.add_argument("--ref-spp", type=int, default=1024)
+    d.add_argument("--spp", type=_positive_int, default=16)
+    d.add_argument("--ref-spp", type=_positive_int, default=1024)
     d.add_argument("--variant")
     d.add_argument("-o", "--output")
     a = ap.parse_args(argv)

@@ -37,6 +37,14 @@ class PropertyError(ValueError):
     """A bad value of an XML property of the ``shprt`` integrator."""
 
 
+# Largest SH order the integrator accepts for any component. Measured on the
+# 2-core development machine: a first render with light, visibility and BRDF all
+# at order 16 takes 3.3 s, 24: 7.8 s, 32: 20 s (mostly kernel compilation, 0.4 GB);
+# beyond that compile time and per-vertex memory (n² floats per vertex) grow
+# steeply, so larger orders are refused rather than left to run for minutes.
+PRT_MAX_ORDER = 32
+
+
 AUTO = "auto"
 
 
@@ -60,9 +68,11 @@ def parse_order(value, name: str, allow_auto: bool = True):
                 f"shprt: property '{name}' must be an integer SH order >= 1"
                 + (" or 'auto'" if allow_auto else "") + f", got {value!r}")
     value = int(value)
-    if value < 1 or value > MAX_ORDER:
-        raise PropertyError(f"shprt: property '{name}' must be an SH order in [1, {MAX_ORDER}] "
-                            f"(order n = bands l = 0..n-1), got {value}")
+    limit = min(MAX_ORDER, PRT_MAX_ORDER)
+    if value < 1 or value > limit:
+        raise PropertyError(f"shprt: property '{name}' must be an SH order in [1, {limit}] "
+                            f"(order n = bands l = 0..n-1; orders above {limit} are refused: "
+                            f"their kernels take minutes to compile), got {value}")
     return value
 
 

@@ -7,10 +7,15 @@
   ``reference=True`` also renders Mitsuba's ``path`` integrator with
   ``max_depth = 2`` (direct lighting only, the integrand PRT computes) at a
   high sample count and prints the error and the speed ratio.
-* Errors: ``rel_mse`` = Σ(x − r)² / Σ r² over all pixels and channels of the
-  linear HDR images; ``psnr`` in dB on the display images (sRGB-encoded, clipped
-  to [0, 1], peak 1). The reference's own Monte-Carlo noise is part of both, so
-  its sample count is printed next to them.
+* Errors: the project's one definition, :func:`mi_shprod.validate.compare`, over
+  the pixels wholly covered by objects (:func:`mi_shprod.validate.shape_map`
+  ``.objects``; the background is the envmap itself): ``rel_mse`` = Σ(x − r)² / Σ r²
+  and ``psnr`` = 10 log10(peak² / MSE) on linear radiance with peak = the
+  reference's maximum over those pixels. The reference's own Monte-Carlo noise is
+  part of both, so its sample count is printed next to them.
+* Times: ``shading`` is the integrator's own ``timings['shading']`` (from the end
+  of the precomputation until the image is evaluated), the one definition used
+  everywhere.
 """
 from __future__ import annotations
 
@@ -32,6 +37,10 @@ def pick_variant(variant: str | None = None) -> str:
         if variant not in mi.variants():
             raise SystemExit(f"mi_shprod: variant '{variant}' is not available "
                              f"(available: {', '.join(mi.variants())})")
+        if variant.startswith("cuda") and not dr.has_backend(dr.JitBackend.CUDA):
+            raise SystemExit(f"mi_shprod: variant '{variant}' needs a CUDA GPU, but no CUDA device "
+                             "(or driver) was found on this machine; use an llvm_* variant such as "
+                             "'llvm_ad_rgb'")
         return variant
     if dr.has_backend(dr.JitBackend.CUDA) and "cuda_ad_rgb" in mi.variants():
         return "cuda_ad_rgb"
@@ -44,16 +53,16 @@ def srgb(img: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
-def metrics(img, ref) -> dict:
-    img = np.asarray(img, dtype=np.float64)[..., :3]
-    ref = np.asarray(ref, dtype=np.float64)[..., :3]
-    err = img - ref
-    den = float(np.sum(ref * ref))
-    rel_mse = float(np.sum(err * err) / den) if den > 0 else float("inf")
-    mse_d = float(np.mean((srgb(img) - srgb(ref)) ** 2))
-    psnr = float("inf") if mse_d == 0 else 10.0 * np.log10(1.0 / mse_d)
-    return {"rel_mse": rel_mse, "psnr": psnr, "mean": img.mean(axis=(0, 1)).tolist(),
-            "ref_mean": ref.mean(axis=(0, 1)).tolist()}
+def metrics(img, ref, mask=None) -> dict:
+    """:func:`mi_shprod.validate.compare` (the one definition of every error figure)
+    plus the mean RGB of both images over ``mask`` (None: all pixels)."""
+    from .validate import compare
+    m = compare(img, ref, mask)
+    a = np.asarray(img, dtype=np.float64)[..., :3]
+    r = np.asarray(ref, dtype=np.float64)[..., :3]
+    sel = np.ones(a.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    m.update(mean_rgb=a[sel].mean(0).tolist(), ref_mean_rgb=r[sel].mean(0).tolist())
+    return m
 
 
 def write_images(img, path_exr: str) -> tuple[str, str]:
@@ -96,11 +105,6 @@ def render_prt(scene, spp: int | None = None, integrator=None, seed: int = 0):
     img = np.array(img)
     dr.sync_thread()
     secs = time.perf_counter() - t0
-    # mi.render() returns the image lazily: the integrator's own 'shading' timer
-    # stops before the kernels run. Count shading as everything after prepare.
-    if getattr(integ, "timings", None) is not None and "prepare" in integ.timings:
-        integ.timings["shading"] = secs - integ.timings["prepare"]
-        integ.timings["total"] = secs
     return img, integ, secs
 
 
@@ -166,13 +170,17 @@ def render_file(scene_path: str, out: str | None = None, spp: int | None = None,
         hide = bool(getattr(integ, "config", None) and integ.config.hide_emitters)
         ref, rsecs = render_reference(scene, ref_spp, hide)
         rexr, rpng = write_images(ref, os.path.splitext(out)[0] + "_ref.exr")
-        m = metrics(img, ref)
+        from .validate import shape_map
+        objects = shape_map(scene).objects
+        mask = objects if objects.any() else None
+        m = metrics(img, ref, mask)
         shading = integ.timings.get("shading", secs)
         say(f"reference: path, max_depth=2 (direct lighting), {ref_spp} spp: {rsecs:.3f} s "
             f"-> {rexr}")
-        say(f"error vs reference: relative MSE {m['rel_mse']:.3e}, PSNR {m['psnr']:.2f} dB "
-            f"(sRGB, clipped); mean RGB shprt {np.round(m['mean'], 4).tolist()} vs "
-            f"reference {np.round(m['ref_mean'], 4).tolist()}")
+        where = f"{m['pixels']} object pixels" if mask is not None else f"all {m['pixels']} pixels"
+        say(f"error vs reference over {where}: relative MSE {m['rel_mse']:.3e}, "
+            f"PSNR {m['psnr']:.2f} dB (linear, peak = reference max); mean RGB shprt "
+            f"{np.round(m['mean_rgb'], 4).tolist()} vs reference {np.round(m['ref_mean_rgb'], 4).tolist()}")
         say(f"speed: reference / shprt = {rsecs / secs:.1f}x (total incl. precompute), "
             f"{rsecs / max(shading, 1e-9):.1f}x (shading only)")
         report.update(reference_seconds=rsecs, reference_spp=ref_spp, metrics=m,
@@ -215,12 +223,14 @@ def demo(spp: int = 16, ref_spp: int = 1024, variant: str | None = None, out: st
     for line in _stage_lines(integ, secs):
         print(line)
     ref, rsecs = render_reference(scene, ref_spp)
-    m = metrics(img, ref)
+    from .validate import shape_map
+    m = metrics(img, ref, shape_map(scene).objects)
     out = out or os.path.join("out", "demo.exr")
     write_images(img, out)
     write_images(ref, os.path.splitext(out)[0] + "_ref.exr")
-    print(f"reference ({ref_spp} spp): {rsecs:.3f} s; relative MSE {m['rel_mse']:.3e}, "
-          f"PSNR {m['psnr']:.2f} dB; speed ratio {rsecs / secs:.1f}x")
+    print(f"reference ({ref_spp} spp): {rsecs:.3f} s; over {m['pixels']} object pixels: relative MSE "
+          f"{m['rel_mse']:.3e}, PSNR {m['psnr']:.2f} dB (linear, peak = reference max); "
+          f"speed ratio {rsecs / secs:.1f}x")
     return {"metrics": m, "seconds": secs, "reference_seconds": rsecs}
 
 

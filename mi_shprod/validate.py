@@ -511,7 +511,7 @@ def compare(img, ref, mask=None) -> dict:
 
 
 def format_metrics(m: dict) -> str:
-    s = (f"relative MSE {m['rel_mse']:.3e}, PSNR {m['psnr']:.2f} dB, "
+    s = (f"relative MSE {m['rel_mse']:.3e}, PSNR {m['psnr']:.2f} dB (linear, peak = reference max), "
          f"mean error {100 * m['mean_err']:+.3f} %")
     if "noise_rel_mse" in m:
         s += (f" ({m['mean_z']:+.2f} SE); reference noise: relative MSE {m['noise_rel_mse']:.3e}, "

@@ -331,7 +331,7 @@ def test_render_is_split_into_passes_with_the_same_estimate():
 
 
 _MEM_SCRIPT = r"""
-import resource, sys
+import sys
 import mi_shprod, mitsuba as mi, drjit as dr, numpy as np
 mi.set_variant('llvm_ad_rgb')
 spp, wave = int(sys.argv[1]), int(sys.argv[2])
@@ -344,7 +344,9 @@ scene = mi.load_dict({'type': 'scene',
 integ = mi.load_dict({'type': 'shprt', 'cache': False, 'max_wavefront': wave})
 img = mi.render(scene, integrator=integ, spp=spp)
 dr.eval(img)
-print('RSS_MB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+# VmHWM: peak RSS of this process image (ru_maxrss would include the forking parent's)
+hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]
+print('RSS_MB', int(hwm.split()[1]) / 1024.0)
 """
 
 
@@ -355,6 +357,7 @@ def _peak_mb(spp, wave):
     return float(r.stdout.split("RSS_MB")[-1])
 
 
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs Linux /proc for peak RSS")
 def test_peak_memory_stays_bounded_as_spp_grows():
     wave = 1 << 16
     small = _peak_mb(8, wave)
