@@ -1,0 +1,75 @@
+"""Clear errors for bad command-line values and properties; one metric definition."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import mi_shprod  # noqa: F401
+import drjit as dr
+import mitsuba as mi
+
+from mi_shprod import integrator as IG
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "mi_shprod", *args], capture_output=True, text=True,
+                          timeout=120, env=dict(os.environ, PYTHONPATH=ROOT))
+
+
+@pytest.mark.parametrize("value", ["-1", "0", "two"])
+def test_cli_rejects_bad_spp(value, tmp_path):
+    r = _cli("render", str(tmp_path / "missing.xml"), "--spp", value)
+    assert r.returncode == 2
+    assert "--spp" in r.stderr and "positive integer" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+@pytest.mark.skipif(dr.has_backend(dr.JitBackend.CUDA), reason="a CUDA device exists here")
+def test_cuda_variant_without_a_gpu_says_so():
+    from mi_shprod.render import pick_variant
+    if "cuda_ad_rgb" not in mi.variants():
+        pytest.skip("this Mitsuba build has no CUDA variants")
+    with pytest.raises(SystemExit, match="no CUDA device"):
+        pick_variant("cuda_ad_rgb")
+
+
+@pytest.mark.parametrize("name", ["light_order", "visibility_order", "brdf_order", "max_order"])
+def test_orders_beyond_the_measured_limit_are_refused(name):
+    with pytest.raises(Exception) as ex:
+        mi.load_dict({"type": "shprt", name: 33})
+    assert name in str(ex.value) and "32" in str(ex.value)
+    mi.load_dict({"type": "shprt", name: 32})          # the limit itself is accepted
+
+
+def test_grid_t_far_below_the_exact_bound_warns():
+    scene = mi.load_dict({"type": "scene", "env": {"type": "constant"},
+                          "ball": {"type": "sphere", "bsdf": {"type": "roughconductor"}},
+                          "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8}}})
+    integ = mi.load_dict({"type": "shprt", "grid_t": 1, "brdf_order": 6, "cache": False})
+    integ.prepare_scene(scene)
+    assert "WARNING: grid_t=1 is far below the exact bound" in integ.last_summary
+    near = mi.load_dict({"type": "shprt", "grid_t": 5, "brdf_order": 6, "cache": False})
+    near.prepare_scene(scene)                               # exact t = 6: close, no warning
+    assert "WARNING" not in near.last_summary
+
+
+def test_render_and_validate_share_one_metric_definition():
+    from mi_shprod import render as R
+    from mi_shprod import validate as V
+    rng = np.random.default_rng(0)
+    ref = rng.uniform(0.1, 2.0, (6, 8, 3))
+    img = ref + rng.normal(0, 0.05, ref.shape)
+    mask = np.zeros((6, 8), bool)
+    mask[1:5, 2:7] = True
+    a, b = R.metrics(img, ref, mask), V.compare(img, ref, mask)
+    assert a["psnr"] == b["psnr"] and a["rel_mse"] == b["rel_mse"]
+    # the definition itself: linear radiance, peak = the reference's maximum over the mask
+    err = (img - ref)[mask]
+    peak = ref[mask].max()
+    assert np.isclose(a["psnr"], 10 * np.log10(peak ** 2 / np.mean(err ** 2)))
+    assert a["pixels"] == mask.sum()
