@@ -3,11 +3,21 @@ r"""Binary visibility of the environment in world SH: per mesh vertex, or per sh
 Definition
 ----------
 ``V(x, ω) = 1`` where a ray from ``x`` toward ``ω`` escapes the scene, ``0`` where it
-hits any shape (the shape itself included); directions *below* the horizon of
-the point's normal ``n`` (``n·ω <= 0``) are set to ``1``. Every use of V in this
-package multiplies it with ``ρ ∝ max(0, n·ω)``, which vanishes there, so this
-choice does not change the integrand; it makes V of an unoccluded convex shape
-exactly 1 (``v = (2√π, 0, 0, ...)``, order 1) instead of a hemisphere step.
+hits any shape (the shape itself included). ``n`` is the normal Mitsuba *shades*
+with: the vertex normal (per vertex), the shading normal ``si.sh_frame.n`` (at
+shading points), both with ``flip_normals`` applied; never the face winding's
+geometric normal, which may point the other way.
+
+* one-sided (default): directions *below* the horizon of ``n`` (``n·ω <= 0``)
+  are set to ``1``. Every use of V multiplies it with ``ρ ∝ max(0, n·ω)``,
+  which vanishes there, so this choice does not change the integrand; it makes
+  V of an unoccluded convex shape exactly 1 (``v = (2√π, 0, 0, ...)``, order 1)
+  instead of a hemisphere step.
+* ``two_sided=True`` (two-sided BSDFs, shaded on both sides): V is cast over
+  the whole sphere, each direction from the side it leaves (origin
+  ``p + n·eps`` for ``n·ω > 0``, ``p − n·eps`` for ``n·ω < 0``). One vector
+  serves both sides: the front side's ρ vanishes below the horizon, the back
+  side's (normal ``−n``) above it.
 
 Quadrature (stated, since V is not band-limited)
 ------------------------------------------------
@@ -25,7 +35,9 @@ Ray casting: a batch of vertices × all directions is cast as *one* wavefront
 (``scene.ray_test`` on ``B·S`` lanes, one kernel, evaluated once), the hit mask is
 read back and projected with one float32 matrix product on the host (no
 per-coefficient re-tracing). Origins are offset along the normal by ``eps``
-(``1e-4`` of the scene's bounding-box diagonal by default).
+(``1e-4`` of the scene's bounding-box diagonal by default). At render time
+(``shading_point_visibility``) rays start at ``si.spawn_ray(ω)`` instead, as
+Mitsuba's own shadow rays do (offset along the geometric normal, to ω's side).
 
 Where V lives
 -------------
@@ -36,8 +48,9 @@ Where V lives
   not ``Mesh.eval_attribute_x`` (which returns 0 for sizes other than 1 and 3 in
   Mitsuba 3.9.1);
 * shapes without useful vertices (Mitsuba's analytic ``sphere``, ``cylinder``,
-  ``disk``, and the 4-, 8- and 24-vertex built-in ``rectangle``, ``disk`` and ``cube``
-  meshes, plus any shape the ``pixel_visibility`` property names): at the shading
+  ``disk``, curves, SDF grids and ellipsoids, and the 4- and 24-vertex built-in
+  ``rectangle`` and ``cube`` meshes: ``PIXEL_CLASSES``, by ``shape.class_name()``;
+  plus any shape the ``pixel_visibility`` property names): at the shading
   points at render time (``shading_point_visibility``), one symbolic loop over
   the directions. Slower; the summary says so.
 """
@@ -51,13 +64,18 @@ import numpy as np
 from .sh import eval_sh
 
 SQRT4PI = 2.0 * math.sqrt(math.pi)
-# Mitsuba shapes whose visibility is computed at the shading points.
+# Mitsuba shapes (``shape.class_name()``) whose visibility is computed at the shading
+# points: analytic shapes and the few-vertex built-in meshes (rectangle: 4, cube: 24).
 PIXEL_CLASSES = {"Sphere", "Cylinder", "Disk", "Rectangle", "Cube", "BSplineCurve",
                  "LinearCurve", "SDFGrid", "Ellipsoids", "EllipsoidsMesh"}
 
 
 def shape_class(shape) -> str:
-    return str(shape).split("[")[0].strip()
+    """Mitsuba's class name of a shape (``shape.class_name()``: 'Sphere', 'PLYMesh',
+    'OBJMesh', 'SerializedMesh', 'Mesh', 'Rectangle', 'Cube', 'Disk', 'Cylinder',
+    'BSplineCurve', ...), not a parse of ``str(shape)`` (which says 'BSpline' for
+    the B-spline curve and is free text)."""
+    return str(shape.class_name())
 
 
 def uses_vertices(shape) -> bool:
@@ -101,7 +119,13 @@ def default_eps(scene) -> float:
 
 
 def mesh_vertex_data(mesh):
-    """(positions [V,3], unit normals [V,3], faces [F,3]) as numpy arrays (world space)."""
+    """(positions [V,3], unit normals [V,3], faces [F,3]) as numpy arrays (world space).
+
+    The normals are the ones Mitsuba shades with: the mesh's vertex normals (or,
+    without them, area-weighted face normals of its winding), negated when the
+    shape was loaded with ``flip_normals`` (Mitsuba flips ``si.n``, ``si.sh_frame``
+    and ``sample_position().n`` then, but not ``vertex_normals_buffer()``).
+    """
     import drjit as dr
     P = np.asarray(dr.detach(mesh.vertex_positions_buffer()), dtype=np.float64).reshape(-1, 3)
     F = np.asarray(dr.detach(mesh.faces_buffer()), dtype=np.int64).reshape(-1, 3)
@@ -110,6 +134,8 @@ def mesh_vertex_data(mesh):
     else:
         Nn = vertex_normals(P, F)
     Nn = Nn / np.maximum(np.linalg.norm(Nn, axis=1, keepdims=True), 1e-30)
+    if mesh.has_flipped_normals():
+        Nn = -Nn
     return P, Nn, F
 
 
@@ -122,10 +148,14 @@ def vertex_normals(P, F):
     return Nn
 
 
-def cast(scene, P, Nn, dirs, eps):
-    """Occluded indicator O [B, S] (bool; 0 below the horizon) for points × directions.
+def cast(scene, P, Nn, dirs, eps, two_sided=False):
+    """Occluded indicator O [B, S] (bool) for points × directions.
 
-    One wavefront of B·S rays, evaluated once.
+    One wavefront of B·S rays, evaluated once. One-sided (default): only directions
+    above the horizon of ``n`` are cast, from ``p + n·eps``; O = 0 below it.
+    ``two_sided``: every direction is cast from the side it leaves, ``p + n·eps``
+    where ``n·ω > 0`` and ``p - n·eps`` where ``n·ω < 0`` (full-sphere visibility
+    of both sides of a surface in one vector).
     """
     import mitsuba as mi
     import drjit as dr
@@ -139,15 +169,19 @@ def cast(scene, P, Nn, dirs, eps):
     p = dr.gather(mi.Point3f, Pf, vi)
     nrm = dr.gather(mi.Vector3f, Nf, vi)
     d = dr.gather(mi.Vector3f, Df, di)
-    up = dr.dot(nrm, d) > 0
-    ray = mi.Ray3f(p + nrm * eps, d)
-    hit = scene.ray_test(ray, up)
+    cosd = dr.dot(nrm, d)
+    if two_sided:
+        ray = mi.Ray3f(p + nrm * dr.select(cosd < 0, -eps, eps), d)
+        hit = scene.ray_test(ray)
+    else:
+        ray = mi.Ray3f(p + nrm * eps, d)
+        hit = scene.ray_test(ray, cosd > 0)
     dr.eval(hit)
     return np.asarray(hit, dtype=bool).reshape(B, S)
 
 
 def project_points(scene, P, Nn, n, rule: SphereRule, eps, batch_rays: int = 1 << 23,
-                   progress=None, desc="visibility"):
+                   progress=None, desc="visibility", two_sided=False):
     """Order-n visibility coefficients (float32 [B, n²]) and the number of points with a hit."""
     Yw = rule.weighted_basis(n)
     B = P.shape[0]
@@ -161,7 +195,7 @@ def project_points(scene, P, Nn, n, rule: SphereRule, eps, batch_rays: int = 1 <
         bar = progress(total=B, desc=desc, unit="vtx", leave=False)
     for s0 in range(0, B, step):
         sl = slice(s0, min(B, s0 + step))
-        O = cast(scene, P[sl], Nn[sl], rule.dirs, eps)
+        O = cast(scene, P[sl], Nn[sl], rule.dirs, eps, two_sided=two_sided)
         rows = O.any(1)
         if rows.any():
             out[sl][rows] -= O[rows].astype(np.float32) @ Yw
@@ -173,7 +207,8 @@ def project_points(scene, P, Nn, n, rule: SphereRule, eps, batch_rays: int = 1 <
     return out, occluded_points
 
 
-def probe_occluded(scene, P, Nn, eps, max_points: int = 16384, n_theta: int = 12, seed: int = 0) -> bool:
+def probe_occluded(scene, P, Nn, eps, max_points: int = 16384, n_theta: int = 12, seed: int = 0,
+                   two_sided=False) -> bool:
     """Cheap test: does any of up to ``max_points`` points see an occluder along a
     coarse 12 × 24 direction set? (False => treated as unoccluded, V ≡ 1.)"""
     if P.shape[0] > max_points:
@@ -182,13 +217,18 @@ def probe_occluded(scene, P, Nn, eps, max_points: int = 16384, n_theta: int = 12
     rule = SphereRule(1, 2 * n_theta * n_theta)
     step = max(1, (1 << 22) // rule.size)
     for s0 in range(0, P.shape[0], step):
-        if cast(scene, P[s0:s0 + step], Nn[s0:s0 + step], rule.dirs, eps).any():
+        if cast(scene, P[s0:s0 + step], Nn[s0:s0 + step], rule.dirs, eps, two_sided=two_sided).any():
             return True
     return False
 
 
 def sample_shape_points(shape, count: int, seed: int = 0):
-    """Area-uniform stratified points and normals on a shape (numpy)."""
+    """Area-uniform stratified points and normals on a shape (numpy).
+
+    The normals are ``shape.sample_position().n``: the shading normal (vertex
+    normals interpolated on meshes), already negated by Mitsuba for shapes loaded
+    with ``flip_normals`` (checked for sphere, rectangle, cube and PLY meshes).
+    """
     import mitsuba as mi
     k = int(math.ceil(math.sqrt(count)))
     rng = np.random.default_rng(seed)
@@ -226,12 +266,23 @@ def interpolate(buffers, faces, prim_index, prim_uv, active=True):
     return out
 
 
-def shading_point_visibility(scene, si, n: int, rule: SphereRule, active=True):
+def shading_point_visibility(scene, si, n: int, rule: SphereRule, active=True, two_sided=False):
     """Order-n visibility at shading points, cast at render time (SoA list, evaluated).
 
-    One symbolic loop over the rule's directions; rays start at ``si.spawn_ray``
-    (Mitsuba's own self-intersection offset) and only directions above the
-    geometric normal's horizon are cast.
+    One symbolic loop over the rule's directions. Rays start at ``si.spawn_ray``:
+    Mitsuba's own self-intersection offset, along the geometric normal ``si.n`` to
+    the side the direction leaves from (as the path tracer's shadow rays do).
+
+    The horizon is that of the *shading* normal ``si.sh_frame.n``, the normal that
+    ρ = f·max(0, n_s·ω) and the per-vertex precomputation (vertex normals) use:
+    one-sided, directions with ``n_s·ω <= 0`` get V = 1 and only the others are
+    cast. Not the geometric normal: that one follows the face winding, and on a
+    mesh whose faces wind against its vertex normals it would cast the inner
+    hemisphere and call every outward direction unoccluded; and where the two
+    normals merely differ (smooth normals on a coarse mesh), directions between
+    the two horizons would get V = 1 while ρ > 0 and the ray actually enters the
+    surface. ``two_sided``: every direction is cast (full sphere; spawn_ray puts
+    each ray on the side it leaves from).
     """
     import mitsuba as mi
     import drjit as dr
@@ -241,13 +292,13 @@ def shading_point_visibility(scene, si, n: int, rule: SphereRule, active=True):
     tx, ty, tz, tw = (Float(np.ascontiguousarray(a, dtype=np.float32))
                       for a in (rule.dirs[:, 0], rule.dirs[:, 1], rule.dirs[:, 2], rule.weights))
     N = dr.width(si)
-    nrm = mi.Vector3f(si.n)
+    nrm = mi.Vector3f(si.sh_frame.n)
     act = mi.Bool(active)
 
     def body(k, *acc):
         d = mi.Vector3f(dr.gather(Float, tx, k), dr.gather(Float, ty, k), dr.gather(Float, tz, k))
         w = dr.gather(Float, tw, k)
-        up = act & (dr.dot(nrm, d) > 0)
+        up = act if two_sided else act & (dr.dot(nrm, d) > 0)
         hit = scene.ray_test(si.spawn_ray(d), up)
         wo = dr.select(hit, w, 0.0)
         Y = eval_sh(n, d)

@@ -11,6 +11,8 @@ vertex normals that agree with them. Coordinates are z-up (the world frame of
 * :func:`ground_plane` -- a subdivided square at z = 0 facing +z; optional
   ``grading`` packs vertices towards the centre (where objects stand) so that
   vertex-interpolated visibility has enough resolution under the objects.
+* :func:`torus_knot` -- a tube around a (p, q) torus knot (self-occluding;
+  not a scene asset, used by the visibility tests).
 * :func:`teapot`     -- the Utah teapot tessellated from Newell's 32 Bézier
   patches (:mod:`.teapot_data`), welded, consistently oriented, with the
   rim/lid gap closed by a flat annulus and the spout tip closed by a cap. The
@@ -30,7 +32,7 @@ import numpy as np
 from . import teapot_data
 
 __all__ = [
-    "icosphere", "torus", "ground_plane", "teapot", "write_ply", "read_ply",
+    "icosphere", "torus", "torus_knot", "ground_plane", "teapot", "write_ply", "read_ply",
     "vertex_normals", "face_normals", "signed_volume", "boundary_edges",
     "boundary_loops", "weld",
 ]
@@ -238,6 +240,45 @@ def torus(major: float = 1.0, minor: float = 0.35, n_major: int = 48, n_minor: i
     if signed_volume(v, f) < 0:
         f = f[:, [0, 2, 1]]
     return np.ascontiguousarray(v), np.ascontiguousarray(f, dtype=np.int32), n
+
+
+# --------------------------------------------------------------------------- #
+# Torus knot
+# --------------------------------------------------------------------------- #
+def torus_knot(p: int = 2, q: int = 3, major: float = 1.0, minor: float = 0.45, tube: float = 0.2,
+               n_seg: int = 192, n_ring: int = 16):
+    """Tube of radius ``tube`` around the (p, q) torus knot
+    ``c(t) = ((major + minor cos qt) cos pt, (major + minor cos qt) sin pt, minor sin qt)``,
+    ``t`` in [0, 2π): ``n_seg × n_ring`` vertices (default 3072), exact (analytic)
+    unit tube normals. The ring frame is the (periodic) direction from the core
+    circle to the knot, orthogonalised against the tangent, so the tube closes
+    without a seam twist. The defaults (trefoil) leave > 0.2 between strands.
+    """
+    p, q = int(p), int(q)
+    t = np.arange(n_seg) * (2 * np.pi / n_seg)
+    r = major + minor * np.cos(q * t)
+    c = np.stack([r * np.cos(p * t), r * np.sin(p * t), minor * np.sin(q * t)], -1)
+    dr_ = -minor * q * np.sin(q * t)
+    T = np.stack([dr_ * np.cos(p * t) - r * p * np.sin(p * t),
+                  dr_ * np.sin(p * t) + r * p * np.cos(p * t),
+                  minor * q * np.cos(q * t)], -1)
+    T /= np.linalg.norm(T, axis=1, keepdims=True)
+    core = np.stack([major * np.cos(p * t), major * np.sin(p * t), 0 * t], -1)
+    Nf = c - core
+    Nf -= np.einsum("ij,ij->i", Nf, T)[:, None] * T
+    Nf /= np.linalg.norm(Nf, axis=1, keepdims=True)
+    Bf = np.cross(T, Nf)
+    w = np.arange(n_ring) * (2 * np.pi / n_ring)
+    n = (np.cos(w)[None, :, None] * Nf[:, None, :] + np.sin(w)[None, :, None] * Bf[:, None, :]).reshape(-1, 3)
+    v = np.repeat(c, n_ring, axis=0) + tube * n
+    i, j = np.meshgrid(np.arange(n_seg), np.arange(n_ring), indexing="ij")
+    i1, j1 = (i + 1) % n_seg, (j + 1) % n_ring
+    a, b, cc, d = i * n_ring + j, i1 * n_ring + j, i1 * n_ring + j1, i * n_ring + j1
+    f = np.concatenate([np.stack([a, b, cc], -1).reshape(-1, 3),
+                        np.stack([a, cc, d], -1).reshape(-1, 3)])
+    if signed_volume(v, f) < 0:
+        f = f[:, [0, 2, 1]]
+    return np.ascontiguousarray(v), np.ascontiguousarray(f, dtype=np.int32), np.ascontiguousarray(n)
 
 
 # --------------------------------------------------------------------------- #
