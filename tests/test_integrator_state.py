@@ -42,16 +42,16 @@ def env_image(seed=0, H=16, W=32):
     return img
 
 
-def scene_dict(floor="rectangle", ball_bsdf=None, env=None, **extra):
+def scene_dict(floor_kind="rectangle", ball_bsdf=None, env=None, **extra):
     d = {"type": "scene", "sensor": sensor(),
          "env": {"type": "envmap", "bitmap": mi.Bitmap(env_image() if env is None else env)},
          "ball": {"type": "ply", "filename": SPHERE_PLY,
                   "to_world": T().translate([0, 0, 0.8]).scale(0.5),
                   "bsdf": ball_bsdf or {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.4, 0.3]}}}}
-    if floor == "rectangle":
+    if floor_kind == "rectangle":
         d["floor"] = {"type": "rectangle", "to_world": T().scale(3),
                       "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.6, 0.6]}}}
-    elif floor == "mesh":
+    elif floor_kind == "mesh":
         d["floor"] = {"type": "ply", "filename": PLANE_PLY, "to_world": T().scale(3),
                       "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.6, 0.6]}}}
     d.update(extra)
@@ -366,3 +366,63 @@ def test_peak_memory_stays_bounded_as_spp_grows():
     # 128x128x256 = 4.2M samples; one pass holds ~100+ B per sample
     assert unbounded > small + 250, (small, unbounded)
     assert large < small + 100, (small, large)
+
+
+# ------------------------------------------------------------------------- shaded sides
+
+def _knot_ply(tmp_path, inward=False):
+    from mi_shprod.scenegen.meshes import torus_knot, write_ply
+    v, f, n = torus_knot(n_seg=96, n_ring=10)
+    if inward:                                  # a scan whose faces wind inward
+        f = f[:, ::-1]
+    path = tmp_path / ("knot_in.ply" if inward else "knot.ply")
+    write_ply(str(path), v, f, -n if inward else n)
+    return str(path)
+
+
+def _knot_scene(ply, flip=False):
+    return mi.load_dict(scene_dict("mesh", ball={"type": "ply", "filename": ply, "flip_normals": flip,
+                                                 "to_world": T().translate([0, 0, 0.9]).scale(0.6),
+                                                 "bsdf": {"type": "diffuse"}}))
+
+
+def test_flip_normals_mesh_renders_like_the_rewound_mesh_and_keys_its_own_cache(tmp_path):
+    props = dict(light_order=4, visibility_order=6, cache_dir=str(tmp_path / "c"))
+    ref_integ = shprt(**props)
+    ref = render(_knot_scene(_knot_ply(tmp_path)), ref_integ, spp=2)
+    want = next(e for e in ref_integ.state.entries if e.name == "ball").vis.occluded_fraction
+    inward = _knot_ply(tmp_path, inward=True)
+    # the same file without and with flip_normals share the cache directory:
+    # the flipped one must not read the other's entry
+    render(_knot_scene(inward, flip=False), shprt(**props), spp=2)
+    flipped = shprt(**props)
+    img = render(_knot_scene(inward, flip=True), flipped, spp=2)
+    assert not any(e.vis.cached for e in flipped.state.entries if e.name == "ball")
+    knot = next(e for e in flipped.state.entries if e.name == "ball")
+    assert knot.vis.mode == "vertex" and want > 0.1                     # the knot shadows itself
+    assert abs(knot.vis.occluded_fraction - want) < 1e-3 * want         # ... and flipped, just as much
+    np.testing.assert_allclose(img, ref, rtol=2e-3, atol=2e-4 * ref.max())
+
+
+@pytest.mark.parametrize("case", ["floor facing down", "seen from below"])
+def test_two_sided_receivers_are_shadowed_on_the_side_that_is_shaded(case):
+    two = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6] * 3}}}
+    if case == "floor facing down":     # geometric normal -z, camera and ball above
+        floor = {"type": "rectangle", "to_world": T().rotate([1, 0, 0], 180).scale(3), "bsdf": two}
+        d = scene_dict(None, floor=floor)
+    else:                               # camera below the floor, occluder below it too
+        floor = {"type": "rectangle", "to_world": T().scale(3), "bsdf": two}
+        d = scene_dict(None, floor=floor, sensor=sensor(origin=(0, -4, -2.0), target=(0, 0, -0.5)))
+        d["ball"]["to_world"] = T().translate([0, 0, -0.8]).scale(0.5)
+    scene = mi.load_dict(d)
+    integ = shprt(cache=False, light_order=5, visibility_order=8, pixel_visibility_samples=1024)
+    img = render(scene, integ, spp=8)
+    st = {e.name: e for e in integ.state.entries}
+    assert st["floor"].vis.mode == "pixel"                          # not "unoccluded (V=1)"
+    ref = path_reference(scene, spp=512)
+    from mi_shprod.validate import shape_map
+    m = shape_map(scene).shape("floor")
+    err = rel_mse(img[m], ref[m])
+    # the missing shadow measured 2.6e-2 (and 1.155x path in the shadow); what is
+    # left is the reference's noise at 512 spp and per-pixel sampling (~5e-4)
+    assert err < 3e-3, err
