@@ -6,23 +6,17 @@ import sys
 
 
 def _props(items):
+    """``--set NAME=VALUE`` items, typed by the property table."""
+    from .prt.properties import convert
     out = {}
     for it in items or []:
         if "=" not in it:
             raise SystemExit(f"mi_shprod: --set expects NAME=VALUE, got {it!r}")
         k, v = it.split("=", 1)
-        k = k.strip()
-        v = v.strip()
-        if v.lower() in ("true", "false"):
-            out[k] = v.lower() == "true"
-        else:
-            try:
-                out[k] = int(v)
-            except ValueError:
-                try:
-                    out[k] = float(v)
-                except ValueError:
-                    out[k] = v
+        try:
+            out[k.strip()] = convert(k.strip(), v)
+        except ValueError as ex:
+            raise SystemExit(f"mi_shprod: --set {it}: {ex}") from None
     return out
 
 

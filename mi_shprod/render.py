@@ -87,7 +87,7 @@ def load_scene(path: str, **params):
 def prt_integrator(scene, **props):
     """The scene's shprt integrator (if it has one and no props are given), else a new one."""
     import mitsuba as mi
-    from .integrator import integrator_class
+    from .prt.integrator import integrator_class
     cls = integrator_class()
     integ = scene.integrator()
     if isinstance(integ, cls) and not props:

@@ -93,7 +93,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from .cache import Hasher, cache_dir as _cache_dir
+from .prt.cache import Hasher, cache_dir as _cache_dir
 
 FORMAT_VERSION = 1
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -119,29 +119,18 @@ def xml_defaults(path: str) -> dict:
 
 def prt_properties(path: str) -> dict:
     """The scene file's ``shprt`` properties (``<default name="shprt_NAME" value=...>``),
-    as a dict ``{NAME: value}`` with integers converted."""
-    from .integrator import PROPERTIES
+    as a dict ``{NAME: value}`` typed by the property table (:func:`mi_shprod.prt.properties.convert`)."""
+    from .prt.properties import DEFAULTS, convert
     out = {}
     for name, value in xml_defaults(path).items():
         if not name.startswith(PROP_PREFIX):
             continue
         prop = name[len(PROP_PREFIX):]
-        if prop not in PROPERTIES:
+        if prop not in DEFAULTS:
             raise ValueError(f"{path}: <default name=\"{name}\"> names no shprt property "
-                             f"('{prop}'; known: {', '.join(sorted(PROPERTIES))})")
-        out[prop] = _convert(value, PROPERTIES[prop])
+                             f"('{prop}'; known: {', '.join(sorted(DEFAULTS))})")
+        out[prop] = convert(prop, value)
     return out
-
-
-def _convert(value: str, default):
-    if isinstance(default, bool):
-        return value.strip().lower() == "true"
-    if isinstance(default, float):
-        return float(value)
-    v = value.strip()
-    if re.fullmatch(r"[+-]?\d+", v):
-        return int(v)
-    return v
 
 
 def prt_integrator(scene_path: str | None = None, **props):

@@ -8,8 +8,8 @@ import mi_shprod  # noqa: F401  (before drjit/mitsuba)
 import drjit as dr
 import mitsuba as mi
 
-from mi_shprod import brdf as B
-from mi_shprod import orders as O
+from mi_shprod.prt import brdf as B
+from mi_shprod.prt import orders as O
 
 
 pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")

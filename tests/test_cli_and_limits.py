@@ -10,7 +10,7 @@ import mi_shprod  # noqa: F401
 import drjit as dr
 import mitsuba as mi
 
-from mi_shprod import integrator as IG
+from mi_shprod.prt import integrator as IG
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")

@@ -9,7 +9,7 @@ import mi_shprod  # noqa: F401  (registers 'shprt')
 import drjit as dr
 import mitsuba as mi
 
-from mi_shprod import integrator as IG
+from mi_shprod.prt import integrator as IG
 
 ASSETS = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "scenes", "assets"))
 SPHERE_PLY = os.path.join(ASSETS, "sphere.ply")
@@ -320,6 +320,6 @@ def test_command_line_render_with_reference(tmp_path):
 
 def test_docstring_documents_every_property():
     doc = IG.integrator_class().__doc__
-    for name, default in IG.PROPERTIES.items():
+    for name, default in IG.DEFAULTS.items():
         assert f"* - {name}\n" in doc, name
-    assert doc.count("(Default:") >= len(IG.PROPERTIES)
+    assert doc.count("(Default:") >= len(IG.DEFAULTS)

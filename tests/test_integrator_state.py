@@ -15,8 +15,9 @@ import mi_shprod  # noqa: F401  (registers 'shprt')
 import drjit as dr
 import mitsuba as mi
 
-from mi_shprod import integrator as IG
-from mi_shprod import lighting as LG
+from mi_shprod.prt import integrator as IG  # noqa: F401
+from mi_shprod.prt import precompute as PC
+from mi_shprod.prt import lighting as LG
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ASSETS = os.path.join(ROOT, "scenes", "assets")
@@ -167,11 +168,11 @@ class _Counter:
 
 @pytest.fixture
 def counters(monkeypatch):
-    c = {"lighting": _Counter(LG.project_lighting), "geometry": _Counter(IG.scene_geometry_hash),
-         "brdf": _Counter(IG._brdf.classify)}
-    monkeypatch.setattr(IG._lighting, "project_lighting", c["lighting"])
-    monkeypatch.setattr(IG, "scene_geometry_hash", c["geometry"])
-    monkeypatch.setattr(IG._brdf, "classify", c["brdf"])
+    c = {"lighting": _Counter(LG.project_lighting), "geometry": _Counter(PC.scene_geometry_hash),
+         "brdf": _Counter(PC._brdf.classify)}
+    monkeypatch.setattr(PC._lighting, "project_lighting", c["lighting"])
+    monkeypatch.setattr(PC, "scene_geometry_hash", c["geometry"])
+    monkeypatch.setattr(PC._brdf, "classify", c["brdf"])
     return c
 
 

@@ -220,7 +220,7 @@ def _scene_hash(scene, extra):
     """Hash of everything Mitsuba exposes of the loaded scene (geometry, BSDFs,
     emitters, sensor) plus ``extra``: the reference cache key."""
     import mitsuba as mi
-    from ..cache import Hasher
+    from ..prt.cache import Hasher
     h = Hasher("bench-reference", extra, mi.__version__)
     params = mi.traverse(scene)
     for k in sorted(params.keys()):
@@ -244,7 +244,7 @@ def reference_image(scene, spp, seed=1, hide_emitters=True, cache_dir=None, log=
     """
     import mitsuba as mi
     import drjit as dr
-    from ..cache import Cache
+    from ..prt.cache import Cache
     from ..render import metrics
     cache = Cache(cache_dir)
     film = scene.sensors()[0].film()
@@ -810,7 +810,7 @@ def run(args):
     import mi_shprod  # noqa: F401  (libLLVM selection, shprt registration)
     import mitsuba as mi
     import drjit as dr
-    from ..cache import cache_dir
+    from ..prt.cache import cache_dir
     from ..render import pick_variant
     t_start = time.perf_counter()
     variant = pick_variant(args.variant)

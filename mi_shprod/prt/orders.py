@@ -30,7 +30,7 @@ import re
 
 import numpy as np
 
-from .sh import MAX_ORDER
+from ..sh import MAX_ORDER
 
 
 class PropertyError(ValueError):
@@ -197,8 +197,8 @@ def clamped_cosine_zonal(n: int) -> np.ndarray:
     ``2π x K_l P_l(x)`` is a polynomial of degree ``l + 1 <= n``, so this is exact.
     ``c_0 = √π/2``, ``c_1 = √(π/3)``, ``c_2 = √(5π)/8``, ``c_l = 0`` for odd l > 1.
     """
-    from .grid import gauss_legendre
-    from .sh import legendre_table
+    from ..grid import gauss_legendre
+    from ..sh import legendre_table
     x, w = gauss_legendre(n + 1)
     x01, w01 = 0.5 * (x + 1.0), 0.5 * w
     C = legendre_table(n, np.ascontiguousarray(x01, dtype=np.float64).tobytes())

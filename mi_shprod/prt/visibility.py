@@ -57,11 +57,10 @@ Where V lives
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
-from .sh import eval_sh
+from ..sh import eval_sh
 
 SQRT4PI = 2.0 * math.sqrt(math.pi)
 # Mitsuba shapes (``shape.class_name()``) whose visibility is computed at the shading
@@ -87,7 +86,7 @@ class SphereRule:
     """GL(cos θ) × uniform φ rule over the whole sphere for order-n visibility."""
 
     def __init__(self, n: int, samples: int):
-        from .grid import gauss_legendre
+        from ..grid import gauss_legendre
         self.n = int(n)
         self.n_theta = max(self.n, int(math.ceil(math.sqrt(max(1, samples) / 2.0))))
         self.n_phi = 2 * self.n_theta

@@ -29,7 +29,7 @@ import time
 import numpy as np
 
 from .orders import order_from_spectrum, band_energy
-from .sh import eval_sh
+from ..sh import eval_sh
 
 SQRT4PI = 2.0 * math.sqrt(math.pi)
 
@@ -121,7 +121,7 @@ def _to_world_matrix(emitter) -> np.ndarray:
 
 
 def _gauss01(q: int):
-    from .grid import gauss_legendre
+    from ..grid import gauss_legendre
     x, w = gauss_legendre(q)
     return 0.5 * (x + 1.0), 0.5 * w
 
@@ -279,7 +279,7 @@ def band_rotations(G: np.ndarray, n: int):
     reflections included, and the basis is orthonormal), so D_l is exact to
     round-off. (einsum, not LAPACK: tiny problems, no BLAS thread contention.)
     """
-    from .grid import gauss_legendre
+    from ..grid import gauss_legendre
     x, w = gauss_legendre(n + 1)
     nph = 2 * n + 1
     ph = 2 * math.pi * np.arange(nph) / nph
@@ -304,7 +304,7 @@ def _project(emitter, n, th, wth, ph, wph, R, chunk):
     World coefficients follow exactly by the per-band rotation D_l of
     G = to_world · A (A: SH-frame coordinates -> envmap local frame).
     """
-    from .sh import legendre_table
+    from ..sh import legendre_table
     rows = max(1, chunk // ph.size)
     ms = np.arange(n)
     cos_t = np.cos(np.outer(ph, ms)) * wph[:, None]       # [Nφ, n]

@@ -44,7 +44,7 @@ import math
 import numpy as np
 
 from .orders import clamped_cosine_zonal, order_from_spectrum, band_energy, diffuse_order
-from .sh import eval_sh
+from ..sh import eval_sh
 
 
 class BSDFError(ValueError):
@@ -195,7 +195,7 @@ def lobe_rule(n: int, kappa: float = 0.0, samples: float = 1.0):
     Gauss rule in cos θ; grading concentrates nodes in a narrow lobe. Returns
     (θ [n_θ], weights incl. sin θ h'(v) [n_θ], φ [n_φ], w_φ).
     """
-    from .grid import gauss_legendre
+    from ..grid import gauss_legendre
     nt = max(2, int(math.ceil((n + 6) * samples)))
     nph = max(3, int(math.ceil((2 * n + 8) * samples)))
     x, w = gauss_legendre(nt)

@@ -1,0 +1,248 @@
+r"""The ``shprt`` Mitsuba integrator: PRT shading through generalized SH products.
+
+``import mi_shprod`` registers it for the active variant and, through
+``mi.detail.add_variant_callback``, for every variant set later, so a scene file
+can say ``<integrator type="shprt"/>``. Its documentation (the XML properties) is
+:data:`DOC`, which is also the class docstring.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+from .logs import warn
+from .orders import PropertyError  # noqa: F401  (re-exported: the error of bad properties)
+from .precompute import GradientError, PRTScene, SceneFingerprints  # noqa: F401
+from .properties import DEFAULTS, Config, doc_table  # noqa: F401
+
+log = logging.getLogger("mi_shprod")
+
+DOC = r"""
+.. _integrator-shprt:
+
+Spherical-harmonics PRT (:monosp:`shprt`)
+-----------------------------------------
+
+{PROPERTIES}
+Shades every camera ray's first hit x with the direct environment lighting
+L_o = ∫ L(ω) V(x, ω) ρ(x, ω_o, ω) dω, where L is the scene's ``envmap``
+(or ``constant``) emitter projected onto SH per RGB channel, V the binary
+visibility of the environment (precomputed per mesh vertex and interpolated, or
+at the shading point for analytic shapes) and ρ the shape's BSDF slice; each at
+its own order, multiplied and integrated by ``mi_shprod.product_integral``.
+Shading points are grouped by their orders and each group runs on its own exact
+grid. Light that arrives through other surfaces (interreflection) is not
+included: compare against ``path`` with ``max_depth = 2``.
+
+Only distant lighting (``envmap``, ``constant``) and BSDFs with non-Dirac lobes
+are supported; other emitters and perfectly specular BSDFs raise an error naming
+them. Requires a JIT variant (``llvm_*`` or ``cuda_*``) in RGB or monochrome mode.
+
+Load scenes with ``mi.load_file(path, optimize=False)`` to keep shape ids
+(Mitsuba merges meshes sharing a BSDF by default); merged meshes still render.
+
+Changing the scene between frames the Mitsuba way (``params = mi.traverse(scene)``,
+``params[...] = ...``, ``params.update()``) is noticed at O(1) cost per frame (see
+``mi_shprod.changes``) and redoes only what depends on the change: the lighting
+for emitter parameters, one shape's BRDF for its BSDF parameters, visibility for
+geometry. Gradients: the SH lighting and the visibility are precomputed on the
+host, so a render whose emitter or shape-geometry parameters have gradients
+enabled raises an error instead of returning zero gradients; BSDF parameters
+(e.g. a diffuse reflectance) do receive gradients.
+
+.. tabs::
+
+    .. code-tab:: xml
+
+        <integrator type="shprt">
+            <string name="brdf_orders" value="teapot:11"/>
+            <integer name="visibility_order" value="5"/>
+        </integrator>
+
+    .. code-tab:: python
+
+        'type': 'shprt',
+        'brdf_orders': 'teapot:11',
+        'visibility_order': 5
+"""
+DOC = DOC.replace("{PROPERTIES}", doc_table())
+
+
+# ---------------------------------------------------------------------------
+# the Mitsuba plugin class (defined per variant) and its registration
+
+_CLASSES = {}
+
+
+def _check_variant(variant):
+    if variant is None:
+        raise RuntimeError("shprt: no Mitsuba variant is set")
+    if variant.startswith("scalar"):
+        raise RuntimeError(f"shprt: the '{variant}' variant is not supported: the PRT integrator needs "
+                           "a JIT variant such as 'llvm_ad_rgb' or 'cuda_ad_rgb' (mi.set_variant(...)).")
+    if "spectral" in variant or "polarized" in variant:
+        raise RuntimeError(f"shprt: the '{variant}' variant is not supported: the PRT integrator "
+                           "shades RGB (or monochrome) channels; use e.g. 'llvm_ad_rgb' or 'cuda_ad_rgb'.")
+
+
+def integrator_class(variant=None):
+    """The ``SHPRTIntegrator`` class for a JIT variant (default: the active one)."""
+    import mitsuba as mi
+    variant = variant or mi.variant()
+    _check_variant(variant)
+    if variant != mi.variant():
+        raise RuntimeError(f"shprt: integrator_class({variant!r}) needs that variant to be active")
+    cls = _CLASSES.get(variant)
+    if cls is None:
+        cls = _define_class()
+        _CLASSES[variant] = cls
+    return cls
+
+
+def _define_class():
+    import mitsuba as mi
+    import drjit as dr
+
+    class SHPRTIntegrator(mi.SamplingIntegrator):
+        __doc__ = DOC
+
+        def __init__(self, props=None):
+            if props is None:
+                props = mi.Properties("shprt")
+            super().__init__(props)
+            _check_variant(mi.variant())
+            self.config = Config.from_props(props)
+            self._state = None
+            self._frame = None
+            self._in_render = False
+            self.timings = {}
+            self.last_summary = ""
+
+        # -- precomputation (once per scene; the parts a change touches are redone)
+        def prepare_scene(self, scene):
+            """Precompute (or fetch) everything for ``scene``; returns the PRTScene.
+
+            Change detection costs O(1) per object (:mod:`mi_shprod.changes`); when
+            something changed, only what depends on it is recomputed.
+            """
+            fps = SceneFingerprints(scene)
+            fps.check_gradients(scene)
+            prev = self._state
+            if prev is not None and prev.fps == fps:
+                return prev
+            state = PRTScene(self.config, scene, fps, previous=prev)
+            self._state = state
+            self.last_summary = state.summary()
+            log.info("%s", self.last_summary)
+            for w in state.warnings:
+                warn("shprt: " + w)
+            return state
+
+        @property
+        def state(self):
+            return self._state
+
+        def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+            if self._in_render:   # the C++ render re-enters through this override
+                return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
+            t0 = time.perf_counter()
+            state = self.prepare_scene(scene)
+            t1 = time.perf_counter()
+            passes = _passes(scene, sensor, spp, self.config.max_wavefront) if develop else [int(spp)]
+            self._in_render = True
+            self._frame = state
+            try:
+                if len(passes) == 1:
+                    img = mi.SamplingIntegrator.render(self, scene, sensor, seed, passes[0], develop, evaluate)
+                else:
+                    acc = None
+                    for i, n in enumerate(passes):
+                        part = mi.SamplingIntegrator.render(self, scene, sensor, _pass_seed(seed, i), n,
+                                                            True, True)
+                        acc = part * float(n) if acc is None else acc + part * float(n)
+                        dr.eval(acc)
+                    img = acc * (1.0 / float(sum(passes)))
+                # shading time = until the image exists (mi.render asks for a lazy
+                # image; PRT evaluates its shading anyway, so evaluating is free)
+                dr.eval(img)
+                dr.sync_thread()
+            finally:
+                self._in_render = False
+                self._frame = None
+            t2 = time.perf_counter()
+            self.timings = {"prepare": t1 - t0, "shading": t2 - t1, "total": t2 - t0,
+                            "passes": len(passes)}
+            self.timings.update({f"precompute.{k}": v for k, v in state.timings.items()})
+            return img
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            state = self._frame if self._frame is not None else self.prepare_scene(scene)
+            L, valid = state.shade(scene, ray, active)
+            return L, valid, []
+
+        def aov_names(self):
+            return []
+
+        def to_string(self):
+            return f"SHPRTIntegrator[{self.config!r}]"
+
+    SHPRTIntegrator.__name__ = "SHPRTIntegrator"
+    SHPRTIntegrator.__qualname__ = "SHPRTIntegrator"
+    return SHPRTIntegrator
+
+
+def _passes(scene, sensor, spp, max_wavefront) -> list:
+    """Samples per pixel of each pass: at most ``max_wavefront`` camera samples at once."""
+    s = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+    spp = int(spp) if spp else int(s.sampler().sample_count())
+    if max_wavefront <= 0:
+        return [spp]
+    size = s.film().crop_size()
+    pixels = max(1, int(size[0]) * int(size[1]))
+    per = max(1, int(max_wavefront) // pixels)
+    if per >= spp:
+        return [spp]
+    n = -(-spp // per)
+    base, extra = divmod(spp, n)       # n near-equal passes
+    return [base + (1 if i < extra else 0) for i in range(n)]
+
+
+def _pass_seed(seed: int, i: int) -> int:
+    """Distinct, decorrelated seeds per pass (pass 0 keeps the caller's seed)."""
+    return int(seed) if i == 0 else (int(seed) * 0x9E3779B1 + i * 0x85EBCA6B) & 0x7FFFFFFF
+
+
+def _factory(props):
+    import mitsuba as mi
+    return integrator_class(mi.variant())(props)
+
+
+def register(variant=None):
+    """Register ``shprt`` for the active variant (no-op when none is set)."""
+    import mitsuba as mi
+    v = mi.variant()
+    if v is None:
+        return False
+    mi.register_integrator("shprt", _factory)
+    return True
+
+
+def _on_variant_change(old, new):
+    if new is not None:
+        try:
+            register()
+        except Exception as ex:  # never break mi.set_variant
+            log.warning("shprt: could not register for variant %s: %s", new, ex)
+
+
+def _install():
+    import mitsuba as mi
+    try:
+        mi.detail.add_variant_callback(_on_variant_change)
+    except Exception as ex:  # pragma: no cover
+        log.warning("shprt: mi.detail.add_variant_callback unavailable (%s); call "
+                    "mi_shprod.integrator.register() after mi.set_variant()", ex)
+    register()
+
+
+_install()

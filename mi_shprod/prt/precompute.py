@@ -1,0 +1,419 @@
+r"""Per-scene precomputation of the ``shprt`` integrator: lighting, per-shape BRDF
+orders and visibility, the exact caps between them, and the groups of shading
+points that share orders (each group on its own exact grid).
+
+A :class:`PRTScene` is built per frame from the previous one: what did not
+change (:class:`SceneFingerprints`, O(1) per object) is reused.
+"""
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+
+from . import brdf as _brdf
+from . import lighting as _lighting
+from . import orders as _orders
+from . import visibility as _vis
+from .cache import Cache, Hasher, scene_geometry_hash
+from .changes import fingerprint
+from .orders import PropertyError
+from .properties import Config
+from ..resolution import exact_resolution
+from ..sh import SQRT4PI
+
+class SceneFingerprints:
+    """What a frame's precomputation depends on, read in O(1) per object
+    (:mod:`mi_shprod.changes`): the shapes (identity and geometry), their BSDFs
+    and the emitters."""
+
+    def __init__(self, scene):
+        import mitsuba as mi
+        shapes = list(scene.shapes())
+        self.scene = scene                      # kept alive: id() stays unique
+        self.shape_ptrs = tuple(_ptr_id(mi.ShapePtr(s)) for s in shapes)
+        self.geometry = tuple(fingerprint(s, exclude_nested=True) for s in shapes)
+        self.bsdfs = tuple(fingerprint(s.bsdf()) for s in shapes)
+        self.emitters = tuple(fingerprint(e) for e in scene.emitters())
+
+    def __eq__(self, other):
+        return (isinstance(other, SceneFingerprints) and self.scene is other.scene
+                and self.shape_ptrs == other.shape_ptrs and self.geometry == other.geometry
+                and self.bsdfs == other.bsdfs and self.emitters == other.emitters)
+
+    def check_gradients(self, scene):
+        """Raise where a parameter with gradients enabled cannot receive any."""
+        bad = []
+        for em, fp in zip(scene.emitters(), self.emitters):
+            bad += [f"emitter '{em.id()}': {k}" for k in fp.grad_params]
+        for sh, fp in zip(scene.shapes(), self.geometry):
+            bad += [f"shape '{sh.id()}': {k}" for k in fp.grad_params]
+        if bad:
+            raise GradientError(
+                "shprt: gradients are enabled on " + ", ".join(bad) + ", which cannot receive "
+                "any: the SH lighting projection and the visibility precomputation run on the host "
+                "(not differentiable), so their gradients would be silently zero. Disable them "
+                "(dr.disable_grad) or use Mitsuba's 'prb'/'direct' integrators for these parameters; "
+                "BSDF parameters (e.g. a diffuse reflectance) do receive gradients through shprt.")
+
+
+class GradientError(RuntimeError):
+    """A gradient-enabled parameter that the PRT integrator cannot differentiate."""
+
+
+class ShapeEntry:
+    def __init__(self, index, shape, name):
+        self.index = index
+        self.shape = shape
+        self.name = name
+        self.cls = _vis.shape_class(shape)
+        self.brdf = None           # BRDFInfo
+        self.brdf_order_raw = None # the order as chosen (auto or explicit), before caps
+        self.brdf_order = None     # after caps
+        self.brdf_captured = 1.0
+        self.brdf_reached = True
+        self.kappa = 0.0
+        self.vis_raw = None        # ShapeVisibility as computed (shared across frames)
+        self.vis = None            # this frame's copy (order after caps)
+        self.vis_auto = False
+        self.brdf_auto = False
+        self.brdf_capped = False
+        self.ptr = None
+        self.group = None
+
+
+class Group:
+    """Shading points of shapes sharing (visibility mode, n_V, n_ρ, BRDF path)."""
+
+    def __init__(self, key, n_L, n_V, n_rho, vmode, kind, gray, kappa, grid_t, two_sided=False):
+        self.key = key
+        self.n_L, self.n_V, self.n_rho = n_L, n_V, n_rho
+        self.vmode, self.kind, self.gray, self.kappa = vmode, kind, gray, kappa
+        self.two_sided = two_sided
+        self.members = []
+        orders = [n_L, n_rho] + ([n_V] if vmode != "none" else [])
+        self.t_exact = exact_resolution(orders, 1)
+        self.t = self.t_exact if grid_t is None else grid_t
+        # exact groups pass t=None: the core then picks an even N_phi (>= t), which
+        # is as exact and lets the kernel use its 4-fold phi symmetry
+        self.t_arg = None if self.t == self.t_exact else self.t
+        from ..product import resolve_grid
+        self.shape_grid = resolve_grid(orders, 1, self.t_arg)
+        self.rule = None
+
+    def chunk_lanes(self, channels: int, budget_floats: int = 1 << 26) -> int:
+        """Lanes shaded at once: bounds the per-lane state (SH vectors, grid rows)."""
+        per_lane = self.n_V ** 2 + (channels if self.kind == "projected" and not self.gray else 1) \
+            * self.n_rho ** 2 + 2 * self.shape_grid[1] + 64
+        return int(max(1 << 14, min(1 << 24, budget_floats // per_lane)))
+
+    def describe_grid(self):
+        nt, nph = self.shape_grid
+        return f"t={self.t}: {nt}x{nph}" + ("" if self.t == self.t_exact else f" (exact t={self.t_exact})")
+
+
+PROBE_POINTS = 1024   # points sampled on a render-time-visibility shape to decide occlusion / auto n_V
+
+
+class PRTScene:
+    """Everything precomputed for one scene: lighting, per-shape orders/visibility, groups.
+
+    ``previous``: the PRTScene of the last frame; parts whose inputs did not change
+    (``fps`` against ``previous.fps``) are reused: the lighting when no emitter
+    changed, a shape's BRDF when its BSDF did not, all visibility when no geometry
+    did (and the shape's shaded side(s) are the same).
+    """
+
+    def __init__(self, config: Config, scene, fps: SceneFingerprints | None = None, previous=None):
+        import mitsuba as mi
+        import drjit as dr
+        self.config = config
+        self.fps = fps if fps is not None else SceneFingerprints(scene)
+        self.timings = {}
+        self.warnings = []
+        self.reused = []
+        t0 = time.perf_counter()
+        cfg = config
+        self.cache = previous.cache if previous is not None else Cache(cfg.cache_dir, cfg.cache)
+        self.channels = max(1, dr.size_v(mi.Spectrum))
+        prev = previous
+        if prev is not None and prev.fps.scene is not self.fps.scene:
+            prev = None
+
+        # -- lighting (reprojected only when an emitter changed)
+        if prev is not None and prev.fps.emitters == self.fps.emitters:
+            self.lighting = copy.copy(prev.lighting)
+            self.lighting.order, self.lighting.capped = prev.light_order_raw, False
+            self.reused.append("lighting")
+            self.timings["lighting"] = 0.0
+        else:
+            self.lighting = _lighting.project_lighting(scene, cfg.light_order, cfg.tolerance, cfg.max_order)
+            self.timings["lighting"] = self.lighting.time
+        self.light_order_raw = self.lighting.order
+        self.env = self.lighting.emitter
+
+        # -- shapes
+        shapes = list(scene.shapes())
+        if not shapes:
+            raise ValueError("shprt: the scene has no shapes")
+        self.entries = []
+        seen = {}
+        for i, s in enumerate(shapes):
+            sid = s.id()
+            name = sid if sid else f"<unnamed {i}: {_vis.shape_class(s)}>"
+            e = ShapeEntry(i, s, name)
+            e.ptr = mi.ShapePtr(s)
+            self.entries.append(e)
+            if sid:
+                seen[sid] = e
+            if s.is_emitter():
+                raise _lighting.LightingError(
+                    f"shprt: shape '{name}' is an area light; only distant lighting (envmap, "
+                    "constant) is supported")
+        ids = sorted(seen)
+        for prop, table in (("brdf_orders", cfg.brdf_orders), ("visibility_orders", cfg.visibility_orders)):
+            for sid in table:
+                if sid not in seen:
+                    raise PropertyError(
+                        f"shprt: property '{prop}' names shape id '{sid}', which is not in the scene "
+                        f"(shape ids: {', '.join(ids) if ids else 'none'}). Note that mi.load_file() "
+                        "merges meshes sharing a BSDF unless called with optimize=False.")
+        if cfg.pixel_visibility is not True:
+            for sid in cfg.pixel_visibility:
+                if sid not in seen:
+                    raise PropertyError(
+                        f"shprt: property 'pixel_visibility' names shape id '{sid}', which is not in "
+                        f"the scene (shape ids: {', '.join(ids) if ids else 'none'})")
+        same_shapes = prev is not None and prev.fps.shape_ptrs == self.fps.shape_ptrs
+
+        # -- BRDFs (classification errors first: they are cheap); redone per changed BSDF
+        t1 = time.perf_counter()
+        for e in self.entries:
+            old = prev.entries[e.index] if same_shapes else None
+            if old is not None and prev.fps.bsdfs[e.index] == self.fps.bsdfs[e.index]:
+                for f in ("brdf", "kappa", "brdf_auto", "brdf_order_raw", "brdf_captured", "brdf_reached"):
+                    setattr(e, f, getattr(old, f))
+                continue
+            e.brdf = _brdf.classify(e.shape.bsdf(), e.name)
+            self._brdf_order(e)
+            if old is not None:
+                self.reused.append(f"BRDF of '{e.name}' recomputed")
+        for e in self.entries:
+            e.brdf_order = e.brdf_order_raw
+        self.timings["brdf"] = time.perf_counter() - t1
+
+        # -- visibility (recomputed when any geometry changed)
+        t2 = time.perf_counter()
+        same_geometry = same_shapes and prev.fps.geometry == self.fps.geometry
+        if same_geometry:
+            self.geometry_hash, self.eps = prev.geometry_hash, prev.eps
+        else:
+            self.geometry_hash = scene_geometry_hash(scene)
+            self.eps = cfg.ray_offset if cfg.ray_offset > 0 else _vis.default_eps(scene)
+        for e in self.entries:
+            old = prev.entries[e.index] if same_geometry else None
+            if old is not None and old.brdf.two_sided == e.brdf.two_sided:
+                e.vis_raw, e.vis_auto = old.vis_raw, old.vis_auto
+            else:
+                self._visibility(scene, e)
+            e.vis = _frame_view(e.vis_raw)
+        if same_geometry:
+            self.reused.append("visibility")
+        self._apply_caps()
+        for e in self.entries:
+            _attach_buffers(e.vis, e.vis_raw)
+        self.light = self.lighting.truncated(window=cfg.light_window)
+        self.timings["visibility"] = time.perf_counter() - t2
+
+        # -- groups
+        self.groups = {}
+        for e in self.entries:
+            vmode = e.vis.mode
+            nV = e.vis.order if vmode != "none" else 1
+            kappa = round(e.kappa, 2) if e.brdf.kind == "projected" else 0.0
+            two = bool(e.brdf.two_sided) if vmode == "pixel" else False
+            key = (vmode, nV, e.brdf_order, e.brdf.kind, e.brdf.gray, kappa, two)
+            g = self.groups.get(key)
+            if g is None:
+                g = Group(key, self.lighting.order, nV, e.brdf_order, vmode, e.brdf.kind,
+                          e.brdf.gray, kappa, cfg.grid_t, two)
+                if vmode == "pixel":
+                    g.rule = _vis.SphereRule(nV, cfg.pixel_visibility_samples)
+                self.groups[key] = g
+            g.members.append(e)
+            e.group = g
+        self.warnings = _summary.warnings(self)
+        self.timings["precompute"] = time.perf_counter() - t0
+
+    # .....................................................................
+    def _apply_caps(self):
+        """Cap ``auto`` orders where higher bands cannot change the result.
+
+        ∫ L V ρ dΩ = ⟨L·ρ, V⟩ and L·ρ has order n_L + n_ρ - 1, so bands of V at or
+        above it integrate to zero: an auto n_V is capped at n_L + n_ρ - 1 (exact,
+        not an approximation); then an auto n_ρ at n_L + n_V - 1, and an auto n_L at
+        max over shapes of n_V + n_ρ - 1. Explicit orders are kept as given.
+        """
+        cfg = self.config
+        L = self.lighting
+        for e in self.entries:
+            v = e.vis
+            if e.vis_auto and v.mode != "none":
+                cap = L.order + e.brdf_order - 1
+                if v.order > cap:
+                    v.order, v.capped = cap, True
+        for e in self.entries:
+            if e.brdf_auto:
+                nV = e.vis.order if e.vis.mode != "none" else 1
+                cap = L.order + nV - 1
+                if e.brdf_order > cap:
+                    e.brdf_order, e.brdf_capped = cap, True
+        if cfg.light_order is None and L.kind != "constant":
+            cap = max((e.vis.order if e.vis.mode != "none" else 1) + e.brdf_order - 1 for e in self.entries)
+            if L.order > cap:
+                L.order, L.capped = cap, True
+
+    def _brdf_order(self, e: ShapeEntry):
+        cfg = self.config
+        order = cfg.brdf_orders.get(e.shape.id(), cfg.brdf_order) if e.shape.id() in cfg.brdf_orders \
+            else cfg.brdf_order
+        e.kappa = 0.0
+        if e.brdf.kind == "projected":
+            e.kappa = _brdf.kappa_for_width(_brdf.lobe_width(e.shape.bsdf()))
+        e.brdf_auto = order is None
+        if order is None:
+            e.brdf_order_raw, e.brdf_captured, e.brdf_reached = _brdf.lobe_spectrum_order(
+                e.shape.bsdf(), e.brdf, cfg.tolerance, cfg.max_order, kappa=e.kappa)
+        else:
+            e.brdf_order_raw, e.brdf_captured, e.brdf_reached = order, 1.0, True
+
+    def _visibility(self, scene, e: ShapeEntry):
+        """Compute (or load from the disk cache) the shape's visibility: ``e.vis_raw``."""
+        cfg = self.config
+        sid = e.shape.id()
+        order = cfg.visibility_orders[sid] if sid in cfg.visibility_orders else cfg.visibility_order
+        auto = order is None
+        e.vis_auto = auto
+        n_pre = cfg.max_order if auto else order
+        pixel = (not _vis.uses_vertices(e.shape)) or cfg.pixel_visibility is True \
+            or (sid and sid in cfg.pixel_visibility)
+        two = bool(e.brdf.two_sided)
+        mode = "pixel" if pixel else "vertex"
+        # what the entry holds: render-time shapes store the occlusion probe, plus
+        # its coefficients only when they choose an auto order
+        holds = ("probe+coeffs" if auto else "probe") if pixel else "vertex coeffs"
+        t0 = time.perf_counter()
+        rule = _vis.SphereRule(n_pre, cfg.visibility_samples)
+        if pixel:
+            P, Nn = _vis.sample_shape_points(e.shape, PROBE_POINTS)
+            F = None
+        else:
+            P, Nn, F = _vis.mesh_vertex_data(e.shape)
+        needs_coeffs = holds != "probe"
+        key = Hasher("visibility", self.geometry_hash, e.index, sid, e.cls, mode, holds, two,
+                     n_pre, rule.n_theta, rule.n_phi, float(self.eps)).hexdigest()
+        expect = {"kind": "visibility", "shape": e.name, "index": e.index, "mode": mode, "holds": holds,
+                  "two_sided": two, "order": n_pre, "rule": [rule.n_theta, rule.n_phi],
+                  "rows": int(P.shape[0]), "dtype": "float32"}
+        hit = self.cache.load(key, expect, _visibility_check(n_pre, int(P.shape[0]), needs_coeffs))
+        progress = _progress_bar() if cfg.progress else None
+        if hit is not None:
+            coeffs, occluded = hit[0]["coeffs"], bool(hit[1]["occluded"])
+        else:
+            occluded = _vis.probe_occluded(scene, P, Nn, self.eps, two_sided=two)
+            coeffs = np.zeros((0, n_pre * n_pre), np.float32)
+            if occluded and needs_coeffs:
+                coeffs, _ = _vis.project_points(scene, P, Nn, n_pre, rule, self.eps,
+                                                progress=None if pixel else progress,
+                                                desc=f"visibility {e.name}", two_sided=two)
+            self.cache.save(key, {"coeffs": np.ascontiguousarray(coeffs, dtype=np.float32)},
+                            dict(expect, occluded=bool(occluded)))
+        secs = time.perf_counter() - t0
+        cached = hit is not None
+        if not occluded:
+            e.vis_raw = _vis.ShapeVisibility("none", 1, seconds=secs, cached=cached)
+            return
+        n, cap, reached = (_orders.visibility_order(coeffs, cfg.tolerance, cfg.max_order)
+                           if auto else (order, 1.0, True))
+        if pixel:
+            e.vis_raw = _vis.ShapeVisibility(
+                "pixel", n, seconds=secs, cached=cached, captured=cap, reached=reached,
+                occluded_fraction=_vis.occluded_fraction(coeffs) if coeffs.size else 0.0)
+            return
+        import mitsuba as mi
+        e.vis_raw = _vis.ShapeVisibility("vertex", n, coeffs=coeffs,
+                                         faces=mi.UInt32(np.ascontiguousarray(F.reshape(-1), dtype=np.uint32)),
+                                         rule=rule, seconds=secs, cached=cached,
+                                         captured=cap, reached=reached,
+                                         occluded_fraction=_vis.occluded_fraction(coeffs))
+
+    # .....................................................................
+    # .....................................................................
+    def summary(self) -> str:
+        """The table of per-shape orders, grids and times (:func:`summary.summary`)."""
+        return _summary.summary(self)
+
+    def shade(self, scene, ray, active=True):
+        """Radiance of camera rays and the hit mask (:func:`shading.shade`)."""
+        return _shading.shade(self, scene, ray, active)
+
+
+def _ptr_id(ptr) -> int:
+    import mitsuba as mi
+    import drjit as dr
+    return int(np.asarray(dr.reinterpret_array(mi.UInt32, ptr)).reshape(-1)[0])
+
+
+def _frame_view(raw):
+    """This frame's copy of a shape's visibility: caps change ``order`` on the copy."""
+    v = copy.copy(raw)
+    v.capped = False
+    v.buffers = None
+    return v
+
+
+def _attach_buffers(v, raw):
+    """Per-vertex buffers at the frame's order, uploaded once per (shape, order)."""
+    if v.mode != "vertex":
+        return
+    store = raw.__dict__.setdefault("_buffers_by_order", {})
+    if v.order not in store:
+        store.clear()                  # one order at a time: no stale uploads kept
+        v.buffers = None
+        store[v.order] = v.buffers_for_render()
+    v.buffers = store[v.order]
+
+
+def _visibility_check(n_pre, rows, needs_coeffs):
+    """Validator of a cached visibility entry (see :meth:`Cache.load`)."""
+    def check(arrays, meta):
+        c = arrays.get("coeffs")
+        if c is None:
+            return "no 'coeffs' array"
+        if not isinstance(meta.get("occluded"), bool):
+            return "no 'occluded' flag"
+        if c.dtype != np.float32:
+            return f"coeffs dtype {c.dtype}, expected float32"
+        want = (rows if (meta["occluded"] and needs_coeffs) else 0, n_pre * n_pre)
+        if c.shape != want:
+            return f"coeffs shape {c.shape}, expected {want}"
+        if not np.all(np.isfinite(c)):
+            return "coeffs contain NaN or Inf"
+        if c.size and not (c[:, 0].min() >= -1e-3 and c[:, 0].max() <= SQRT4PI * (1 + 1e-3)):
+            return "coeffs are not those of a binary visibility (v_00 outside [0, 2√π])"
+        return None
+    return check
+
+
+def _progress_bar():
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+    return tqdm
+
+
+
+from . import shading as _shading  # noqa: E402  (they use the classes above)
+from . import summary as _summary  # noqa: E402

@@ -1,0 +1,228 @@
+r"""The XML properties of the ``shprt`` integrator: ONE declarative table.
+
+Every property is a :class:`Prop` (name, RST type, default, parser, doc). The
+table generates the plugin documentation (:func:`doc_table`, part of the
+integrator's docstring), the validated :class:`Config`, the conversion of
+command-line ``NAME=VALUE`` strings and of scene-file ``<default name="shprt_NAME">``
+values (:func:`convert`), so a property is added or changed in one place.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from . import orders as _o
+from .orders import PropertyError
+
+
+@dataclass(frozen=True)
+class Prop:
+    name: str
+    rst_type: str           # |int|, |string|, |float|, |bool|, or combinations
+    default: Any
+    parse: Callable          # (value, name) -> parsed value; raises PropertyError
+    doc: str
+    default_doc: str = ""   # how the default reads in the docs (else repr-ish)
+
+
+def _float_in(lo, hi, open_lo=False):
+    def parse(value, name):
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise PropertyError(f"shprt: property '{name}' must be a number in [{lo}, {hi}], "
+                                f"got {value!r}") from None
+        if not (math.isfinite(v) and (v > lo if open_lo else v >= lo) and v <= hi):
+            raise PropertyError(f"shprt: property '{name}' must be a number in "
+                                f"{'(' if open_lo else '['}{lo}, {hi}], got {v}")
+        return v
+    return parse
+
+
+def _bool(value, name):
+    import numpy as np
+    if isinstance(value, str) and value.strip().lower() in ("true", "false"):
+        return value.strip().lower() == "true"
+    if not isinstance(value, (bool, np.bool_)):
+        raise PropertyError(f"shprt: property '{name}' must be a boolean, got {value!r}")
+    return bool(value)
+
+
+def _string(value, name):
+    if not isinstance(value, str):
+        raise PropertyError(f"shprt: property '{name}' must be a string, got {value!r}")
+    return value
+
+
+def _order(value, name):
+    return _o.parse_order(value, name)
+
+
+def _overrides(value, name):
+    return _o.parse_overrides(value or None, name)
+
+
+def _choice(*choices):
+    return lambda value, name: _o.parse_choice(value, name, choices)
+
+
+def _int(lo, hi):
+    return lambda value, name: _o.parse_positive_int(value, name, lo, hi)
+
+
+METHODS = ("sphgrid", "gaunt", "recursive")
+WINDOWS = ("none", "hann", "lanczos")
+
+TABLE = (
+    Prop("light_order", "|int| or |string|", "auto", _order,
+         "SH order n_L (bands 0..n_L-1) of the environment lighting, or ``auto``: the "
+         "smallest order capturing ``1 - tolerance`` of the lighting's energy (its SH "
+         "power spectrum). A ``constant`` emitter is always order 1.", "``auto``"),
+    Prop("visibility_order", "|int| or |string|", "auto", _order,
+         "SH order n_V of the binary visibility of every shape, or ``auto`` (from the "
+         "shape's transfer spectrum). A shape that nothing occludes always gets order "
+         "1 and no precomputation.", "``auto``"),
+    Prop("brdf_order", "|int| or |string|", "auto", _order,
+         "SH order n_ρ of the cosine-weighted BSDF slice f·max(0, n·ω) of every shape, "
+         "or ``auto`` (from the projected lobe: 3 for ``diffuse`` at the default "
+         "tolerance, more for rough conductors as their roughness falls).", "``auto``"),
+    Prop("visibility_orders", "|string|", "", _overrides,
+         "Per-shape overrides of ``visibility_order`` by shape id, e.g. "
+         "``\"sphere3:3, sphere5:5, sphere9:9\"`` (values: integers or ``auto``).", "none"),
+    Prop("brdf_orders", "|string|", "", _overrides,
+         "Per-shape overrides of ``brdf_order`` by shape id, e.g. ``\"teapot:11, dragon:5\"``.",
+         "none"),
+    Prop("tolerance", "|float|", 0.01, lambda v, n: _o.parse_tolerance(v, n),
+         "Energy fraction an ``auto`` order may miss, in (0, 1).", "0.01"),
+    Prop("max_order", "|int|", 12, lambda v, n: _o.parse_order(v, n, allow_auto=False),
+         f"Largest order ``auto`` may choose (at most {_o.PRT_MAX_ORDER}, like every order).", "12"),
+    Prop("grid_t", "|string| or |int|", "exact", lambda v, n: _o.parse_grid_t(v, n),
+         "Spherical-grid parameter of the product: ``exact`` uses t = n_G + p - 1 with "
+         "p = 1 (n_G = n_L + n_V + n_ρ - 2) for every group of shading points, which "
+         "makes the product integral exact; an integer t selects the approximate, "
+         "cheaper grid (N_θ = ⌈t/2⌉, N_φ = t) for all of them (the summary warns when t is "
+         "below half the exact bound).", "``exact``"),
+    Prop("method", "|string|", "sphgrid", _choice(*METHODS),
+         "``sphgrid`` (the spherical-grid generalized product), ``gaunt`` (exact "
+         "Gaunt-tensor triple product) or ``recursive`` (recursive pairwise Gaunt "
+         "products, truncated to max order; an approximation).", "``sphgrid``"),
+    Prop("visibility_samples", "|int|", 2048, _int(1, 1 << 20),
+         "Number of ray directions per vertex (or shading point) over the sphere for "
+         "the visibility projection: a Gauss-Legendre × uniform grid N_θ × 2N_θ with "
+         "N_θ = max(n_V, ⌈√(S/2)⌉).", "2048"),
+    Prop("pixel_visibility_samples", "|int|", 512, _int(1, 1 << 20),
+         "The same for shapes whose visibility is computed at the shading points at "
+         "render time (see ``pixel_visibility``): every camera sample casts this many "
+         "rays (over the upper hemisphere: about half), so it is kept smaller.", "512"),
+    Prop("brdf_samples", "|float|", 1.0, _float_in(0.1, 16),
+         "Density multiplier of the BSDF projection rule ((n_ρ+6)·s × (2n_ρ+8)·s "
+         "nodes around the mirror direction) for non-diffuse BSDFs, in [0.1, 16].", "1.0"),
+    Prop("pixel_visibility", "|string|", "", lambda v, n: _o.parse_id_list(v, n),
+         "Shape ids (comma separated) or ``all`` whose visibility is computed at the "
+         "shading points at render time instead of per vertex. Mitsuba's analytic and "
+         "few-vertex built-in shapes (``sphere``, ``cylinder``, ``disk``, "
+         "``rectangle``, ``cube``) always are.", "none"),
+    Prop("ray_offset", "|float|", 0.0, _float_in(0.0, float("inf")),
+         "Offset of the visibility rays' origins along the vertex normal; 0 picks "
+         "1e-4 of the scene's bounding-box diagonal.", "0"),
+    Prop("light_window", "|string|", "none", _choice(*WINDOWS),
+         "Ringing control for the truncated lighting: ``none`` (the exact truncation), "
+         "``hann`` or ``lanczos`` (per-band factors σ_l that taper bands toward n_L, "
+         "trading sharpness for less overshoot around compact bright sources; see "
+         "``mi_shprod.prt.lighting.band_window``).", "``none``"),
+    Prop("clamp_negative", "|bool|", True, _bool,
+         "Clamp the exitant radiance at zero. A truncated SH product can be negative "
+         "where the truncated lighting rings (a sharp sun at a low n_L); radiance "
+         "cannot.", "|true|"),
+    Prop("max_wavefront", "|int|", 1 << 20, _int(0, 1 << 30),
+         "Largest number of camera samples shaded at once. Larger renders are split "
+         "into passes of ``max(1, max_wavefront // pixels)`` samples per pixel (with "
+         "distinct seeds) and averaged, so memory stays bounded as spp grows; 0 renders "
+         "every sample in one pass.", "1048576"),
+    Prop("cache", "|bool|", True, _bool,
+         "Cache precomputed visibility vectors on disk, keyed by the scene geometry, "
+         "shape, shaded side(s), order, what the entry holds and sample counts; entries "
+         "are validated on load and recomputed when they do not match.", "|true|"),
+    Prop("cache_dir", "|string|", "", _string,
+         "Cache directory; an unusable one turns the cache off with a warning.",
+         "``$MI_SHPROD_CACHE``, else ``.cache/mi_shprod``"),
+    Prop("progress", "|bool|", True, _bool,
+         "Show a progress bar for long precomputations.", "|true|"),
+    Prop("hide_emitters", "|bool|", False, _bool,
+         "Hide directly visible emitters (the background envmap).", "|false|"),
+)
+BY_NAME = {p.name: p for p in TABLE}
+DEFAULTS = {p.name: p.default for p in TABLE}
+
+
+def doc_table() -> str:
+    """The ``pluginparameters`` RST block of every property, from :data:`TABLE`."""
+    import textwrap
+    out = [".. pluginparameters::", ""]
+    for p in TABLE:
+        body = textwrap.wrap(f"{p.doc} (Default: {p.default_doc})", 80)
+        out += [f" * - {p.name}", f"   - {p.rst_type}", "   - " + body[0]]
+        out += ["     " + line for line in body[1:]]
+        out.append("")
+    return "\n".join(out)
+
+
+class Config:
+    """Validated integrator properties (see :data:`TABLE`); attributes by name,
+    ``None`` for ``auto`` orders and ``exact`` grids."""
+
+    def __init__(self, values: dict | None = None, **kw):
+        v = dict(DEFAULTS)
+        v.update(values or {})
+        v.update(kw)
+        unknown = set(v) - set(DEFAULTS)
+        if unknown:
+            raise PropertyError(f"shprt: unknown propert{'ies' if len(unknown) > 1 else 'y'} "
+                                f"{', '.join(sorted(unknown))} (known: {', '.join(DEFAULTS)})")
+        for p in TABLE:
+            setattr(self, p.name, p.parse(v[p.name], p.name))
+        self.cache_dir = self.cache_dir or None
+        if self.grid_t is not None and self.method != "sphgrid":
+            raise PropertyError(f"shprt: property 'grid_t' = {self.grid_t} selects the approximate "
+                                f"spherical grid, which only method 'sphgrid' uses (method is "
+                                f"'{self.method}'); use grid_t = 'exact'")
+
+    @classmethod
+    def from_props(cls, props):
+        """From a ``mi.Properties`` (the XML/dict plugin arguments)."""
+        return cls({name: props.get(name) for name in DEFAULTS if name in props})
+
+    def __repr__(self):
+        def o(x):
+            return "auto" if x is None else x
+        return (f"light_order={o(self.light_order)}, visibility_order={o(self.visibility_order)}, "
+                f"brdf_order={o(self.brdf_order)}, method={self.method}, "
+                f"grid_t={'exact' if self.grid_t is None else self.grid_t}, tolerance={self.tolerance}")
+
+
+def convert(name: str, text: str):
+    """A property's value from a string (command line ``--set``, scene-file
+    ``<default>``), typed by the table: booleans, integers and floats where the
+    property takes them; ``auto``/``exact`` and other words stay strings."""
+    if name not in BY_NAME:
+        raise PropertyError(f"shprt: unknown property '{name}' (known: {', '.join(DEFAULTS)})")
+    p = BY_NAME[name]
+    t = text.strip()
+    if "|bool|" in p.rst_type:
+        if t.lower() in ("true", "false"):
+            return t.lower() == "true"
+        raise PropertyError(f"shprt: property '{name}' must be true or false, got {text!r}")
+    if "|int|" in p.rst_type:
+        try:
+            return int(t)
+        except ValueError:
+            if "|string|" in p.rst_type:
+                return t
+            raise PropertyError(f"shprt: property '{name}' must be an integer, got {text!r}") from None
+    if "|float|" in p.rst_type:
+        try:
+            return float(t)
+        except ValueError:
+            raise PropertyError(f"shprt: property '{name}' must be a number, got {text!r}") from None
+    return t

@@ -1,0 +1,128 @@
+r"""Shading camera rays with a precomputed :class:`~mi_shprod.prt.precompute.PRTScene`:
+gather each group's shading points, their visibility (interpolated per vertex or
+cast at render time), BRDF lobe and the lighting, and integrate the product
+``∫ L V ρ dω`` per channel with the group's method and grid.
+
+(``self`` is the PRTScene throughout.)
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import brdf as _brdf
+from . import visibility as _vis
+from ..sh import SQRT4PI
+
+
+def shade(self, scene, ray, active=True):
+    """Radiance of camera rays (Spectrum) and the hit mask."""
+    import mitsuba as mi
+    import drjit as dr
+    active = mi.Bool(active)
+    pi = scene.ray_intersect_preliminary(ray, coherent=True, active=active)
+    si = pi.compute_surface_interaction(ray, mi.RayFlags.All, active)
+    valid = active & si.is_valid()
+    result = dr.zeros(mi.Spectrum, dr.width(valid))
+    if not self.config.hide_emitters:
+        miss = active & ~valid
+        result = dr.select(miss, self.env.eval(si, miss), result)
+    prim_uv = mi.Point2f(pi.prim_uv)
+    dr.eval(si, prim_uv, result, valid)
+    for g in self.groups.values():
+        mask = mi.Bool(False)
+        for e in g.members:
+            mask |= valid & (si.shape == e.ptr)
+        idx = dr.compress(mask)
+        M = dr.width(idx)
+        if M == 0:
+            continue
+        chunk = g.chunk_lanes(self.channels)
+        for s0 in range(0, M, chunk):
+            sub = idx if M <= chunk else dr.gather(mi.UInt32, idx, dr.opaque(mi.UInt32, s0) + dr.arange(mi.UInt32, min(M, s0 + chunk) - s0))
+            sig = dr.gather(mi.SurfaceInteraction3f, si, sub)
+            uvg = dr.gather(mi.Point2f, prim_uv, sub)
+            col = _shade_group(self, g, scene, sig, uvg)
+            if self.config.clamp_negative:
+                col = dr.maximum(col, 0.0)
+            dr.scatter(result, col, sub)
+            dr.eval(result)
+    return result, valid
+
+def _visibility_lanes(self, g, scene, si, uv):
+    import drjit as dr
+    if g.vmode == "none":
+        return None
+    if g.vmode == "pixel":
+        return _vis.shading_point_visibility(scene, si, g.n_V, g.rule, two_sided=g.two_sided)
+    V = None
+    for e in g.members:
+        bufs = e.vis.buffers_for_render()
+        if len(g.members) == 1:
+            return _vis.interpolate(bufs, e.vis.faces, si.prim_index, uv)
+        m = si.shape == e.ptr
+        vals = _vis.interpolate(bufs, e.vis.faces, si.prim_index, uv, m)
+        V = vals if V is None else [dr.select(m, a, b) for a, b in zip(vals, V)]
+    return V
+
+def _shade_group(self, g, scene, si, uv):
+    import mitsuba as mi
+    import drjit as dr
+    V = _visibility_lanes(self, g, scene, si, uv)
+    C = self.channels
+    cos_i = mi.Frame3f.cos_theta(si.wi)
+    if g.kind == "diffuse":
+        two = [e for e in g.members if e.brdf.two_sided]
+        nrm = si.sh_frame.n
+        front = cos_i > 0
+        if two:
+            flip = ~front
+            if len(two) != len(g.members):
+                is_two = mi.Bool(False)
+                for e in two:
+                    is_two |= si.shape == e.ptr
+                flip &= is_two
+            nrm = dr.select(flip, -nrm, nrm)
+            lit = front | flip
+        else:
+            lit = front
+        lobe = _brdf.diffuse_lobe(g.n_rho, nrm)
+        albedo = si.bsdf().eval_diffuse_reflectance(si, lit)
+        I = _integrals(self, g, V, [lobe], shared=True)
+        out = mi.Spectrum(*[albedo[c] * I[c] for c in range(C)])
+        return dr.select(lit, out, 0.0)
+    rho = _brdf.project_lobe(si, g.n_rho, samples=self.config.brdf_samples, kappa=g.kappa)
+    if g.gray:
+        I = _integrals(self, g, V, [rho[0]], shared=True)
+    else:
+        I = _integrals(self, g, V, rho, shared=False)
+    return mi.Spectrum(*I)
+
+def _integrals(self, g, V, lobes, shared):
+    """∫ L_c V ρ dΩ per channel c. ``lobes``: [ρ] (shared by channels) or [ρ_c]."""
+    import drjit as dr
+    from ..product import product_integral, product_integral_channels
+    method = self.config.method
+    L = self.light
+    C = L.shape[0]
+    if method == "sphgrid":
+        lane = [V] if V is not None else []
+        if shared:
+            res = product_integral_channels(L, *lane, lobes[0], t=g.t_arg)
+        else:
+            res = [product_integral(L[c], *lane, lobes[c], t=g.t_arg) for c in range(C)]
+        dr.eval(res)
+        return res
+    from .. import baselines as _bl
+    Vin = V if V is not None else np.array([SQRT4PI])
+    res = []
+    for c in range(C):
+        rho = lobes[0] if shared else lobes[c]
+        if method == "gaunt":
+            res.append(_bl.gaunt_triple_integral(L[c], Vin, rho))
+        else:
+            r = _bl.recursive_product(L[c], Vin, rho, p=1)
+            res.append(r[0] * SQRT4PI)
+    dr.eval(res)
+    return res
+
+

@@ -1,0 +1,105 @@
+r"""What ``shprt`` chose, in words: the per-shape summary table and the warnings
+(situations a user cannot see in the image: lighting not captured, orders limited
+by ``max_order``, an approximate grid far below the exact bound)."""
+from __future__ import annotations
+
+
+def warnings(self) -> list:
+    """Situations a user cannot see in the image, surfaced as warnings."""
+    cfg = self.config
+    L = self.lighting
+    w = []
+    if cfg.light_order is None and not L.reached:
+        w.append(f"lighting order n_L={L.order} captures {100 * L.captured:.1f}% of the lighting's "
+                 f"energy, less than the {100 * (1 - cfg.tolerance):.1f}% that tolerance={cfg.tolerance} "
+                 "asks (a compact bright source such as a sun?): expect ringing"
+                 + ("" if cfg.light_window != "none" else "; light_window='hann' reduces it")
+                 + ("" if cfg.clamp_negative else ", and negative radiance since clamp_negative is off"))
+    for e in self.entries:
+        lim = [x for x, hit in (("n_rho", e.brdf_auto and not e.brdf_reached and not e.brdf_capped),
+                                ("n_V", e.vis_auto and not e.vis.reached and not e.vis.capped)) if hit]
+        if lim:
+            w.append(f"shape '{e.name}': auto {' and '.join(lim)} limited by max_order={cfg.max_order} "
+                     "(tolerance not reached)")
+    if cfg.grid_t is not None:
+        low = sorted({g.t_exact for g in self.groups.values() if 2 * g.t < g.t_exact})
+        if low:
+            w.append(f"grid_t={cfg.grid_t} is far below the exact bound (t={', '.join(map(str, low))} "
+                     "for these orders): the approximate products will be far from exact; use "
+                     "grid_t='exact' or a t near the bound")
+    return w
+
+
+def summary(self) -> str:
+    """The summary table of a :class:`~mi_shprod.prt.precompute.PRTScene`."""
+    L = self.lighting
+    cfg = self.config
+    lines = [
+        f"shprt: method {cfg.method}, grid {'exact' if cfg.grid_t is None else f't={cfg.grid_t}'}, "
+        f"tolerance {cfg.tolerance}",
+        f"  lighting: {L.kind}, order n_L={L.order} (captures {100 * L.captured:.2f}% of its energy"
+        f"{'' if L.reached else ', max_order reached'}"
+        f"{'; capped at max(n_V + n_rho - 1), exact' if getattr(L, 'capped', False) else ''}"
+        f"{'' if cfg.light_window == 'none' else f'; {cfg.light_window} window'}); "
+        f"{L.quadrature}; {L.time:.2f} s",
+    ]
+    hdr = f"  {'shape':<24} {'type':<10} {'BSDF':<20} {'n_L':>3} {'n_V':>3} {'n_rho':>5}  " \
+          f"{'visibility':<26} {'grid':<16} {'precompute':>10} {'memory':>9}"
+    lines.append(hdr)
+    lines.append("  " + "-" * (len(hdr) - 2))
+    for e in self.entries:
+        v = e.vis
+        if v.mode == "none":
+            vdesc = "unoccluded (V=1)"
+        elif v.mode == "vertex":
+            vdesc = f"per vertex ({e.shape.vertex_count()})"
+        else:
+            vdesc = "render time"
+        if e.brdf.two_sided and v.mode != "none":
+            vdesc += ", 2-sided"
+        if v.cached:
+            vdesc += " [cache]"
+        nv = "1" if v.mode == "none" else str(v.order)
+        bname = e.brdf.cls + ("" if e.brdf.kind == "diffuse" else "*")
+        mem = v.memory_bytes
+        lines.append(
+            f"  {e.name[:24]:<24} {e.cls[:10]:<10} {bname[:20]:<20} {L.order:>3} {nv:>3} "
+            f"{e.brdf_order:>5}  {vdesc[:26]:<26} {e.group.describe_grid():<16} "
+            f"{v.time:>9.2f}s {_fmt_bytes(mem):>9}")
+    notes = []
+    if any(e.brdf.kind == "projected" for e in self.entries):
+        notes.append("* BSDF projected per shading point from bsdf.eval at render time")
+    for e in self.entries:
+        if e.brdf.note:
+            notes.append(f"note: shape '{e.name}': {e.brdf.note}")
+        if e.vis.mode == "pixel":
+            notes.append(f"note: shape '{e.name}': visibility cast at render time "
+                         f"({e.group.rule.size} rays per "
+                         "shading point; slower than per-vertex precomputation)")
+        caps = [w for w, c in (("n_V", getattr(e.vis, "capped", False)), ("n_rho", e.brdf_capped)) if c]
+        if caps:
+            notes.append(f"note: shape '{e.name}': auto {' and '.join(caps)} capped where higher bands "
+                         "integrate to zero against the other factors (exact)")
+    if self.reused:
+        notes.append("reused from the previous frame: " + ", ".join(self.reused))
+    lines.append(f"  groups: {len(self.groups)} (orders / BSDF path); "
+                 f"precompute total {self.timings.get('precompute', 0):.2f} s "
+                 f"(lighting {self.timings.get('lighting', 0):.2f}, BRDF {self.timings.get('brdf', 0):.2f}, "
+                 f"visibility {self.timings.get('visibility', 0):.2f})")
+    lines += ["  WARNING: " + w for w in self.warnings]
+    lines += ["  " + n for n in notes]
+    return "\n".join(lines)
+
+# .....................................................................
+# shading
+
+
+def _fmt_bytes(b):
+    if b <= 0:
+        return "-"
+    for unit in ("B", "KB", "MB", "GB"):
+        if b < 1024 or unit == "GB":
+            return f"{b:.0f} {unit}" if unit == "B" else f"{b:.1f} {unit}"
+        b /= 1024.0
+
+
