@@ -16,6 +16,27 @@ Accepted input forms (for every public product function):
 
 A 1-D numpy vector ``[n²]`` passed with Dr.Jit inputs broadcasts against their
 lanes (lighting shared by every shading point).
+
+Refused with a ``TypeError`` naming the argument: a list/tuple holding numpy
+arrays (ambiguous: the SoA form in numpy would be read as a ``[n², N]`` array;
+use ``np.stack(cols, axis=-1)`` or Dr.Jit Floats; plain nested Python float lists
+are numpy-like input), numpy masked arrays (their mask would be ignored; use
+``.filled(value)`` or ``.compressed()``), complex or non-numeric dtypes.
+
+numpy precision: float64, longdouble and integer inputs (in any byte order) are
+computed in float64; float32 and float16 in float32. Dr.Jit inputs mixing AD and
+non-AD arrays of one backend and precision are promoted to the AD type (the
+result is the AD tensor / Float type).
+
+Empty batches (numpy ``[0, n²]``, tensors ``[0, n²]``, width-0 Floats) give
+empty results of the output's form and shape.
+
+Dynamic range (:func:`scale_lanes`, :func:`restore_scale`, :func:`extreme_lanes`,
+:func:`host_normalize`; used by :mod:`mi_shprod.product`, whose docstring
+describes the behaviour): inputs are scaled by powers of two (per lane for lane
+inputs, per vector on the host for broadcast inputs) so that products of grid
+values stay in range, and the result is multiplied back by ``2^Σe`` in at most
+three exact steps of one sign: it is ±inf only when the true result is, never NaN.
 """
 from __future__ import annotations
 
@@ -38,12 +59,45 @@ class Prepared:
         self.batch_shape = ()
 
 
+def check_form(c, name):
+    """Refuse numpy-like inputs whose meaning would be silently wrong: masked arrays
+    (the mask would be ignored) and lists/tuples holding numpy arrays (ambiguous)."""
+    if isinstance(c, np.ma.MaskedArray):
+        raise TypeError(f"{name}: numpy masked arrays are not supported (the mask would be ignored); "
+                        "pass c.filled(value) or c.compressed() (an ndarray)")
+    if isinstance(c, (list, tuple)) and len(c) > 0:
+        first = c[0]
+        nested = first if isinstance(first, (list, tuple)) else ()
+        if any(isinstance(v, np.ndarray) and v.ndim > 0 for v in c) or \
+                any(isinstance(v, np.ndarray) and v.ndim > 0 for v in nested):
+            raise TypeError(f"{name}: a list/tuple of numpy arrays is ambiguous (a structure of arrays "
+                            "would be read as an array [n², N]); pass one numpy array [..., n²], e.g. "
+                            "np.stack(cols, axis=-1), or a list of n² Dr.Jit Floats")
+
+
+def is_double_dtype(dt) -> bool:
+    """numpy inputs computed in float64: float64/longdouble (any byte order), integers."""
+    dt = np.dtype(dt)
+    return dt.kind in "iu" or (dt.kind == "f" and dt.itemsize >= 8)
+
+
+def check_max_order(n, name):
+    """Input orders of products are limited to ``sh.MAX_ORDER`` (bounded compile time)."""
+    from .sh import MAX_ORDER
+    if n > MAX_ORDER:
+        raise ValueError(f"{name}: SH order {n} ({n * n} coefficients) is above the largest supported "
+                         f"order MAX_ORDER={MAX_ORDER} for products (accepted: 1..{MAX_ORDER}; higher "
+                         "orders do not compile in bounded time)")
+    return n
+
+
 def numpy_inputs(coeffs, names):
     """Validate numpy-like inputs: real, finite, ``[..., n²]`` with a perfect-square
     last axis and batch shapes that broadcast. Returns (arrays, orders, batch shape);
     every error names the argument."""
     arrs = []
     for c, name in zip(coeffs, names):
+        check_form(c, name)
         try:
             a = np.asarray(c)
         except Exception as e:  # pragma: no cover - exotic objects
@@ -56,7 +110,7 @@ def numpy_inputs(coeffs, names):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{name}: contains NaN or Inf; SH coefficients must be finite")
         arrs.append(a)
-    orders = [order_of(a.shape[-1], name) for a, name in zip(arrs, names)]
+    orders = [check_max_order(order_of(a.shape[-1], name), name) for a, name in zip(arrs, names)]
     try:
         bshape = np.broadcast_shapes(*[a.shape[:-1] for a in arrs])
     except ValueError:
@@ -104,6 +158,8 @@ def prepare(coeffs, names=None) -> Prepared:
     if len(coeffs) == 0:
         raise ValueError("coeffs: need at least one SH coefficient input")
     names = names or [f"coeffs[{i}]" for i in range(len(coeffs))]
+    for c, name in zip(coeffs, names):
+        check_form(c, name)
     P = Prepared()
     kinds = []
     for c in coeffs:
@@ -130,7 +186,7 @@ def prepare(coeffs, names=None) -> Prepared:
     # determine backend/precision
     if P.kind == "numpy":
         arrs, orders, bshape = numpy_inputs(coeffs, names)
-        double = any(a.dtype == np.float64 or np.issubdtype(a.dtype, np.integer) for a in arrs)
+        double = any(is_double_dtype(a.dtype) for a in arrs)
         P.Float = float_type(default_backend(), double)
         P.batch_shape = bshape
         N = int(np.prod(bshape)) if bshape else 1
@@ -155,16 +211,19 @@ def prepare(coeffs, names=None) -> Prepared:
     double = vt == dr.VarType.Float64
     if vt not in (dr.VarType.Float32, dr.VarType.Float64):
         raise TypeError(f"coeffs: Dr.Jit inputs must be float32 or float64 arrays, got {vt}")
-    P.Float = float_type(backend, double, ad=dr.is_diff_v(ref))
+    jit_vals = [c if k == "tensor" else v for c, k in zip(coeffs, kinds) if k != "numpy"
+                for v in ((c,) if k == "tensor" else [v for v in c if _is_drjit(v)])]
+    # AD and non-AD arrays of one backend/precision mix: promote to the AD type
+    ad = any(dr.is_diff_v(v) for v in jit_vals)
+    P.Float = float_type(backend, double, ad=ad)
     if P.kind == "tensor":
-        P.Tensor = type(ref)
+        ttypes = {type(v) for v in jit_vals}
+        P.Tensor = ttypes.pop() if len(ttypes) == 1 else dr.tensor_t(P.Float)
     widths = {}
     for i, (c, name) in enumerate(zip(coeffs, names)):
         if isinstance(c, np.ndarray) or (isinstance(c, (list, tuple)) and not any(_is_drjit(v) for v in c)):
-            a = np.asarray(c, dtype=np.float64)
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"{name}: contains NaN or Inf; SH coefficients must be finite")
-            n = order_of(a.shape[-1], name)
+            a = numpy_inputs([c], [name])[0][0].astype(np.float64)
+            n = check_max_order(order_of(a.shape[-1], name), name)
             if a.size != n * n:
                 raise ValueError(f"{name}: a numpy input mixed with Dr.Jit inputs must be one vector [n²] "
                                  f"(broadcast to every lane); got shape {a.shape}")
@@ -182,8 +241,13 @@ def prepare(coeffs, names=None) -> Prepared:
                 N = shp[0]
             else:
                 raise ValueError(f"{name}: expected a tensor shaped [N, n²] or [n²], got {shp}")
+            check_max_order(n, name)
             arr = c.array
-            if N == 1:
+            if type(arr) is not P.Float:   # non-AD tensor among AD inputs
+                arr = P.Float(arr)
+            if N == 0:
+                cols = [dr.zeros(P.Float, 0) for _ in range(n * n)]
+            elif N == 1:
                 cols = [dr.gather(P.Float, arr, dr.uint32_array_t(P.Float)(k)) for k in range(n * n)]
             else:
                 idx = dr.arange(dr.uint32_array_t(P.Float), N) * (n * n)
@@ -198,11 +262,11 @@ def prepare(coeffs, names=None) -> Prepared:
                     cols.append(v if type(v) is P.Float else P.Float(v))
                 else:
                     cols.append(P.Float(float(v)))
-            n = order_of(len(cols), name)
+            n = check_max_order(order_of(len(cols), name), name)
             ws = {dr.width(v) for v in cols}
             if len(ws - {1}) > 1:
                 raise ValueError(f"{name}: its Floats have different widths {sorted(ws)}")
-            N = max(ws)
+            N = next(iter(ws - {1}), 1)
         P.orders.append(n)
         if N != 1:
             widths[name] = N
@@ -264,3 +328,155 @@ def finish(P: Prepared, outs, n_out):
     res = np.stack(cols, axis=-1) if cols else np.zeros((N, 0))
     dt = np.float64 if dr.type_v(P.Float) == dr.VarType.Float64 else np.float32
     return res.astype(dt).reshape(P.batch_shape + (n_out,))
+
+
+# ----------------------------------------------------------------------------- dynamic range
+def _exp_bits(Float):
+    """(UInt type, Int type, mantissa bits, exponent bias, largest |e| of a normal 2^e)."""
+    import drjit as dr
+    if dr.type_v(Float) == dr.VarType.Float64:
+        return dr.uint64_array_t(Float), dr.int64_array_t(Float), 52, 1023, 1022
+    return dr.uint32_array_t(Float), dr.int32_array_t(Float), 23, 127, 126
+
+
+def _pow2(Float, e):
+    """2^e as Float for an integer array e in [-S, S] (S = 126 / 1022): exact, normal."""
+    import drjit as dr
+    UInt, Int, mant, bias, _ = _exp_bits(Float)
+    return dr.reinterpret_array(Float, UInt(Int(e) + bias) << mant)
+
+
+def _maxabs(cols):
+    """Per-lane max |v| over a list of Floats (detached; tree reduction)."""
+    import drjit as dr
+    mags = [dr.abs(dr.detach(v)) for v in cols]
+    while len(mags) > 1:
+        mags = [dr.maximum(mags[j], mags[j + 1]) if j + 1 < len(mags) else mags[j]
+                for j in range(0, len(mags), 2)]
+    return mags[0]
+
+
+def _lane_exponent(cols, Float):
+    """Per-lane e = floor(log2 max_j |f_j|) as an Int32 array (-bias for 0/subnormal)."""
+    import drjit as dr
+    UInt, Int, mant, bias, _ = _exp_bits(Float)
+    Int32 = dr.int32_array_t(Float)
+    return Int32(Int(dr.reinterpret_array(UInt, _maxabs(cols)) >> mant) - bias)
+
+
+def scale_lanes(lane, Float):
+    """Lane inputs (list of lists of Float) scaled per lane by ``2^-e``,
+    ``e = clip(floor(log2 max_j |f_j|), -S, S)`` (max |f| · 2^-e in [1, 4)), and the
+    per-lane sum of the e's (Int32), to be restored by :func:`restore_scale`. The
+    scale comes from detached values (piecewise constant): gradients are unaffected."""
+    import drjit as dr
+    _, _, _, _, S = _exp_bits(Float)
+    E = None
+    new = []
+    for cols in lane:
+        e = dr.clip(_lane_exponent(cols, Float), -S, S)
+        inv = _pow2(Float, -e)
+        new.append([v * inv for v in cols])
+        E = e if E is None else E + e
+    return new, E
+
+
+def extreme_lanes(lane, results, Float):
+    """Lazy per-lane Bool: True where the *unscaled* computation (without
+    :func:`scale_lanes`) may be wrong, from the evaluated results and the inputs:
+
+    * overflow: an intermediate beyond the type's range makes the result non-finite
+      (inf, or NaN from inf - inf / 0 · inf): the integral and the l = 0 output sum
+      every grid point with a positive weight, so ``~isfinite`` of those (``results``)
+      catches it (a result that overflows by itself flags a lane in vain: the scaled
+      rerun gives the same ±inf);
+    * underflow: partial products lose precision below the normal range when
+      ``Σ_k min(0, e_k) <= -(emax - 26)`` (float32; float64 alike), e_k the exponent
+      of lane input k's largest coefficient. The l <= 1 coefficients give a lower
+      bound of it, so the test is conservative; a lane whose l <= 1 coefficients are
+      all 0 (e.g. zero visibility) is not flagged by it.
+
+    It runs as a small kernel after the product's (reading the result and four
+    columns per input: evaluating it *with* the product kernel slowed that by ~18 %
+    at n = 16). Flagged lanes are computed again scaled (``product._checked``)."""
+    import drjit as dr
+    UInt, Int, mant, bias, S = _exp_bits(Float)
+    Int32 = dr.int32_array_t(Float)
+    flag = None
+    for r in results:
+        f = ~dr.isfinite(dr.detach(r))
+        flag = f if flag is None else flag | f
+    lo = -(S + 1) + (26 if S < 200 else 60)
+    sm = None
+    for cols in lane:
+        m = _maxabs(cols[:4])
+        e = Int32(Int(dr.reinterpret_array(UInt, m) >> mant) - bias)
+        e = dr.select(m == 0, Int32(0), dr.minimum(e, 0))
+        sm = e if sm is None else sm + e
+    if sm is not None:
+        flag = (sm <= lo) if flag is None else flag | (sm <= lo)
+    return flag
+
+
+_OPAQUE_INT = {}
+
+
+def _opaque(T, v):
+    """A cached width-1 opaque array holding ``v``: host scale factors enter the kernel
+    as data, so inputs of another magnitude reuse the compiled kernel."""
+    import drjit as dr
+    key = (T, v)
+    hit = _OPAQUE_INT.get(key)
+    if hit is None:
+        if len(_OPAQUE_INT) > 256:
+            _OPAQUE_INT.clear()
+        hit = _OPAQUE_INT[key] = dr.opaque(T, v)
+    return hit
+
+
+def restore_scale(outs, E, E_host, Float):
+    """``outs · 2^(E + E_host)`` per lane (E: Int32 array or None; E_host: int), in
+    steps of ``2^s``, |s| <= S, all of one sign: an intermediate value never
+    overflows unless the result does (then ±inf; never NaN for finite outs)."""
+    import drjit as dr
+    _, _, _, _, S = _exp_bits(Float)
+    if E is None:   # host exponent only: 1 factor (3 at most), opaque
+        e = max(-3 * S, min(3 * S, int(E_host)))
+        steps = [max(-S, min(S, e))]
+        e -= steps[0]
+        while e:
+            steps.append(max(-S, min(S, e)))
+            e -= steps[-1]
+        factors = [_opaque(Float, float(2.0 ** s)) for s in steps]
+    else:
+        Int32 = dr.int32_array_t(Float)
+        e = dr.clip(E + _opaque(Int32, int(E_host)), -3 * S, 3 * S)
+        factors = []
+        for _ in range(3):
+            s = dr.clip(e, -S, S)
+            factors.append(_pow2(Float, s))
+            e = e - s
+    res = []
+    for v in outs:
+        for f in factors:
+            v = v * f
+        res.append(v)
+    return res
+
+
+def host_normalize(v):
+    """(v · 2^-e, e) for a float64 numpy array with ``e`` the exponent of max|v|
+    (``np.frexp``; 0 for an all-zero v): exact, max |v · 2^-e| in [0.5, 1)."""
+    v = np.asarray(v, dtype=np.float64)
+    m = float(np.max(np.abs(v))) if v.size else 0.0
+    if m == 0.0 or not np.isfinite(m):
+        return v, 0
+    e = int(np.frexp(m)[1])
+    return np.ldexp(v, -e), e
+
+
+def can_synchronize() -> bool:
+    """False inside symbolic / frozen scopes, where nothing may be evaluated."""
+    import drjit as dr
+    return not (dr.flag(dr.JitFlag.SymbolicScope) or dr.flag(dr.JitFlag.FreezingScope)
+                or dr.flag(dr.JitFlag.ForbidSynchronization))

@@ -16,8 +16,20 @@ convert them to the working precision once per backend/dtype):
 
 ``forward`` is the separable SH → grid synthesis (Eq. 25), ``inverse`` the
 grid → order-p SH analysis (Eq. 37). They are exact under the conditions of
-:mod:`mi_shprod.resolution`. The numpy methods here are the float64 reference
-implementation; :mod:`mi_shprod.kernel` is the vectorized Dr.Jit one.
+:mod:`mi_shprod.resolution`. A round trip of an order-p function is exact up
+to ``SphGrid.max_exact_order = min(N_theta, ⌊(N_phi + 1)/2⌋)``
+(:func:`mi_shprod.resolution.round_trip_order`); ``inverse(values, p)`` with a
+larger p returns aliased coefficients of the grid's quadrature sums (the
+approximate analysis): ``exact=True`` raises a ``ValueError`` naming the
+grid's largest exact order instead, ``exact=False`` asks for the approximate
+analysis silently, and the default (``exact=None``) computes it with a
+``RuntimeWarning`` (the default warns rather than raises because approximate
+grid references, e.g. in the tests, use it on purpose). The tables and
+conversions take any order up to the grid limit
+(:data:`mi_shprod.resolution.MAX_T`), not only input orders up to
+``sh.MAX_ORDER``: full-order products go beyond it. The numpy methods here are
+the float64 reference implementation; :mod:`mi_shprod.kernel` is the vectorized
+Dr.Jit one.
 
 Nodes come from Newton's method on the three-term recurrence started from
 Tricomi's asymptotic estimate, polished to float64 round-off; checked against
@@ -31,8 +43,19 @@ from functools import lru_cache
 
 import numpy as np
 
-from .resolution import grid_shape
-from .sh import legendre_table, order_of, check_order
+from .resolution import grid_shape, round_trip_order, MAX_T
+from .sh import legendre_table, order_of
+
+
+def _table_order(n, name: str = "n") -> int:
+    """An order for grid tables: an int in [1, MAX_T] (full-order products exceed
+    ``sh.MAX_ORDER``)."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+        raise TypeError(f"{name}: SH order must be an integer >= 1, got {n!r}")
+    n = int(n)
+    if n < 1 or n > MAX_T:
+        raise ValueError(f"{name}: SH order must be in [1, {MAX_T}] for grid tables, got {n}")
+    return n
 
 
 def _legendre_and_derivative(n: int, x: np.ndarray):
@@ -110,13 +133,19 @@ class SphGrid:
     def shape(self):
         return (self.n_theta, self.n_phi)
 
+    @property
+    def max_exact_order(self) -> int:
+        """Largest order p whose round trip SH → grid → SH is exact on this grid:
+        ``min(N_theta, ⌊(N_phi + 1)/2⌋)`` (:func:`mi_shprod.resolution.round_trip_order`)."""
+        return round_trip_order(self.n_theta, self.n_phi)
+
     def legendre(self, n: int) -> np.ndarray:
         """C[i, l, m] = C_l^m(θ_i), m >= 0, shape [N_theta, n, n] (float64)."""
-        return legendre_table(check_order(n), np.ascontiguousarray(self.x).tobytes())
+        return legendre_table(_table_order(n), np.ascontiguousarray(self.x).tobytes())
 
     def azimuth(self, n: int) -> np.ndarray:
         """R[j, m + n - 1] = R_m(φ_j), shape [N_phi, 2n - 1] (float64)."""
-        return azimuth_table(self.n_phi, check_order(n))
+        return azimuth_table(self.n_phi, _table_order(n))
 
     def directions(self) -> np.ndarray:
         """Unit directions of the grid points, shape [N_theta, N_phi, 3]."""
@@ -156,12 +185,30 @@ class SphGrid:
         s = np.einsum("...lk,ilk->...ik", F, Cm)      # s_m(θ_i)
         return np.einsum("...ik,jk->...ij", s, R)
 
-    def inverse(self, values, p: int):
-        """Grid values [..., N_theta, N_phi] → order-p SH coefficients [..., p²] (Eq. 37)."""
+    def inverse(self, values, p: int, exact=None):
+        """Grid values [..., N_theta, N_phi] → order-p SH coefficients [..., p²] (Eq. 37).
+
+        ``exact``: for ``p > max_exact_order`` (the round trip of an order-p
+        function would alias) ``True`` raises a ``ValueError``, ``False``
+        returns the approximate analysis (the grid's quadrature sums, as the
+        approximate product variant uses them), ``None`` (default) returns it
+        with a ``RuntimeWarning``.
+        """
         values = np.asarray(values)
-        if values.shape[-2:] != self.shape:
+        if values.ndim < 2 or values.shape[-2:] != self.shape:
             raise ValueError(f"values: expected trailing shape {self.shape}, got {values.shape}")
-        p = check_order(p, "p")
+        p = _table_order(p, "p")
+        q = self.max_exact_order
+        if p > q and exact is not False:
+            msg = (f"p: order {p} is beyond what {self!r} analyses exactly; its largest exact "
+                   f"order is {q} (exact needs N_theta >= p and N_phi >= 2p - 1)")
+            if exact:
+                raise ValueError(msg + "; use a finer grid, or exact=False for the approximate "
+                                 "(aliased) analysis")
+            import warnings
+            warnings.warn(msg + ": the result is the approximate (aliased) analysis; pass "
+                          "exact=False to ask for it or exact=True to refuse it", RuntimeWarning,
+                          stacklevel=2)
         Cm, R = self._cr(p)
         s = np.einsum("...ij,jk->...ik", values, R) * (2 * math.pi / self.n_phi)
         g = np.einsum("...ik,ilk,i->...lk", s, Cm, self.weights)

@@ -16,9 +16,43 @@ their grid values computed once on the host in float64 and shared by all
 lanes. Dr.Jit AD types are supported: gradients flow to every input (the row
 loop is then unrolled, since reverse-mode AD needs it).
 
-Results of Dr.Jit inputs: ``product_integral`` is returned lazy (fuse it with
-what follows); ``product`` with ``p > 1`` is evaluated in one kernel before it
-returns (its ``p²`` outputs would otherwise each re-run the kernel).
+Results of SoA (and numpy) inputs are evaluated before they return (one
+kernel; the range check below reads them); tensor results, and any result
+computed inside a symbolic or frozen scope (where nothing may be evaluated),
+are returned lazy.
+
+Dynamic range (float32 and float64, numpy, tensor and SoA inputs alike): for
+finite inputs the result is the representable value whenever it exists, ±inf
+when it exceeds the type's range, 0 when it underflows, never NaN; e.g. float32
+inputs of magnitude 1e20 · 1e20 · 1e-30 give the ~1e10 integral (the grid values'
+product 1e40 overflowed to inf and gave NaN before), 1e30 · 1e30 gives ±inf.
+How: broadcast inputs and ``channels`` rows are scaled on the host by powers of
+two to a largest coefficient in [0.5, 1) (their exponents restored at the end).
+SoA/numpy lanes are computed unscaled, then a small second kernel flags every lane
+whose result is non-finite (any overflow inside the product makes the integral
+and the l = 0 output non-finite) or whose inputs are small enough for partial
+products to underflow (:func:`mi_shprod.backend.extreme_lanes`); if any lane is
+flagged, the call is recomputed (tensor inputs, and calls in symbolic scopes,
+are computed this way directly) with every lane input scaled per lane by
+``2^-e`` (its largest coefficient brought to [1, 4)) and the result multiplied by
+``2^Σe`` in at most three exact steps (:func:`mi_shprod.backend.scale_lanes`,
+:func:`~mi_shprod.backend.restore_scale`). Powers of two are exact, so neither
+path changes rounding, and the scale is a detached (piecewise constant) factor,
+so gradients are those of the unscaled maths. Cost at 2^18 lanes, k = 2-3,
+float32, LLVM, 1-2 threads, against the unscaled code: SoA inputs with the
+check -9 to +3 % at n = 10 and -2 to +5 % at n = 16 (run-to-run noise is about
+±5 %), +5 to +16 % at n = 5 (about 1 ms per call for the check kernel and its
+synchronization); scaling SoA inputs always measured +22-33 % instead (it must
+read every coefficient before the row loop); the always-scaled tensor path
+0-14 %. The rerun happens only for inputs of extreme range. The scaled products stay in
+range while ``k · log2(4 n² / 3.5) < 128`` in float32 (up to k = 10 inputs at
+n = 64, broadcast ones included); beyond that an overflow can still give NaN.
+
+Edge cases: empty batches give empty results of the output's shape (numpy
+``(0,)`` / ``(0, p²)``, tensors likewise, width-0 Floats); input orders above
+:data:`mi_shprod.sh.MAX_ORDER` (64) raise a ``ValueError`` naming the argument;
+``product_integral_channels`` with only broadcast lane inputs is computed on the
+host in float64.
 """
 from __future__ import annotations
 
@@ -27,9 +61,10 @@ import math
 import numpy as np
 
 from . import kernel
-from .backend import prepare, finish
+from .backend import (prepare, finish, check_form, check_max_order, scale_lanes, restore_scale, host_normalize,
+                      extreme_lanes, can_synchronize)
 from .grid import SphGrid
-from .resolution import full_order, check_p, exact_resolution, grid_shape, is_exact
+from .resolution import full_order, check_p, exact_resolution, grid_shape
 
 NUMPY_CHUNK = 1 << 20
 _SQRT4PI = 2.0 * math.sqrt(math.pi)
@@ -50,19 +85,46 @@ def resolve_grid(orders, p, t):
     return grid_shape(t)
 
 
-def _bcast_table(P, n_theta, n_phi):
+def _is_exact_t(t):
+    return t is None or (isinstance(t, str) and t == "exact")
+
+
+def _np_dtype(P):
+    import drjit as dr
+    return np.float64 if dr.type_v(P.Float) == dr.VarType.Float64 else np.float32
+
+
+def _normalized_bcast(P):
+    """The host broadcast vectors scaled by powers of two (max |b| in [0.5, 1)), and
+    the sum of their exponents (restored after the product)."""
+    E = 0
+    new = []
+    for i, b in P.bcast:
+        bn, e = host_normalize(b)
+        new.append((i, bn))
+        E += e
+    return new, E
+
+
+def _normalize_rows(rows):
+    """float64 [C, m] rows scaled by powers of two, and their exponents [C]."""
+    out = [host_normalize(r) for r in rows]
+    return np.stack([o[0] for o in out]), [o[1] for o in out]
+
+
+def _bcast_table(bcast, n_theta, n_phi):
     """float64 [1, n_theta, n_phi]: product of broadcast inputs' grid values."""
     g = SphGrid(n_theta, n_phi)
     B = np.ones((1, n_theta, n_phi))
-    for _, b in P.bcast:
+    for _, b in bcast:
         B = B * g.forward(b)[None]
     return B
 
 
-def _bcast_coeffs(P, channels=None):
+def _bcast_coeffs(bcast, channels=None):
     """float64 [C, n_B²]: exact full-order SH coefficients of the product of the
     broadcast inputs (times each channel), computed once on the host."""
-    vecs = [b for _, b in P.bcast]
+    vecs = [b for _, b in bcast]
     rows = [None] if channels is None else list(channels)
     out = []
     for ch in rows:
@@ -78,7 +140,7 @@ def _bcast_coeffs(P, channels=None):
         G = np.ones(g.shape)
         for f in fs:
             G = G * g.forward(f)
-        out.append(g.inverse(G, nB))
+        out.append(g.inverse(G, nB, exact=True))
     return np.stack(out)
 
 
@@ -95,33 +157,98 @@ def _jit_broadcasts(P):
     P.lane = keep
 
 
-def _run(P, p, t, channels=None):
-    """Kernel outputs: list over channels of (p² Floats | [integral]).
+class _Plan:
+    """Host-side part of a product: grid, normalized broadcast tables, exponents."""
+
+
+def _plan(P, p, t, channels=None):
+    """Validate p and t, move width-1 Dr.Jit inputs to the host, and compute the
+    host tables (scaled by powers of two; their exponents restore the result)."""
+    orders = list(P.orders) + ([int(round(math.sqrt(channels.shape[1])))] if channels is not None else [])
+    L = _Plan()
+    L.p = p = check_p(p, orders)
+    L.n_theta, L.n_phi = resolve_grid(orders, p, t)
+    if P.kind != "numpy":
+        _jit_broadcasts(P)
+    bcast, E_host = _normalized_bcast(P)
+    L.restore = bool(bcast) or channels is not None
+    L.dot = p == 1 and (bcast or channels is not None)
+    if L.dot:
+        if channels is not None:
+            channels, e_ch = _normalize_rows(channels)
+        else:
+            e_ch = [0]
+        L.b, e_b = _normalize_rows(_bcast_coeffs(bcast, channels))
+        _warn_float32_hdr(P, orders, L.b, L.n_theta, L.n_phi)
+        L.e_rows = [E_host + ec + eb for ec, eb in zip(e_ch, e_b)]
+    else:
+        L.B = _bcast_table(bcast, L.n_theta, L.n_phi) if bcast else None
+        L.e_rows = [E_host]
+    return L
+
+
+def _lanes(P, L, scaled, coef=1.0):
+    """Kernel outputs: list over channels of lists of Floats, times ``coef``.
 
     For p = 1 the broadcast factor B (and the channels) enter in the SH domain:
     ∫ H·B = <h, b> with h the grid analysis of the lanes' product to B's order,
     an identity of the discrete sums on any grid (see :func:`kernel.sphgrid_soa`).
+    ``scaled``: the lane inputs are scaled per lane by powers of two before the
+    grid and the scale restored after (module docstring, "Dynamic range").
     """
     import drjit as dr
-    orders = list(P.orders) + ([int(round(math.sqrt(channels.shape[1])))] if channels is not None else [])
-    p = check_p(p, orders)
-    n_theta, n_phi = resolve_grid(orders, p, t)
-    if P.kind != "numpy":
-        _jit_broadcasts(P)
     lane = [cols for _, cols in P.lane]
     unroll = any(dr.grad_enabled(v) for cols in lane for v in cols)
-    if p == 1 and (P.bcast or channels is not None):
-        b = _bcast_coeffs(P, channels)
-        _warn_float32_hdr(P, orders, b, n_theta, n_phi)
-        q = int(round(math.sqrt(b.shape[1])))
-        outs = kernel.sphgrid_soa(lane, q, n_theta, n_phi, P.Float, dot=b, unroll=unroll)
+    E_lane = None
+    if scaled:
+        lane, E_lane = scale_lanes(lane, P.Float)
+    if L.dot:
+        q = int(round(math.sqrt(L.b.shape[1])))
+        outs = kernel.sphgrid_soa(lane, q, L.n_theta, L.n_phi, P.Float, dot=L.b, unroll=unroll)
     else:
-        B = _bcast_table(P, n_theta, n_phi) if P.bcast else None
-        outs = kernel.sphgrid_soa(lane, p, n_theta, n_phi, P.Float, bcast=B, unroll=unroll)
+        outs = kernel.sphgrid_soa(lane, L.p, L.n_theta, L.n_phi, P.Float, bcast=L.B, unroll=unroll)
+    if coef != 1.0:
+        outs = [[v * coef for v in o] for o in outs]
+    if E_lane is not None or L.restore:
+        outs = [restore_scale(o, E_lane, e, P.Float) for o, e in zip(outs, L.e_rows)]
     if P.width > 1:  # outputs that no grid point reached are width-1 literals
         outs = [[v if dr.width(v) == P.width else v + dr.zeros(P.Float, P.width) for v in o]
                 for o in outs]
-    return outs, p
+    return outs
+
+
+def _checked(P, build, dc):
+    """``build(scaled)`` -> result: run it unscaled and evaluate it; then a small
+    kernel checks every lane (:func:`backend.extreme_lanes` on ``dc(result)``: the
+    integrals / l = 0 outputs; and on the inputs), and if any lane is flagged the whole
+    call runs again scaled (inputs of extreme dynamic range only). Inside symbolic
+    or frozen scopes (no evaluation allowed), and for tensor inputs, the scaled
+    variant runs directly and stays lazy: a tensor's rows are interleaved, so the
+    check's read of four coefficients per lane touches most of its memory again
+    (+31 % at n = 5, 2^18 lanes), while scaling its gathered columns costs 0-14 %.
+    """
+    import drjit as dr
+    if P.kind == "tensor" or not can_synchronize():
+        return build(True)
+    res = build(False)
+    dr.eval(res)
+    flag = extreme_lanes([cols for _, cols in P.lane], dc(res), P.Float)
+    if flag is not None and bool(dr.any(flag)):
+        res = build(True)
+        dr.eval(res)
+    return res
+
+
+def _empty(P, n_out, integral):
+    """The empty result (batch of 0 lanes) in the input's form."""
+    import drjit as dr
+    if P.kind == "numpy":
+        return np.zeros(P.batch_shape + (() if integral else (n_out,)), dtype=_np_dtype(P))
+    if P.kind == "tensor":
+        return P.Tensor(dr.zeros(P.Float, 0), shape=(0,) if integral else (0, n_out))
+    if integral:
+        return dr.zeros(P.Float, 0)
+    return [dr.zeros(P.Float, 0) for _ in range(n_out)]
 
 
 FLOAT32_HDR_LIMIT = 1e4
@@ -137,9 +264,17 @@ def _warn_float32_hdr(P, orders, b, n_theta, n_phi):
     import drjit as dr
     if dr.type_v(P.Float) != dr.VarType.Float32:
         return
-    vals = np.abs(SphGrid(n_theta, n_phi).forward(b))
-    med = float(np.median(vals))
-    dr_ = float(vals.max()) / med if med > 0 else float("inf")
+    # DR per channel over its non-zero grid values: an all-zero channel (or light)
+    # has no dynamic range problem, and the median of a light that is zero over
+    # part of the sphere is taken where it shines
+    vals = np.abs(SphGrid(n_theta, n_phi).forward(b)).reshape(b.shape[0], -1)
+    dr_ = 0.0
+    for v in vals:
+        nz = v[v > 0]
+        if nz.size:
+            dr_ = max(dr_, float(nz.max()) / float(np.median(nz)))
+    if dr_ == 0.0:
+        return
     key = (tuple(orders), round(math.log10(max(dr_, 1.0)), 1))
     if max(orders) * dr_ >= FLOAT32_HDR_LIMIT and key not in _WARNED:
         _WARNED.add(key)
@@ -152,14 +287,24 @@ def _warn_float32_hdr(P, orders, b, n_theta, n_phi):
 
 
 def _numpy_direct(P, p, t):
-    """All-broadcast numpy inputs: the float64 reference path (one product)."""
+    """All-broadcast numpy inputs: the float64 reference path (one product), with
+    the inputs scaled by powers of two and the scale restored by ``np.ldexp``."""
     p = check_p(p, P.orders)
     n_theta, n_phi = resolve_grid(P.orders, p, t)
     g = SphGrid(n_theta, n_phi)
+    bcast, E = _normalized_bcast(P)
     G = np.ones((n_theta, n_phi))
-    for _, b in P.bcast:
+    for _, b in bcast:
         G = G * g.forward(b)
-    return g.inverse(G, p)
+    # an explicit t is the approximate variant: its aliased analysis is intended
+    out = g.inverse(G, p, exact=True if _is_exact_t(t) else False)
+    with np.errstate(over="ignore", under="ignore"):
+        return np.ldexp(out, E)
+
+
+def _cast(out, dt):
+    with np.errstate(over="ignore", under="ignore"):   # beyond float32: ±inf / 0
+        return np.asarray(out).astype(dt)
 
 
 def _chunked(fn, coeffs, kw):
@@ -184,6 +329,11 @@ def _is_numpy_call(coeffs):
         and any(isinstance(c, np.ndarray) for c in coeffs)
 
 
+def _check_forms(coeffs, names):
+    for c, name in zip(coeffs, names):
+        check_form(c, name)
+
+
 def product(*coeffs, p, t=None):
     """Generalized SH product ``⊗_k^p`` (paper Eq. 14) of the inputs.
 
@@ -196,41 +346,32 @@ def product(*coeffs, p, t=None):
 
     Returns the order-p coefficients ``[..., p²]`` in the input's form.
     """
+    _check_forms(coeffs, [f"coeffs[{i}]" for i in range(len(coeffs))])
     if _is_numpy_call(coeffs):
         r = _chunked(product, coeffs, dict(p=p, t=t))
         if r is not None:
             return r
     P = prepare(coeffs)
+    if P.width == 0:
+        p = check_p(p, P.orders)
+        resolve_grid(P.orders, p, t)
+        return _empty(P, p * p, False)
     if P.kind == "numpy" and not P.lane:
         out = _numpy_direct(P, p, t)
-        dt = np.float32 if all(np.asarray(c).dtype == np.float32 for c in coeffs) else np.float64
-        return out.astype(dt).reshape(P.batch_shape + (out.shape[-1],))
-    (outs,), p = _run(P, p, t)
-    if p == 1:
-        outs = [outs[0] * (1.0 / _SQRT4PI)]
-    elif P.kind == "soa":
-        import drjit as dr
-        dr.eval(outs)
-    return finish(P, outs, p * p)
+        return _cast(out, _np_dtype(P)).reshape(P.batch_shape + (out.shape[-1],))
+    L = _plan(P, p, t)
+    n_out = L.p * L.p
+    coef = (1.0 / _SQRT4PI) if L.p == 1 else 1.0
+
+    def build(scaled):
+        (outs,) = _lanes(P, L, scaled, coef)
+        return finish(P, outs, n_out) if P.kind == "tensor" else outs
+
+    res = _checked(P, build, lambda r: [r[0]])   # the l = 0 output (not for tensors)
+    return finish(P, res, n_out) if P.kind == "numpy" else res
 
 
-def product_integral(*coeffs, t=None):
-    """``∫ F_1 ⋯ F_k dΩ`` per lane (the generalized product with p = 1, times 2√π).
-
-    Same inputs as :func:`product`; returns numpy ``[...]``, a tensor ``[N]`` or a
-    single (lazy) Float for SoA input.
-    """
-    if _is_numpy_call(coeffs):
-        r = _chunked(product_integral, coeffs, dict(t=t))
-        if r is not None:
-            return r
-    P = prepare(coeffs)
-    if P.kind == "numpy" and not P.lane:
-        out = _numpy_direct(P, 1, t)[..., 0] * _SQRT4PI
-        dt = np.float32 if all(np.asarray(c).dtype == np.float32 for c in coeffs) else np.float64
-        return np.asarray(out, dtype=dt).reshape(P.batch_shape)
-    (outs,), _ = _run(P, 1, t)
-    res = finish(P, outs, 1)
+def _integral_result(P, res):
     if P.kind == "soa":
         return res[0]
     if P.kind == "tensor":
@@ -238,25 +379,104 @@ def product_integral(*coeffs, t=None):
     return res[..., 0]
 
 
+def product_integral(*coeffs, t=None):
+    """``∫ F_1 ⋯ F_k dΩ`` per lane (the generalized product with p = 1, times 2√π).
+
+    Same inputs as :func:`product`; returns numpy ``[...]``, a tensor ``[N]`` (lazy)
+    or a single Float for SoA input (evaluated; lazy inside symbolic scopes).
+    """
+    _check_forms(coeffs, [f"coeffs[{i}]" for i in range(len(coeffs))])
+    if _is_numpy_call(coeffs):
+        r = _chunked(product_integral, coeffs, dict(t=t))
+        if r is not None:
+            return r
+    P = prepare(coeffs)
+    if P.width == 0:
+        resolve_grid(P.orders, 1, t)
+        return _empty(P, 1, True)
+    if P.kind == "numpy" and not P.lane:
+        out = _numpy_direct(P, 1, t)[..., 0] * _SQRT4PI
+        return _cast(out, _np_dtype(P)).reshape(P.batch_shape)
+    L = _plan(P, 1, t)
+
+    def build(scaled):
+        (outs,) = _lanes(P, L, scaled)
+        return outs if P.kind == "numpy" else _integral_result(P, finish(P, outs, 1))
+
+    res = _checked(P, build, lambda r: [r[0]] if P.kind == "numpy" else [r])
+    return _integral_result(P, finish(P, res, 1)) if P.kind == "numpy" else res
+
+
+def _check_channels(channels):
+    """``channels`` as a float64 [C >= 1, n²] array; errors name ``channels``."""
+    if isinstance(channels, np.ma.MaskedArray):
+        raise TypeError("channels: numpy masked arrays are not supported (the mask would be ignored); "
+                        "pass channels.filled(value) (an ndarray [C, n²])")
+    try:
+        a = np.asarray(channels)
+    except Exception as e:  # pragma: no cover - exotic objects
+        raise TypeError(f"channels: expected a numpy array [C, n²], got {type(channels).__name__}") from e
+    if a.dtype.kind == "c":
+        raise TypeError(f"channels: expected real SH coefficients [C, n²], got complex dtype {a.dtype} "
+                        "(pass the real part explicitly if that is meant)")
+    if a.dtype.kind not in "fiu":
+        raise TypeError(f"channels: expected real SH coefficients (float array [C, n²]), got dtype {a.dtype}")
+    if a.ndim != 2:
+        raise ValueError(f"channels: expected a numpy array [C, n²], got shape {a.shape}")
+    if a.shape[0] == 0:
+        raise ValueError(f"channels: needs at least one row (C >= 1 channels, shape [C, n²]), got shape {a.shape}")
+    a = a.astype(np.float64)
+    if not np.all(np.isfinite(a)):
+        raise ValueError("channels: contains NaN or Inf; SH coefficients must be finite")
+    from .sh import order_of
+    check_max_order(order_of(a.shape[1], "channels"), "channels")
+    return a
+
+
+def _channels_host(P, channels, t):
+    """All lane inputs broadcast (numpy vectors): ``Σ_grid w L_c ΠF`` per channel on
+    the host in float64 (the same grid sums as the kernel path), scaled like it."""
+    orders = list(P.orders) + [int(round(math.sqrt(channels.shape[1])))]
+    n_theta, n_phi = resolve_grid(orders, 1, t)
+    g = SphGrid(n_theta, n_phi)
+    bcast, E = _normalized_bcast(P)
+    ch, e_ch = _normalize_rows(channels)
+    G = np.ones(g.shape)
+    for _, b in bcast:
+        G = G * g.forward(b)
+    I = np.einsum("ij,ij,cij->c", g.quadrature_weights(), G, g.forward(ch))
+    res = []
+    with np.errstate(over="ignore", under="ignore"):
+        for c in range(ch.shape[0]):
+            v = _cast(np.ldexp(I[c], E + e_ch[c]), _np_dtype(P))
+            res.append(np.broadcast_to(v, P.batch_shape).copy())
+    return res
+
+
 def product_integral_channels(channels, *lane_coeffs, t=None):
     """``∫ L_c F_1 ⋯ F_k dΩ`` for every row ``c`` of ``channels`` (numpy [C, n_L²],
     e.g. RGB lighting shared by all lanes). The lanes' grid values are computed
     once and shared by all channels. Returns a list of C results in the form of
-    ``lane_coeffs`` (lazy Floats for SoA input).
+    ``lane_coeffs`` (Floats for SoA input, evaluated as in :func:`product_integral`).
+    With only broadcast lane inputs
+    (numpy vectors) the C integrals are computed on the host (numpy 0-d arrays).
     """
-    channels = np.asarray(channels, dtype=np.float64)
-    if channels.ndim != 2:
-        raise ValueError(f"channels: expected a numpy array [C, n²], got shape {channels.shape}")
-    if not np.all(np.isfinite(channels)):
-        raise ValueError("channels: contains NaN or Inf; SH coefficients must be finite")
-    from .sh import order_of
-    order_of(channels.shape[1], "channels")
+    channels = _check_channels(channels)
     if not lane_coeffs:
         raise ValueError("lane_coeffs: need at least one per-lane input")
-    P = prepare(lane_coeffs, names=[f"lane_coeffs[{i}]" for i in range(len(lane_coeffs))])
-    outs, _ = _run(P, 1, t, channels=channels)
-    res = []
-    for o in outs:
-        r = finish(P, o, 1)
-        res.append(r[0] if P.kind == "soa" else (type(r)(r.array, shape=(P.width,)) if P.kind == "tensor" else r[..., 0]))
-    return res
+    names = [f"lane_coeffs[{i}]" for i in range(len(lane_coeffs))]
+    _check_forms(lane_coeffs, names)
+    P = prepare(lane_coeffs, names=names)
+    if P.width == 0:
+        resolve_grid(list(P.orders) + [int(round(math.sqrt(channels.shape[1])))], 1, t)
+        return [_empty(P, 1, True) for _ in range(channels.shape[0])]
+    if P.kind == "numpy" and not P.lane:
+        return _channels_host(P, channels, t)
+    L = _plan(P, 1, t, channels=channels)
+
+    def build(scaled):
+        outs = _lanes(P, L, scaled)
+        return outs if P.kind == "numpy" else [_integral_result(P, finish(P, o, 1)) for o in outs]
+
+    res = _checked(P, build, lambda r: [o[0] for o in r] if P.kind == "numpy" else list(r))
+    return [_integral_result(P, finish(P, o, 1)) for o in res] if P.kind == "numpy" else res

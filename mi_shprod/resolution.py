@@ -10,10 +10,21 @@ A single parameter t sets both (paper Eq. 42): ``N_theta = ceil(t/2)``,
 ``N_phi = t``; so ``t = n_G + p - 1`` is the smallest exact grid and smaller t
 is the approximate variant (paper Table 1 (a)/(b)). The bound is tight for
 generic inputs.
+
+A plain grid round trip (analysis of one order-p function, k = 1, n_G = p) is
+therefore exact for ``N_theta >= p`` and ``N_phi >= 2p - 1``:
+:func:`round_trip_order` is the largest such p of a grid. (θ: the analysis
+integrates ``C_l^m C_l'^m``, a polynomial of degree ``l + l' <= 2p - 2`` in
+``cos θ``, which N_theta Gauss–Legendre nodes integrate exactly up to degree
+``2 N_theta - 1``; φ: ``cos/sin`` of frequencies ``|m ± m'| <= 2p - 2`` stay
+orthogonal on ``N_phi`` uniform nodes while ``2p - 2 < N_phi``.)
+``SphGrid.inverse(values, p, exact=True)`` refuses a larger p.
 """
 from __future__ import annotations
 
 from .sh import check_order
+
+MAX_T = 4096   # largest grid parameter / N_theta / N_phi accepted
 
 
 def full_order(orders) -> int:
@@ -60,8 +71,8 @@ def _check_pos(v, name) -> int:
     if isinstance(v, bool) or not hasattr(v, "__index__"):
         raise TypeError(f"{name}: grid parameter must be an integer >= 1, got {v!r}")
     v = int(v)
-    if v < 1 or v > 4096:
-        raise ValueError(f"{name}: grid parameter must be in [1, 4096], got {v}")
+    if v < 1 or v > MAX_T:
+        raise ValueError(f"{name}: grid parameter must be in [1, {MAX_T}], got {v}")
     return v
 
 
@@ -69,3 +80,10 @@ def is_exact(orders, p: int, n_theta: int, n_phi: int) -> bool:
     """True when an (n_theta, n_phi) grid computes the order-p product exactly."""
     b = exact_resolution(orders, p)
     return 2 * n_theta >= b and n_phi >= b
+
+
+def round_trip_order(n_theta: int, n_phi: int) -> int:
+    """Largest order p whose SH -> grid -> SH round trip (the analysis of an order-p
+    function) is exact on an ``n_theta × n_phi`` grid: ``min(N_theta, ⌊(N_phi + 1)/2⌋)``
+    (0 when the grid resolves no order; see the module docstring)."""
+    return max(0, min(int(n_theta), (int(n_phi) + 1) // 2))

@@ -28,6 +28,18 @@ Evaluation uses the stable normalized recurrence of the
 ``sin^m θ (cos mφ, sin mφ) = (Re, Im)(x + i y)^m``, so there is no division,
 no trigonometric call and no pole singularity; it is accurate in float64 to
 beyond n = 64 (tested) and free of overflow/underflow there in float32.
+
+Largest order
+-------------
+``MAX_ORDER = 64`` is the largest SH order accepted for an input or a basis
+(:func:`check_order`; products, :func:`eval_sh`, the Gaunt tensor and the
+integrator's order properties all use it). It is set by what the Dr.Jit
+product kernel compiles in bounded time: the first call of a k = 3
+``product_integral`` (4096 lanes, float32, LLVM, fresh kernel cache) took 4 s
+at n = 32, 13 s at n = 48 and 37 s at n = 64 (0.6 GB peak RSS), while n = 100 was
+reported to take ~390 s to compile and n = 256 not to finish in 13 min. Internal full-order
+products and grid analyses (order up to ``n_G = Σn_i - k + 1``) are not limited
+by it.
 """
 from __future__ import annotations
 
@@ -37,7 +49,7 @@ from functools import lru_cache
 import numpy as np
 
 SQRT2 = math.sqrt(2.0)
-MAX_ORDER = 256
+MAX_ORDER = 64   # largest accepted SH order (see the module docstring)
 
 
 def sh_index(l: int, m: int) -> int:
@@ -62,11 +74,13 @@ def order_of(ncoeffs: int, name: str = "coeffs") -> int:
 
 
 def check_order(n, name: str = "n") -> int:
+    """``n`` as an int in ``[1, MAX_ORDER]``, else an error naming ``name``."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
-        raise TypeError(f"{name}: SH order must be an integer >= 1, got {n!r}")
+        raise TypeError(f"{name}: SH order must be an integer in [1, MAX_ORDER={MAX_ORDER}], got {n!r}")
     n = int(n)
     if n < 1 or n > MAX_ORDER:
-        raise ValueError(f"{name}: SH order must be in [1, {MAX_ORDER}], got {n}")
+        raise ValueError(f"{name}: SH order must be in [1, MAX_ORDER={MAX_ORDER}], got {n}"
+                         + (" (higher orders do not compile in bounded time)" if n > MAX_ORDER else ""))
     return n
 
 
@@ -185,3 +199,7 @@ def legendre_table(n: int, x_bytes: bytes) -> np.ndarray:
             C[:, l, m] = Q[l][m] * s ** m
     C.setflags(write=False)
     return C
+
+
+# 2√π = 1 / y_0^0: the DC coefficient of the constant function 1 (used throughout)
+SQRT4PI = 2.0 * math.sqrt(math.pi)

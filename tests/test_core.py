@@ -191,7 +191,7 @@ def test_resolution_pair_matches_numpy_grid():
     fs = [RNG.uniform(-1, 1, (5, n * n)) for n in orders]
     for nt, nph in ((2, 3), (3, 8), (6, 5), (9, 17)):
         g = SphGrid(nt, nph)
-        ref = g.inverse(g.forward(fs[0]) * g.forward(fs[1]), p)
+        ref = g.inverse(g.forward(fs[0]) * g.forward(fs[1]), p, exact=False)  # approximate grids
         assert rel(ms.product(*fs, p=p, t=(nt, nph)), ref) < 1e-12
 
 

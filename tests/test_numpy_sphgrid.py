@@ -24,7 +24,7 @@ def _reference(fs, p, t):
     G = np.ones((fs[0].shape[0],) + g.shape)
     for f in fs:
         G = G * g.forward(np.asarray(f, np.float64))
-    return g.inverse(G, p)
+    return g.inverse(G, p, exact=False)   # the approximate-grid reference
 
 
 def _rel(a, b):
