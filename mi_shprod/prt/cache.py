@@ -78,14 +78,14 @@ def scene_geometry_hash(scene) -> str:
     :mod:`mi_shprod.changes` saw the geometry change."""
     import mitsuba as mi
     import drjit as dr
-    from .changes import _NESTED
+    from .changes import NESTED
     h = Hasher("scene-geometry")
     for i, s in enumerate(scene.shapes()):
         flipped = bool(s.has_flipped_normals()) if s.is_mesh() else False
         h.update((i, s.id(), s.class_name(), flipped))
         params = mi.traverse(s)
         for k in sorted(params.keys()):
-            if k.startswith(_NESTED):
+            if k.startswith(NESTED):
                 continue
             v = params[k]
             if hasattr(v, "matrix"):

@@ -29,7 +29,7 @@ Which component depends on what (see :mod:`mi_shprod.integrator`):
 from __future__ import annotations
 
 # keys of nested objects in a shape's traversal (they are not its geometry)
-_NESTED = ("bsdf.", "emitter.", "interior_medium.", "exterior_medium.", "sensor.")
+NESTED = ("bsdf.", "emitter.", "interior_medium.", "exterior_medium.", "sensor.")
 
 
 SMALL = 64   # arrays up to this width enter by value (see below)
@@ -90,7 +90,7 @@ def fingerprint(obj, exclude_nested: bool = False) -> Fingerprint:
     params = mi.traverse(obj)
     items, refs, grads = [], [obj], []   # obj kept alive: its id() stays unique
     for k in sorted(params.keys()):
-        if exclude_nested and k.startswith(_NESTED):
+        if exclude_nested and k.startswith(NESTED):
             continue
         v = params[k]
         refs.append(v)

@@ -217,7 +217,7 @@ def _factory(props):
     return integrator_class(mi.variant())(props)
 
 
-def register(variant=None):
+def register():
     """Register ``shprt`` for the active variant (no-op when none is set)."""
     import mitsuba as mi
     v = mi.variant()
@@ -231,7 +231,7 @@ def _on_variant_change(old, new):
     if new is not None:
         try:
             register()
-        except Exception as ex:  # never break mi.set_variant
+        except (RuntimeError, TypeError, ValueError) as ex:  # never break mi.set_variant
             log.warning("shprt: could not register for variant %s: %s", new, ex)
 
 
@@ -239,9 +239,9 @@ def _install():
     import mitsuba as mi
     try:
         mi.detail.add_variant_callback(_on_variant_change)
-    except Exception as ex:  # pragma: no cover
+    except AttributeError as ex:  # pragma: no cover - a Mitsuba without variant callbacks
         log.warning("shprt: mi.detail.add_variant_callback unavailable (%s); call "
-                    "mi_shprod.integrator.register() after mi.set_variant()", ex)
+                    "mi_shprod.prt.register() after mi.set_variant()", ex)
     register()
 
 

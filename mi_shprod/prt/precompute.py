@@ -71,7 +71,6 @@ class ShapeEntry:
         self.brdf = None           # BRDFInfo
         self.brdf_order_raw = None # the order as chosen (auto or explicit), before caps
         self.brdf_order = None     # after caps
-        self.brdf_captured = 1.0
         self.brdf_reached = True
         self.kappa = 0.0
         self.vis_raw = None        # ShapeVisibility as computed (shared across frames)
@@ -192,7 +191,7 @@ class PRTScene:
         for e in self.entries:
             old = prev.entries[e.index] if same_shapes else None
             if old is not None and prev.fps.bsdfs[e.index] == self.fps.bsdfs[e.index]:
-                for f in ("brdf", "kappa", "brdf_auto", "brdf_order_raw", "brdf_captured", "brdf_reached"):
+                for f in ("brdf", "kappa", "brdf_auto", "brdf_order_raw", "brdf_reached"):
                     setattr(e, f, getattr(old, f))
                 continue
             e.brdf = _brdf.classify(e.shape.bsdf(), e.name)
@@ -283,10 +282,10 @@ class PRTScene:
             e.kappa = _brdf.kappa_for_width(_brdf.lobe_width(e.shape.bsdf()))
         e.brdf_auto = order is None
         if order is None:
-            e.brdf_order_raw, e.brdf_captured, e.brdf_reached = _brdf.lobe_spectrum_order(
+            e.brdf_order_raw, _, e.brdf_reached = _brdf.lobe_spectrum_order(
                 e.shape.bsdf(), e.brdf, cfg.tolerance, cfg.max_order, kappa=e.kappa)
         else:
-            e.brdf_order_raw, e.brdf_captured, e.brdf_reached = order, 1.0, True
+            e.brdf_order_raw, e.brdf_reached = order, True
 
     def _visibility(self, scene, e: ShapeEntry):
         """Compute (or load from the disk cache) the shape's visibility: ``e.vis_raw``."""
