@@ -1,6 +1,12 @@
 """The rendering-like SH input generators of :mod:`mi_shprod.bench.inputs`:
-projections against closed forms and independent quadratures (fast: < 15 s)."""
+projections against closed forms and independent quadratures; and the
+benchmarks' own helpers: the flop count taken from the traced kernel, the
+Pareto front, the names the notebook imports, and that the dispatcher loads
+no drjit (fast: < 15 s)."""
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -143,3 +149,56 @@ def test_families_shapes(name):
         assert all(np.all(np.abs(x) <= 1) for x in xs)
     with pytest.raises(ValueError):
         I.family("nope", np.random.default_rng(0), 2, (2,))
+
+
+# ----------------------------------------------------------------------------- benchmark helpers
+
+@pytest.mark.parametrize("orders, p, t", [((3, 3), 3, None), ((3, 3, 3), 1, None), ((4, 6, 8), 4, 11),
+                                          ((5, 5), 5, (6, 14))])
+def test_flop_count_reads_the_traced_kernel(orders, p, t):
+    from mi_shprod.bench import api, flops
+    d = flops.sphgrid_flops(orders, p, t, detail=True)
+    nt, nph = api.kernel_grid(orders, p, t)
+    assert (d["n_theta"], d["n_phi"]) == (nt, nph)
+    assert d["rows_from_ir"] and d["rows"] == d["rows_grid"] == (nt + 1) // 2   # one trip per θ row pair
+    assert d["per_row"] > 0 and d["total"] == d["per_row"] * d["rows"] == flops.sphgrid_flops(orders, p, t)
+    assert d["with_outside"] - d["total"] == d["outside"] >= 0
+
+
+def test_ir_helpers_on_a_hand_written_loop():
+    from mi_shprod.bench import flops
+    ir = "\n".join([
+        "entry:", "    %a = fmul <16 x float> %x, %y",
+        "l_1_cond:", "    ; Symbolic loop: mi_shprod_sphgrid",
+        "    %r2 = phi <16 x i32> [ %r0, %entry ], [ %r9, %l_1_end ]",
+        "    %r3_1 = insertelement <16 x i32> undef, i32 7, i32 0",
+        "    %r3 = shufflevector <16 x i32> %r3_1, <16 x i32> undef, <16 x i32> zeroinitializer",
+        "    %p4 = icmp ult <16 x i32> %r2, %r3", "    br i1 %p4, label %l_1_body, label %l_1_done",
+        "l_1_body:", "    %f5 = call <16 x float> @llvm.fma.v16f32(<16 x float> %a, <16 x float> %b, <16 x float> %c)",
+        "    %f6 = fadd <16 x float> %f5, %a", "    %f7 = fneg <16 x float> %f6",
+        "l_1_end:", "    br label %l_1_cond", "l_1_done:", "    %f8 = fsub <16 x float> %f6, %a"])
+    assert flops.ir_flops(ir) == (3, 2)
+    assert flops.ir_loop_trips(ir) == 7
+    assert flops.ir_loop_trips(ir, label="other") is None
+
+
+def test_pareto_front_and_render_names():
+    from mi_shprod.bench.render import build_parser, plot_pareto, plot_times  # noqa: F401  (the notebook's)
+    from mi_shprod.bench.render_sweep import pareto
+    rows = [dict(status="ok", shading_s=t, rel_mse=e) for t, e in
+            ((1.0, 0.1), (2.0, 0.05), (3.0, 0.0499), (0.5, 0.2), (4.0, 0.2), (5.0, 0.01))]
+    rows.append(dict(status="error: x", shading_s=0.1, rel_mse=0.0))
+    assert pareto(rows) == [3, 0, 1, 5]      # 0.0499 is within 1 % of 0.05: not a new level
+    assert build_parser().parse_args([]).scenes is None
+
+
+def test_the_dispatcher_and_commands_load_no_drjit():
+    """So that a command can still point DRJIT_CACHE_DIR at a fresh folder (no re-exec)."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    code = ("import sys, mi_shprod.bench.__main__ as m, importlib\n"
+            "[importlib.import_module(mod) for mod, _ in m.COMMANDS.values()]\n"
+            "print('drjit' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, PYTHONPATH=root), cwd=root)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "False"

@@ -2,8 +2,9 @@
 
 To add a command, write ``mi_shprod/bench/<name>.py`` with ``main(argv) -> int``
 and register it in :data:`COMMANDS` (module path, one-line help). The chosen
-module is imported only when its command runs (so that it can configure
-Dr.Jit before drjit is imported).
+module is imported only when its command runs, and nothing here (nor
+``import mi_shprod``) loads drjit, so a command can configure Dr.Jit (e.g. its
+kernel cache folder) before drjit is imported.
 """
 from __future__ import annotations
 

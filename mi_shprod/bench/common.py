@@ -1,8 +1,9 @@
-"""Shared helpers of the benchmarks: fresh kernel cache, threads, timers, flop
-counts, the machine's matmul ceiling and table/CSV output.
+"""Shared helpers of the benchmarks: fresh kernel cache, threads, timers, Dr.Jit
+array conversion, the machine's matmul ceiling and table/CSV output.
 
 First-call (trace + compile) times need :func:`fresh_kernel_cache`: Dr.Jit keeps
 compiled kernels on disk (``~/.drjit``) and would otherwise load them from there.
+Flop counts live in :mod:`mi_shprod.bench.flops` (re-exported here).
 """
 from __future__ import annotations
 
@@ -10,51 +11,51 @@ import csv
 import math
 import os
 import platform
-import re
 import sys
 import tempfile
 import time
 
 import numpy as np
 
+from . import flops
+
+# their former home (tests import them from here)
+ir_flops = flops.ir_flops
+sphgrid_flops = flops.sphgrid_flops
+
 
 # ----------------------------------------------------------------------------- environment
 
-FRESH_ENV = "MI_SHPROD_BENCH_FRESH_CACHE"
+_FRESH_DIR = None   # the temporary kernel cache this process made (fresh_kernel_cache)
 
 
 def fresh_kernel_cache(keep: bool = False) -> str | None:
-    """Give Dr.Jit a new, empty on-disk kernel cache (``DRJIT_CACHE_DIR``).
+    """Give Dr.Jit a new, empty on-disk kernel cache (``DRJIT_CACHE_DIR``), so that
+    first-call times are real trace + compile times.
 
-    Dr.Jit reads ``DRJIT_CACHE_DIR`` when it is imported, and ``import mi_shprod``
-    already imports it (the Mitsuba integrator plugin). So when drjit is loaded
-    and this process was started as ``python -m mi_shprod.bench ...``, the
-    process re-executes itself (``os.execv``, same arguments) with the variable
-    set to a new temporary folder, removed at exit. Elsewhere (called from
-    Python) it flushes the in-memory cache and warns that first-call times may
-    include on-disk cache hits. Returns the folder in use (None: default cache).
+    Dr.Jit reads ``DRJIT_CACHE_DIR`` once, when it is imported. ``python -m
+    mi_shprod.bench <command>`` imports nothing that loads drjit before the
+    command's ``main`` runs (``import mi_shprod`` does not load it), and the
+    commands call this function before their first drjit import: it then points
+    the variable at a new temporary folder, removed at exit (also on SIGTERM).
+    Called after drjit was loaded (e.g. from a Python session), it cannot move the
+    cache: it empties the in-memory cache, warns that first calls may load
+    kernels from the default on-disk cache, and returns None. ``keep``: do nothing
+    (use the default cache). Returns the folder in use (None: the default cache).
     """
+    global _FRESH_DIR
     import atexit
     import shutil
     if keep:
         return None
-    d = os.environ.get(FRESH_ENV)
-    if d and os.environ.get("DRJIT_CACHE_DIR") == d:
+    if _FRESH_DIR and os.environ.get("DRJIT_CACHE_DIR") == _FRESH_DIR:
+        return _FRESH_DIR
+    if "drjit" not in sys.modules:
+        d = tempfile.mkdtemp(prefix="mi_shprod_bench_drjit_cache_")
+        os.environ["DRJIT_CACHE_DIR"] = _FRESH_DIR = d
         atexit.register(shutil.rmtree, d, True)
         _exit_on_sigterm()
         return d
-    if "drjit" not in sys.modules:
-        d = tempfile.mkdtemp(prefix="mi_shprod_bench_drjit_cache_")
-        os.environ["DRJIT_CACHE_DIR"] = os.environ[FRESH_ENV] = d
-        atexit.register(shutil.rmtree, d, True)
-        return d
-    argv = getattr(sys, "orig_argv", None)
-    if argv and "-m" in argv and any(a.startswith("mi_shprod.bench") for a in argv):
-        d = tempfile.mkdtemp(prefix="mi_shprod_bench_drjit_cache_")
-        os.environ["DRJIT_CACHE_DIR"] = os.environ[FRESH_ENV] = d
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os.execv(sys.executable, argv)
     import drjit as dr
     dr.flush_kernel_cache()
     print("warning: drjit was imported before the benchmark could set DRJIT_CACHE_DIR; "
@@ -79,7 +80,7 @@ def clear_kernel_caches(cache_dir: str | None):
     import drjit as dr
     dr.sync_thread()
     dr.flush_kernel_cache()
-    if cache_dir and os.environ.get(FRESH_ENV) == cache_dir and os.path.isdir(cache_dir):
+    if cache_dir and cache_dir == _FRESH_DIR and os.path.isdir(cache_dir):
         for name in os.listdir(cache_dir):
             try:
                 os.remove(os.path.join(cache_dir, name))
@@ -154,6 +155,33 @@ def timed_cpu(fn):
     return t1 - t0, c1 - c0, r
 
 
+def soa(X, Float):
+    """numpy ``[N, m]`` -> m evaluated Dr.Jit ``Float`` columns of width N, in
+    Dr.Jit-owned memory (precision from ``Float``).
+
+    (``Float(numpy_array)`` maps the numpy memory; the kernel's IR then records
+    each input's alignment, so inputs of varying alignment give different kernels
+    and recompile on every call. One mapped buffer gathered into m aligned Floats
+    avoids that.)
+    """
+    import drjit as dr
+    X = np.asarray(X)
+    N, m = X.shape
+    dt = np.float64 if dr.type_v(Float) == dr.VarType.Float64 else np.float32
+    flat = Float(np.ascontiguousarray(X.T, dtype=dt).ravel())
+    idx = dr.arange(dr.uint32_array_t(Float), N)
+    cols = [dr.gather(Float, flat, idx + k * N) for k in range(m)]
+    dr.eval(cols)
+    return cols
+
+
+def cols_to_numpy(outs):
+    """A list of Dr.Jit Floats (SoA result) -> float64 numpy ``[N, len(outs)]``."""
+    import drjit as dr
+    dr.eval(outs)
+    return np.stack([np.asarray(v, dtype=np.float64).reshape(-1) for v in outs], axis=1)
+
+
 def sgemm_gflops(threads: int, size: int = 2048, repeat: int = 3, cpu: bool = False):
     """Measured float32 matmul rate (numpy sgemm, ``size``² × ``size``²) in GFLOP/s
     with ``threads`` BLAS threads: best wall-clock rate; with ``cpu=True`` the pair
@@ -184,320 +212,6 @@ def sgemm_gflops(threads: int, size: int = 2048, repeat: int = 3, cpu: bool = Fa
     return (f / best, f / best_cpu) if cpu else f / best
 
 
-# ----------------------------------------------------------------------------- flop counts
-
-class _Tape:
-    """Symbolic op counter with Dr.Jit's simplifications: literal folding, x*1 = x,
-    x*0 = 0, x±0 = x, fma with a literal 0/1 operand reduced, and common-
-    subexpression elimination (identical op on identical operands is free) and
-    dead-code elimination (:meth:`live_flops`). Values are Python floats
-    (literals) or integer ids wrapped in ``_V``."""
-
-    def __init__(self, single=True):
-        self.table = {}
-        self.nodes = {}      # _V -> (cost, operands, stage)
-        self.stage = None
-        self.n = 0
-        self.single = single  # literals are compared after rounding to float32
-
-    def _is(self, a, v):
-        return (float(np.float32(a)) if self.single else a) == v
-
-    def new(self):
-        self.n += 1
-        return _V(self.n)
-
-    def _emit(self, key, cost):
-        if self.single:  # Dr.Jit literals are float32: equal after rounding = same operand (CSE)
-            key = tuple(float(np.float32(a)) if isinstance(a, float) else a for a in key)
-        v = self.table.get(key)
-        if v is None:
-            v = self.table[key] = self.new()
-            self.nodes[v] = (cost, [a for a in key[1:] if isinstance(a, _V)], self.stage)
-        return v
-
-    def live_flops(self, roots):
-        """{stage: flops} of the ops that the ``roots`` depend on."""
-        seen, todo, out = set(), [r for r in roots if isinstance(r, _V)], {}
-        while todo:
-            v = todo.pop()
-            if v in seen or v not in self.nodes:
-                continue
-            seen.add(v)
-            cost, deps, stage = self.nodes[v]
-            out[stage] = out.get(stage, 0) + cost
-            todo.extend(deps)
-        return out
-
-    def mul(self, a, b):
-        la, lb = isinstance(a, float), isinstance(b, float)
-        if la and lb:
-            return a * b
-        if (la and self._is(a, 0.0)) or (lb and self._is(b, 0.0)):
-            return 0.0
-        if la and self._is(a, 1.0):
-            return b
-        if lb and self._is(b, 1.0):
-            return a
-        return self._emit(("mul", a, b), 1)
-
-    def add(self, a, b):
-        la, lb = isinstance(a, float), isinstance(b, float)
-        if la and lb:
-            return a + b
-        if la and self._is(a, 0.0):
-            return b
-        if lb and self._is(b, 0.0):
-            return a
-        return self._emit(("add", a, b), 1)
-
-    def sub(self, a, b):
-        la, lb = isinstance(a, float), isinstance(b, float)
-        if la and lb:
-            return a - b
-        if lb and self._is(b, 0.0):
-            return a
-        if la and self._is(a, 0.0):
-            return self.neg(b)
-        return self._emit(("sub", a, b), 1)
-
-    def neg(self, a):
-        if isinstance(a, float):
-            return -a
-        return self._emit(("neg", a), 0)
-
-    def fma(self, a, b, c):
-        la, lb = isinstance(a, float), isinstance(b, float)
-        if la and lb:
-            return self.add(a * b, c)
-        if (la and self._is(a, 0.0)) or (lb and self._is(b, 0.0)):
-            return c
-        if la and self._is(a, 1.0):
-            return self.add(b, c)
-        if lb and self._is(b, 1.0):
-            return self.add(a, c)
-        if isinstance(c, float) and self._is(c, 0.0):
-            return self.mul(a, b)
-        return self._emit(("fma", a, b, c), 2)
-
-
-class _V:
-    __slots__ = ("i",)
-
-    def __init__(self, i):
-        self.i = i
-
-    def __hash__(self):
-        return self.i
-
-    def __eq__(self, o):
-        return isinstance(o, _V) and o.i == self.i
-
-
-def sphgrid_flops(orders, p, t=None, detail=False, single=True):
-    """Floating-point operations per lane of :func:`mi_shprod.kernel.sphgrid_soa`
-    (no broadcast table, no ``dot``), counted from the kernel's loop structure.
-
-    FMA = 2, mul/add/sub = 1 (negations and gathers are not counted). It replays
-    ``row_body`` once on symbolic values (:class:`_Tape`) -- the in-kernel
-    Legendre recurrence, the even/odd θ sums of every input, the φ synthesis per
-    symmetry orbit (literal trig factors, exact zeros skipped as in the kernel),
-    the point-wise product, the orbit analysis and the θ analysis -- with the
-    simplifications Dr.Jit applies while tracing (literal folding, x·1, x·0, x±0,
-    common-subexpression and dead-code elimination), and multiplies by the ``ceil(N_theta/2)``
-    iterations of the row-pair loop. Checked against the LLVM IR of the traced
-    kernel by :func:`ir_flops`. Returns the total, or with ``detail`` a dict of
-    per-stage totals (plus ``rows``, ``n_theta``, ``n_phi``, ``per_row``).
-    ``single``: float32 kernel (Dr.Jit folds a literal that *rounds* to 1 or 0).
-    The grid is :func:`mi_shprod.product.resolve_grid`'s (the one the kernel uses).
-    """
-    from ..kernel import _orbits, _trig
-    from ..product import resolve_grid
-    from ..sh import _recurrence
-    orders = [int(n) for n in orders]
-    n_theta, n_phi = resolve_grid(orders, p, t)
-    nc = max(orders + [p])
-    R = (n_theta + 1) // 2
-    integral = p == 1
-    T = _Tape(single)
-
-    def stage(name):  # the ops emitted from now on belong to stage ``name``
-        T.stage = name
-
-    def lin(terms):  # kernel._lin
-        acc = None
-        for sg, v in terms:
-            if v is None:
-                continue
-            if acc is None:
-                acc = v if sg > 0 else T.neg(v)
-            else:
-                acc = T.add(acc, v) if sg > 0 else T.sub(acc, v)
-        return acc
-
-    def fma_sum(terms):  # kernel._fma_sum
-        acc = None
-        for a, b in terms:
-            if isinstance(a, float) and a == 0.0:
-                continue
-            acc = T.mul(a, b) if acc is None else T.fma(a, b, acc)
-        return 0.0 if acc is None else acc
-
-    x, sn, wa, wb = T.new(), T.new(), T.new(), T.new()      # gathered row constants
-    stage("legendre")
-    # _legendre_row
-    diag, a, b = _recurrence(nc)
-    C = {}
-    mm = 0.5 / math.sqrt(math.pi)
-    for m in range(nc):
-        if m > 0:
-            mm = T.mul(T.mul(float(diag[m]), sn), mm)
-        C[(m, m)] = mm
-        if m + 1 < nc:
-            C[(m + 1, m)] = T.mul(T.mul(math.sqrt(2 * m + 3), x), mm)
-        for l in range(m + 2, nc):
-            C[(l, m)] = T.mul(float(a[l, m]), T.sub(T.mul(x, C[(l - 1, m)]),
-                                                    T.mul(float(b[l, m]), C[(l - 2, m)])))
-    stage("theta_fwd")
-    S_in = []
-    for n in orders:
-        f = [T.new() for _ in range(n * n)]
-        sa, sb = {}, {}
-        for m in range(-(n - 1), n):
-            am = abs(m)
-            e = fma_sum([(C[(l, am)], f[l * l + l + m]) for l in range(am, n, 2)])
-            od = [(C[(l, am)], f[l * l + l + m]) for l in range(am + 1, n, 2)]
-            if od:
-                o = fma_sum(od)
-                sa[m], sb[m] = T.add(e, o), T.sub(e, o)
-            else:
-                sa[m] = sb[m] = e
-        S_in.append((n, sa, sb))
-    # φ stages per orbit
-    orbits = _orbits(n_phi)
-    row_sum = [None, None]
-    Sacc = [{}, {}]
-    for j, orb in orbits:
-        G = [{}, {}]
-        for n, sa, sb in S_in:
-            for row, sv in ((0, sa), (1, sb)):
-                stage("phi_fwd")
-                parts = []
-                for par in (0, 1):                       # kernel._synth_orbit
-                    A = sv[0] if par == 0 else None
-                    B = None
-                    for m in (range(2, n, 2) if par == 0 else range(1, n, 2)):
-                        c, s_ = _trig(n_phi, j, m)
-                        if c:
-                            A = T.mul(c, sv[m]) if A is None else T.fma(c, sv[m], A)
-                        if s_:
-                            B = T.mul(s_, sv[-m]) if B is None else T.fma(s_, sv[-m], B)
-                    parts.append((A, B))
-                (Ae, Be), (Ao, Bo) = parts
-                vals = {}
-                for q, ce, co, se, so in orb:
-                    v = lin([(ce, Ae), (co, Ao), (se, Be), (so, Bo)])
-                    vals[q] = 0.0 if v is None else v
-                stage("pointwise")
-                for q, v in vals.items():
-                    G[row][q] = v if q not in G[row] else T.mul(G[row][q], v)
-        stage("phi_inv")
-        for row in (0, 1):
-            g = G[row] or {q: 1.0 for q, *_ in orb}
-            if integral:                                  # kernel._tree_sum
-                vals = list(g.values())
-                while len(vals) > 1:
-                    nxt = [T.add(vals[i], vals[i + 1]) for i in range(0, len(vals) - 1, 2)]
-                    if len(vals) % 2:
-                        nxt.append(vals[-1])
-                    vals = nxt
-                rs = row_sum[row]
-                row_sum[row] = vals[0] if rs is None else T.add(rs, vals[0])
-            else:                                         # kernel._analyse_orbit
-                S = Sacc[row]
-                CE, CO, SE, SO = (lin([(tt[k], g[tt[0]]) for tt in orb]) for k in (1, 2, 3, 4))
-                for m in range(0, p):
-                    c, s_ = _trig(n_phi, j, m)
-                    if m == 0:
-                        c = 1.0
-                    v = CE if m % 2 == 0 else CO
-                    if c and v is not None:
-                        S[m] = T.mul(c, v) if m not in S else T.fma(c, v, S[m])
-                    if m:
-                        v = SE if m % 2 == 0 else SO
-                        if s_ and v is not None:
-                            S[-m] = T.mul(s_, v) if -m not in S else T.fma(s_, v, S[-m])
-    # θ analysis
-    stage("theta_inv")
-    qw = 2 * math.pi / n_phi
-    accs = [T.new() for _ in range(1 if integral else p * p)]
-    roots = list(accs)
-    if integral:
-        roots = [T.fma(T.mul(wa, qw), row_sum[0], T.fma(T.mul(wb, qw), row_sum[1], accs[0]))]
-    else:
-        Sa, Sb = Sacc
-        for m in range(-(p - 1), p):
-            am = abs(m)
-            sa_m, sb_m = Sa.get(m, 0.0), Sb.get(m, 0.0)
-            Pm = T.add(T.mul(T.mul(wa, qw), sa_m), T.mul(T.mul(wb, qw), sb_m))
-            Mm = T.sub(T.mul(T.mul(wa, qw), sa_m), T.mul(T.mul(wb, qw), sb_m))
-            for l in range(am, p):
-                i = l * l + l + m
-                roots[i] = T.fma(C[(l, am)], Pm if (l + am) % 2 == 0 else Mm, roots[i])
-    st = {k: 0 for k in ("legendre", "theta_fwd", "phi_fwd", "pointwise", "phi_inv", "theta_inv")}
-    st.update(T.live_flops(roots))
-    per_row = sum(st.values())
-    if not detail:
-        return per_row * R
-    out = {k: v * R for k, v in st.items()}
-    out.update(total=per_row * R, rows=R, n_theta=n_theta, n_phi=n_phi, per_row=per_row)
-    return out
-
-
-_IR_FLOP = re.compile(r"=\s*(fmul|fadd|fsub|fdiv|fneg)\s|@llvm\.(fma|fmuladd)\.")
-
-
-def ir_flops(ir: str):
-    """(loop_body_flops, other_flops) per lane, counted in a Dr.Jit LLVM IR kernel
-    (vector instructions; FMA = 2). The loop body is the block(s) between a
-    ``*_body:`` label and the matching ``*_end:`` label."""
-    body = other = 0
-    in_body = False
-    for line in ir.splitlines():
-        s = line.strip()
-        if s.endswith(":") and not s.startswith(";"):
-            lab = s[:-1]
-            if lab.endswith("_body"):
-                in_body = True
-            elif lab.endswith("_end") or lab.endswith("_done"):
-                in_body = False
-            continue
-        m = _IR_FLOP.search(s)
-        if not m:
-            continue
-        f = 2 if m.group(2) else (0 if m.group(1) == "fneg" else 1)
-        if in_body:
-            body += f
-        else:
-            other += f
-    return body, other
-
-
-def gaunt_flops(n1: int, n2: int, p: int, n3: int | None = None) -> int:
-    """Flops per lane of the Gaunt baselines: 2 per nonzero of G[n1, n2, p] (one
-    FMA per term, unrolled kernel), plus 2·q² for the final dot with f3 (TPI)."""
-    from ..gaunt import gaunt_tensor
-    f = 2 * gaunt_tensor(n1, n2, p).nnz
-    if n3 is not None:
-        f += 2 * min(p, n3) ** 2
-    return f
-
-
-def gaunt_nnz(n1: int, n2: int, p: int) -> int:
-    from ..gaunt import gaunt_tensor
-    return int(gaunt_tensor(n1, n2, p).nnz)
-
-
 # ----------------------------------------------------------------------------- output
 
 def fmt(v, spec="{:.3g}"):
@@ -508,15 +222,13 @@ def fmt(v, spec="{:.3g}"):
     return str(v)
 
 
-def print_table(rows, cols, file=None, title=None):
+def print_table(rows, cols, file=None):
     """Plain text table of dict rows restricted to ``cols`` (list of (key, header, spec))."""
     file = file or sys.stdout
     cells = [[h for _, h, _ in cols]]
     for r in rows:
         cells.append([fmt(r.get(k), s) if s else fmt(r.get(k)) for k, _, s in cols])
     w = [max(len(c[i]) for c in cells) for i in range(len(cols))]
-    if title:
-        print(title, file=file)
     for i, c in enumerate(cells):
         print("  ".join(x.rjust(w[j]) for j, x in enumerate(c)), file=file)
         if i == 0:
@@ -539,7 +251,6 @@ def progress(msg):
 
 def publish(paths, docs=None):
     """Copy result files into ``docs`` (if given) and print every path written."""
-    import os
     import shutil
     written = list(paths)
     if docs:

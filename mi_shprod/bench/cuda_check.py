@@ -9,7 +9,7 @@ On a GPU it runs, and writes as JSON to ``--out`` (default
 ``out/bench/cuda_check.json``) and prints:
 
 1. **exactness**: the core tests' exact cases on CUDA Float32 and Float64 against
-   the float64 numpy :class:`~mi_shprod.grid.SphGrid` reference (L2 error, max
+   the float64 numpy :class:`mi_shprod.SphGrid` reference (L2 error, max
    over the lanes, relative to the RMS norm of the reference over the lanes;
    pass: < 1e-5 in float32, < 1e-11 in float64):
    round trip, truncated triple product, triple product integral, full-order
@@ -41,6 +41,8 @@ import sys
 import time
 
 import numpy as np
+
+from . import api, common
 
 TOL32 = 1e-5
 TOL64 = 1e-11
@@ -84,11 +86,9 @@ def _gpu_name():
 
 def _reference(xs, p, t=None):
     """float64 numpy SphGrid product of numpy inputs [N, n_i²] (or [n²] vectors)."""
-    from ..grid import SphGrid
-    from ..product import resolve_grid
     orders = [int(round(math.sqrt(np.asarray(x).shape[-1]))) for x in xs]
-    nt, nph = resolve_grid(orders, p, t)
-    g = SphGrid(nt, nph)
+    nt, nph = api.kernel_grid(orders, p, t)
+    g = api.SphGrid(nt, nph)
     N = max(np.atleast_2d(x).shape[0] for x in xs)
     G = np.ones((N, nt, nph))
     for x in xs:
@@ -105,31 +105,13 @@ def _rel_max(g, ref):
     return float(np.max(np.linalg.norm(g - ref, axis=1)) / den)
 
 
-def _soa(X, Float):
-    import drjit as dr
-    X = np.asarray(X)
-    N, m = X.shape
-    dt = np.float64 if dr.type_v(Float) == dr.VarType.Float64 else np.float32
-    flat = Float(np.ascontiguousarray(X.T, dtype=dt).ravel())
-    idx = dr.arange(dr.uint32_array_t(Float), N)
-    cols = [dr.gather(Float, flat, idx + k * N) for k in range(m)]
-    dr.eval(cols)
-    return cols
-
-
-def _cols_np(outs):
-    import drjit as dr
-    dr.eval(outs)
-    return np.stack([np.asarray(v, dtype=np.float64).reshape(-1) for v in outs], axis=1)
-
-
 # ----------------------------------------------------------------------------- exactness
 
 def exactness(mod, log):
     """List of result dicts for every case x precision."""
     import drjit as dr
-    from .. import product, product_integral
-    from ..baselines import gaunt_product, gaunt_triple_integral
+    product, product_integral = api.product, api.product_integral
+    gaunt_product, gaunt_triple_integral = api.baselines.gaunt_product, api.baselines.gaunt_triple_integral
     rng = np.random.default_rng(2024)
     N = CHECK_LANES
     SQ = 2.0 * math.sqrt(math.pi)
@@ -163,9 +145,9 @@ def exactness(mod, log):
             ref = _reference(xs, p, t)
             t0 = time.perf_counter()
             try:
-                lane_in = [x if x.ndim == 1 else _soa(x, Float) for x in xs]
+                lane_in = [x if x.ndim == 1 else common.soa(x, Float) for x in xs]
                 if kind == "product":
-                    got = _cols_np(product(*lane_in, p=p, t=t))
+                    got = common.cols_to_numpy(product(*lane_in, p=p, t=t))
                     if got.shape[0] == 1 and ref.shape[0] > 1:
                         got = np.broadcast_to(got, ref.shape)
                 elif kind == "integral":
@@ -176,7 +158,7 @@ def exactness(mod, log):
                     ts_ = [T(np.ascontiguousarray(x, dtype=dt)) for x in xs]
                     got = np.asarray(product(*ts_, p=p, t=t), np.float64)
                 elif kind == "gaunt":
-                    got = _cols_np(gaunt_product(*lane_in, p))
+                    got = common.cols_to_numpy(gaunt_product(*lane_in, p))
                 elif kind == "gaunt_tpi":
                     v = gaunt_triple_integral(*lane_in)
                     dr.eval(v)
@@ -200,9 +182,17 @@ def exactness(mod, log):
 
 # ----------------------------------------------------------------------------- benchmark
 
+def _call(task, ins, p, t):
+    """One evaluated product call (the timed unit)."""
+    import drjit as dr
+    out = api.product(*ins, p=p, t=t) if task == "TP" else [api.product_integral(*ins, t=t)]
+    dr.eval(out)
+    dr.sync_thread()
+    return out
+
+
 def benchmark(mod, lanes, orders, repeat, log):
     import drjit as dr
-    from .. import product, product_integral
     Float = mod.Float
     rows = []
     rng = np.random.default_rng(7)
@@ -210,36 +200,20 @@ def benchmark(mod, lanes, orders, repeat, log):
         for task, k, p in (("TP", 2, n), ("TPI", 3, 1)):
             t = 3 * n - 2
             # inputs: random on the device (uniform in [-1, 1]); the values do not affect the time
-            UInt32 = dr.uint32_array_t(Float)
             ins = []
-            for i in range(k):
+            for _ in range(k):
                 seed = int(rng.integers(1 << 30))
-                cols = []
-                for c in range(n * n):
-                    sampler = dr.rng(seed=seed + 7919 * c) if hasattr(dr, "rng") else None
-                    if sampler is not None:
-                        v = sampler.random(Float, lanes) * 2.0 - 1.0
-                    else:  # pragma: no cover - older Dr.Jit
-                        idx = dr.arange(UInt32, lanes)
-                        v = Float(dr.sin(Float(idx) * (0.37 + 0.11 * c + 0.013 * i)))
-                    cols.append(v)
+                cols = [dr.rng(seed=seed + 7919 * c).random(Float, lanes) * 2.0 - 1.0 for c in range(n * n)]
                 dr.eval(cols)
                 ins.append(cols)
             dr.sync_thread()
-
-            def call():
-                out = product(*ins, p=p, t=t) if task == "TP" else [product_integral(*ins, t=t)]
-                dr.eval(out)
-                dr.sync_thread()
-                return out
-
             t0 = time.perf_counter()
-            call()
+            _call(task, ins, p, t)
             first = time.perf_counter() - t0
             best = math.inf
             for _ in range(max(1, repeat)):
                 t0 = time.perf_counter()
-                call()
+                _call(task, ins, p, t)
                 best = min(best, time.perf_counter() - t0)
             r = dict(task=task, k=k, n=n, p=p, t=t, lanes=lanes, first_call_s=round(first, 4),
                      steady_s=best, us_per_call=best * 1e6, ns_per_product=best / lanes * 1e9,
@@ -247,7 +221,7 @@ def benchmark(mod, lanes, orders, repeat, log):
             rows.append(r)
             log(f"  bench {task} n={n}: first call {first:.2f} s, steady {best * 1e3:.3f} ms/call = "
                 f"{r['ns_per_product']:.2f} ns/product, {r['products_per_s']:.3g} products/s")
-            del ins
+            ins = None   # free the inputs before the next case allocates its own
     return rows
 
 
@@ -277,7 +251,6 @@ def _print_tables(res):
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     import drjit as dr
-    from . import common
     if args.llvm:
         backend = dr.JitBackend.LLVM
         mod = dr.llvm

@@ -1,7 +1,7 @@
 r"""Batches of SH coefficient inputs that look like rendering, for the benchmarks.
 
 Every generator returns a float64 numpy array ``[N, n²]`` (one row = one input
-set member, flat index ``l*l + l + m``, the conventions of :mod:`mi_shprod.sh`)
+set member, flat index ``l*l + l + m``, the conventions of :func:`mi_shprod.eval_sh`)
 and takes a ``numpy.random.Generator`` first, so batches are reproducible.
 
 Families
@@ -33,9 +33,8 @@ Projection (how accurate the coefficients are)
   quadrature on a fine :class:`mi_shprod.SphGrid` (``t = max(128, 8n)`` by
   default) with :meth:`SphGrid.inverse`; the cap edges are anti-aliased by a
   linear ramp one grid spacing wide (second-order accurate in the spacing
-  instead of first order for a hard step). The test suite measures its error
-  against the exact zonal projection of a single cap (about 1e-4 relative
-  L2 at n = 8 and the default grid).
+  instead of first order for a hard step). ``tests/test_bench_inputs.py``
+  bounds its error against the exact zonal projection of single caps.
 
 Whatever their projection error, the coefficients *are* the band-limited
 inputs the benchmarks multiply: the product error is measured against the
@@ -47,8 +46,7 @@ import math
 
 import numpy as np
 
-from ..grid import SphGrid, gauss_legendre
-from ..sh import eval_sh, sh_lm, check_order
+from .api import SphGrid, check_order, eval_sh, gauss_legendre, sh_lm
 
 FAMILIES = ("uniform", "caps", "half_spaces", "blockers", "clamped_cosine", "phong", "hdr_lighting", "scene")
 GRID_CHUNK_BYTES = 1 << 21   # grid projection: ~2 MiB of grid values at a time (cache friendly)

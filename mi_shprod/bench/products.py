@@ -25,7 +25,7 @@ by these methods:
 * ``gaunt_unrolled`` (opt-in via ``--methods``): the Gaunt baseline forced to
   ``kernel="unrolled"`` (straight-line FMAs, chunked into many kernels) where
   ``auto`` picks the gather loop (n >= 12): slow to compile, faster to run;
-* ``numpy``     :func:`mi_shprod.numpy_sphgrid.np_product` (BLAS, the minimal
+* ``numpy``     the numpy SphGrid product ``np_product`` (BLAS, the minimal
   exact grid N_theta = ceil(t/2), N_phi = t; ``--threads`` worker threads over
   lane chunks, 1 BLAS thread each).
 
@@ -53,11 +53,11 @@ Measured per (task, n, method):
   their cores); ``cpu_us_per_product`` = process CPU time (all threads) of the
   best call / lanes: the per-core cost that stays meaningful when other jobs
   share the cores (it includes any spinning of idle worker threads).
-* ``gflops``: flops per product counted analytically (``sphgrid``:
-  :func:`~mi_shprod.bench.common.sphgrid_flops`, which replays the kernel's loop
-  body, cross-checked with the LLVM IR in ``flops_ir``; ``gaunt``/``recursive``:
+* ``gflops``: flops per product (``sphgrid``: counted in the traced kernel's
+  LLVM IR by :func:`mi_shprod.bench.flops.sphgrid_flops`, row-loop body × trip
+  count; ``flops_ir`` adds the few ops outside the loop; ``gaunt``/``recursive``:
   2 per Gaunt nonzero (+ the final dot); ``numpy``: the dense GEMM flops of
-  :func:`~mi_shprod.numpy_sphgrid.np_flops`) divided by steady_s, and
+  ``np_flops``) times lanes divided by steady_s, and
   ``pct_sgemm`` = that as a percentage of numpy's float32 2048³ matmul rate with
   the same thread count, measured in the same run (the practical ceiling).
   Contention-robust per-core variants: ``gflops_per_cpu_s`` = flops per CPU-second
@@ -70,7 +70,8 @@ Measured per (task, n, method):
 Reference anchors (the issue's single-core C++ numbers for the truncated triple
 product, paper Fig. 3 CPU): ``shfft_cpp_us`` and ``gaunt_cpp_us``.
 
-Outputs: a table on stdout, ``DIR/products.csv``, ``DIR/products.png``.
+Outputs (:mod:`mi_shprod.bench.products_report`): a table on stdout,
+``DIR/products.csv``, ``DIR/products.png``.
 """
 from __future__ import annotations
 
@@ -82,20 +83,13 @@ import time
 
 import numpy as np
 
-from . import common
+from . import api, common, flops as F
+from .products_report import ANCHOR_GAUNT_CPP_US, ANCHOR_SHFFT_US, report
 
-ANCHOR_SHFFT_US = {5: 2.3, 8: 3.0, 10: 7.5, 12: 9.8, 15: 18.9}
-ANCHOR_GAUNT_CPP_US = {5: 0.78, 8: 9.0, 10: 28.0, 12: 69.0, 15: 215.0}
 METHODS = ("sphgrid", "gaunt", "recursive", "numpy")
 EXTRA_METHODS = ("gaunt_unrolled",)   # opt-in (--methods): Gaunt forced to the unrolled kernel
 CHECK_LANES = 256
 _SQRT4PI = 2.0 * math.sqrt(math.pi)
-
-FIELDS = ["task", "k", "n", "p", "t", "n_theta", "n_phi", "method", "kernel", "lanes", "threads",
-          "first_lanes", "first_call_s", "compile_s", "steady_s", "repeats", "cpu_util", "products_per_s",
-          "us_per_product", "us_per_product_core", "cpu_us_per_product", "flops_per_product", "flops_ir", "gflops",
-          "sgemm_gflops", "pct_sgemm", "gflops_per_cpu_s", "sgemm1_gflops_per_cpu_s", "pct_sgemm_core", "rel_err", "speedup_vs_gaunt", "speedup_vs_numpy",
-          "speedup_vs_recursive", "speedup_vs_gaunt_unrolled", "shfft_cpp_us", "gaunt_cpp_us", "note"]
 
 
 def build_parser(prog="python -m mi_shprod.bench products"):
@@ -121,7 +115,7 @@ def build_parser(prog="python -m mi_shprod.bench products"):
                     help="use Dr.Jit's normal on-disk kernel cache (first calls may then be cache hits)")
     ap.add_argument("--gaunt-unrolled-max-n", type=int, default=15,
                     help="largest n for which the Gaunt baselines use the unrolled kernel where "
-                         "'auto' would (its cold compile at n=20 takes ~7-11 min; default 15)")
+                         "'auto' would (its cold compile at n=20 takes many minutes; default 15)")
     ap.add_argument("--sgemm-size", type=int, default=2048,
                     help="matrix size of the sgemm ceiling measurement (default 2048)")
     ap.add_argument("--seed", type=int, default=0)
@@ -131,9 +125,8 @@ def build_parser(prog="python -m mi_shprod.bench products"):
 
 # ----------------------------------------------------------------------------- methods
 
-def _methods_for(task, n, wanted):
-    out = [m for m in wanted if not (task == "TP" and m == "recursive")]
-    return out
+def _methods_for(task, wanted):
+    return [m for m in wanted if not (task == "TP" and m == "recursive")]
 
 
 def gaunt_kernel(method, n, lanes, args=None):
@@ -143,16 +136,10 @@ def gaunt_kernel(method, n, lanes, args=None):
     "loop" above ``--gaunt-unrolled-max-n``. Returns (kernel, note)."""
     if method == "gaunt_unrolled":
         return "unrolled", ""
-    import drjit as dr
-    from .. import baselines
-    nnz = common.gaunt_nnz(n, n, n)
-    choose = getattr(baselines, "_choose_kernel", None)
-    if choose is not None:
-        k = choose(nnz, lanes, dr.llvm.Float)
-    else:  # older baselines: nnz rule only
-        k = "unrolled" if nnz <= baselines.UNROLL_MAX_NNZ else "loop"
+    nnz = api.gaunt_nnz(n, n, n)
+    k = api.gaunt_auto_kernel(nnz, lanes, llvm=True)
     limit = getattr(args, "gaunt_unrolled_max_n", None)
-    if k == "unrolled" and nnz > baselines.UNROLL_MAX_NNZ and limit is not None and n > limit:
+    if k == "unrolled" and nnz > api.baselines.UNROLL_MAX_NNZ and limit is not None and n > limit:
         return "loop", (f"gaunt kernel: loop instead of auto's unrolled (n > --gaunt-unrolled-max-n={limit}: "
                         "the unrolled cold compile would take minutes)")
     return k, ""
@@ -161,13 +148,13 @@ def gaunt_kernel(method, n, lanes, args=None):
 def _call(method, task, n, jit_in, np_in, threads, gkernel="auto"):
     """A zero-argument callable running one (task, method) on the given inputs and
     returning its (evaluated) result."""
-    from .. import product, product_integral
-    from ..baselines import gaunt_product, gaunt_triple_integral, recursive_product
-    from ..numpy_sphgrid import np_product, np_product_integral
+    product, product_integral = api.product, api.product_integral
+    gaunt_product, gaunt_triple_integral = api.baselines.gaunt_product, api.baselines.gaunt_triple_integral
+    recursive_product = api.baselines.recursive_product
     if method == "numpy":
         if task == "TP":
-            return lambda: np_product(np_in[0], np_in[1], p=n, threads=threads)
-        return lambda: np_product_integral(*np_in[:3], threads=threads)
+            return lambda: api.np_product(np_in[0], np_in[1], p=n, threads=threads)
+        return lambda: api.np_product_integral(*np_in[:3], threads=threads)
 
     def run(fn):
         def go():
@@ -191,7 +178,6 @@ def _to_numpy(out, lanes):
     """First ``lanes`` rows of a result as float64 numpy [lanes, m] (or [lanes])."""
     if isinstance(out, np.ndarray):
         return np.asarray(out[:lanes], np.float64)
-    import drjit as dr
     if isinstance(out, (list, tuple)):
         cols = []
         for v in out:
@@ -210,54 +196,32 @@ def _kernel_name(method, gkernel):
     return gkernel
 
 
+def _task(task, n):
+    """(orders, p) of a task at order n."""
+    return ((n, n), n) if task == "TP" else ((n, n, n), 1)
+
+
 def _flops(method, task, n):
-    from ..numpy_sphgrid import np_flops
-    orders = (n, n) if task == "TP" else (n, n, n)
-    p = n if task == "TP" else 1
+    orders, p = _task(task, n)
     if method == "sphgrid":
-        return common.sphgrid_flops(orders, p)
+        return F.sphgrid_flops(orders, p)
     if method == "numpy":
-        return np_flops(orders, p)
+        return api.np_flops(orders, p)
     if method in ("gaunt", "gaunt_unrolled"):
-        return common.gaunt_flops(n, n, n, None if task == "TP" else n)
+        return F.gaunt_flops(n, n, n, None if task == "TP" else n)
     if method == "recursive":  # (f1 ⊗_n f2): Gaunt (n,n,n); ⊗_1 f3: Gaunt (n,n,1) = n² terms; scale
-        return common.gaunt_flops(n, n, n) + 2 * common.gaunt_nnz(n, n, 1) + 1
+        return F.gaunt_flops(n, n, n) + 2 * api.gaunt_nnz(n, n, 1) + 1
     raise ValueError(method)
-
-
-def _ir_flops(task, n, jit_small):
-    """Flops per product of the SphGrid kernel counted in its LLVM IR (loop body × rows)."""
-    import drjit as dr
-    from .. import product, product_integral
-    a, b, c = jit_small[0], jit_small[1], jit_small[2]
-    dr.kernel_history_clear()
-    with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
-        out = product(a, b, p=n) if task == "TP" else product_integral(a, b, c)
-        dr.eval(out)
-        hist = dr.kernel_history([dr.KernelType.JIT])
-    best = None
-    for h in hist:
-        ir = h.get("ir")
-        ir = ir.read() if hasattr(ir, "read") else str(ir)
-        body, other = common.ir_flops(ir)
-        if best is None or body > best[0]:
-            best = (body, other)
-    if best is None:
-        return None
-    from ..product import resolve_grid
-    orders = (n, n) if task == "TP" else (n, n, n)
-    p = n if task == "TP" else 1
-    nt, _ = resolve_grid(orders, p, None)
-    return best[0] * ((nt + 1) // 2) + best[1]
 
 
 # ----------------------------------------------------------------------------- main loop
 
 def _cost(method, task, n):
-    """Relative per-product cost model used only to size pilot calls."""
+    """Relative per-product cost model used only to size pilot calls (no kernel
+    is traced for it: the SphGrid kernel uses the numpy path's dense flop count)."""
     if method in ("gaunt", "recursive", "gaunt_unrolled"):
-        return common.gaunt_nnz(n, n, n)
-    return _flops(method, task, n)
+        return api.gaunt_nnz(n, n, n)
+    return api.np_flops(*_task(task, n))
 
 
 def _pilot_lanes(rows, task, method, n, lanes, args):
@@ -286,7 +250,7 @@ def _dist_version(name):
         return "?"
 
 
-def run(args) -> list[dict]:
+def run(args) -> tuple[dict, list[dict]]:
     cache_dir = common.fresh_kernel_cache(args.keep_cache)
     import drjit as dr
     threads, tnote = common.set_threads(args.threads)
@@ -311,11 +275,6 @@ def run(args) -> list[dict]:
     common.progress(f"sgemm {sgemm0:.1f} GFLOP/s ({threads} thr, wall), {sgemm_core0:.1f} GFLOP/s per "
                     f"CPU-second (1 thr); load average {header['load_start']}")
 
-    from ..gaunt import gaunt_tensor
-    from ..resolution import exact_resolution, grid_shape
-    from ..product import resolve_grid
-    from ..numpy_sphgrid import np_product, np_product_integral
-
     rows = []
     rng = np.random.default_rng(args.seed)
     for n in orders:
@@ -333,22 +292,22 @@ def run(args) -> list[dict]:
 
         # host-side precomputation, outside every timing
         common.progress(f"n={n}: host tables (Gaunt tensor, grids)")
-        gaunt_tensor(n, n, n)
-        gaunt_tensor(n, n, 1)
+        api.gaunt_tensor(n, n, n)
+        api.gaunt_tensor(n, n, 1)
         ref64 = {}
         for task in tasks:
             k, p = (2, n) if task == "TP" else (3, 1)
             chk = [X[:CHECK_LANES].astype(np.float64) for X in np_in[:k]]
-            ref64[task] = np_product(*chk, p=p) if task == "TP" else np_product_integral(*chk)
+            ref64[task] = api.np_product(*chk, p=p) if task == "TP" else api.np_product_integral(*chk)
 
         for task in tasks:
             k, p = (2, n) if task == "TP" else (3, 1)
-            t_grid = exact_resolution([n] * k, p)
-            for method in _methods_for(task, n, wanted):
+            t_grid = api.exact_resolution([n] * k, p)
+            for method in _methods_for(task, wanted):
                 if method == "sphgrid":     # the kernel's grid (N_phi rounded up to even)
-                    nt, nph = resolve_grid([n] * k, p, None)
+                    nt, nph = api.kernel_grid([n] * k, p)
                 elif method == "numpy":     # the minimal exact grid
-                    nt, nph = grid_shape(t_grid)
+                    nt, nph = api.grid_shape(t_grid)
                 else:
                     nt = nph = None
                 label = f"n={n} {task} {method}"
@@ -401,11 +360,7 @@ def run(args) -> list[dict]:
                            gaunt_cpp_us=ANCHOR_GAUNT_CPP_US.get(n) if task == "TP" else None,
                            note="; ".join(x for x in (gnote, note) if x))
                 if method == "sphgrid":
-                    try:
-                        row["flops_ir"] = _ir_flops(task, n, jit_inputs(W0))
-                    except Exception as e:  # pragma: no cover - diagnostics only
-                        row["flops_ir"] = None
-                        row["note"] = (row["note"] + "; " if row["note"] else "") + f"IR count failed: {e}"
+                    row["flops_ir"] = F.sphgrid_flops(*_task(task, n), detail=True)["with_outside"]
                 if method == "recursive":
                     row["note"] = (row["note"] + "; " if row["note"] else "") + \
                         "fold (f1 x_n f2) x_1 f3: exact for the integral; same Gaunt terms as gaunt"
@@ -442,183 +397,6 @@ def _derive(rows, ceiling, ceiling_core):
         o = by.get((r["task"], r["n"], "gaunt_unrolled"))
         if r["method"] == "sphgrid" and o is not None:
             r["speedup_vs_gaunt_unrolled"] = o["us_per_product"] / r["us_per_product"]
-
-
-# ----------------------------------------------------------------------------- output
-
-MAIN_COLS = [("task", "task", None), ("n", "n", None), ("method", "method", None),
-             ("kernel", "kernel", None), ("lanes", "lanes", None),
-             ("first_call_s", "first[s]", "{:.3f}"), ("compile_s", "compile[s]", "{:.3f}"),
-             ("steady_s", "steady[s]", "{:.4g}"), ("cpu_util", "cpu", "{:.2f}"),
-             ("products_per_s", "prod/s", "{:.3g}"),
-             ("us_per_product", "us/prod", "{:.4g}"), ("us_per_product_core", "us/prod*core", "{:.4g}"),
-             ("cpu_us_per_product", "cpu-us/prod", "{:.4g}"),
-             ("flops_per_product", "flop/prod", None), ("gflops", "GFLOP/s", "{:.3g}"),
-             ("pct_sgemm", "%sgemm", "{:.1f}"), ("gflops_per_cpu_s", "GFLOP/cpu-s", "{:.3g}"),
-             ("pct_sgemm_core", "%sgemm/core", "{:.1f}"), ("rel_err", "rel_err", "{:.1e}")]
-
-SUM_COLS = [("task", "task", None), ("n", "n", None),
-            ("sph", "SphGrid us*core", "{:.4g}"), ("gaunt", "Gaunt us*core", "{:.4g}"),
-            ("recursive", "recursive us*core", "{:.4g}"), ("numpy", "numpy us*core", "{:.4g}"),
-            ("vs_gaunt", "Sph vs Gaunt", "{:.3g}x"), ("vs_rec", "Sph vs recursive", "{:.3g}x"),
-            ("vs_numpy", "Sph vs numpy", "{:.3g}x"),
-            ("shfft", "SHFFT C++ us (1 core)", "{:.3g}"), ("gcpp", "Gaunt C++ us (1 core)", "{:.3g}"),
-            ("vs_shfft", "SHFFT/Sph", "{:.3g}x"), ("vs_gcpp", "GauntC++/Sph", "{:.3g}x"),
-            ("sph_cpu", "Sph cpu-us", "{:.4g}"), ("vs_gaunt_cpu", "Sph vs Gaunt (cpu)", "{:.3g}x"),
-            ("vs_numpy_cpu", "Sph vs numpy (cpu)", "{:.3g}x"), ("vs_shfft_cpu", "SHFFT/Sph (cpu)", "{:.3g}x")]
-
-
-def summary_rows(rows):
-    by = {(r["task"], r["n"], r["method"]): r for r in rows}
-    keys = sorted({(r["task"], r["n"]) for r in rows}, key=lambda k: (k[0] != "TP", k[1]))
-    out = []
-    for task, n in keys:
-        g = lambda m: by[(task, n, m)]["us_per_product_core"] if (task, n, m) in by else None  # noqa: E731
-        gc = lambda m: by[(task, n, m)]["cpu_us_per_product"] if (task, n, m) in by else None  # noqa: E731
-        sph = g("sphgrid")
-        d = dict(task=task, n=n, sph=sph, gaunt=g("gaunt"), recursive=g("recursive"), numpy=g("numpy"),
-                 gaunt_unrolled=g("gaunt_unrolled"))
-        if sph:
-            d["vs_gaunt"] = d["gaunt"] / sph if d["gaunt"] else None
-            d["vs_rec"] = d["recursive"] / sph if d["recursive"] else None
-            d["vs_numpy"] = d["numpy"] / sph if d["numpy"] else None
-            d["vs_gu"] = d["gaunt_unrolled"] / sph if d["gaunt_unrolled"] else None
-        d["sph_cpu"], d["gaunt_cpu"], d["numpy_cpu"] = gc("sphgrid"), gc("gaunt"), gc("numpy")
-        if d["sph_cpu"]:
-            d["vs_gaunt_cpu"] = d["gaunt_cpu"] / d["sph_cpu"] if d["gaunt_cpu"] else None
-            d["vs_numpy_cpu"] = d["numpy_cpu"] / d["sph_cpu"] if d["numpy_cpu"] else None
-        if task == "TP":
-            d["shfft"], d["gcpp"] = ANCHOR_SHFFT_US.get(n), ANCHOR_GAUNT_CPP_US.get(n)
-            if sph and d["shfft"]:
-                d["vs_shfft"] = d["shfft"] / sph
-                d["vs_gcpp"] = d["gcpp"] / sph
-            if d["sph_cpu"] and d["shfft"]:
-                d["vs_shfft_cpu"] = d["shfft"] / d["sph_cpu"]
-        out.append(d)
-    return out
-
-
-def _sum_cols(rows):
-    if not any(r["method"] == "gaunt_unrolled" for r in rows):
-        return SUM_COLS
-    cols = list(SUM_COLS)
-    i = [c[0] for c in cols].index("recursive")
-    cols.insert(i, ("gaunt_unrolled", "Gaunt-unrolled us*core", "{:.4g}"))
-    j = [c[0] for c in cols].index("vs_rec")
-    cols.insert(j, ("vs_gu", "Sph vs Gaunt-unrolled", "{:.3g}x"))
-    return cols
-
-
-def report(header, rows, out_dir, plot=True, file=None):
-    file = file or sys.stdout
-    p = lambda *a: print(*a, file=file)  # noqa: E731
-    p(f"# mi_shprod products benchmark: CPU {header['cpu']} ({header['cores']} cores), "
-      f"threads={header['threads']}, lanes={header['lanes']}")
-    p(f"# drjit {header['drjit']}, mitsuba {header['mitsuba']}, numpy {header['numpy']}, BLAS {header['blas']}")
-    p(f"# {header['thread_note']}; kernel cache: {header['kernel_cache']}")
-    p(f"# float32 sgemm {header['sgemm_size']}^3 ({header['threads']} thr, wall): {header['sgemm_start']:.1f} GFLOP/s at start, "
-      f"{header['sgemm_end']:.1f} at end (ceiling = max); 1-thread sgemm per CPU-second: "
-      f"{header['sgemm_core_start']:.1f} / {header['sgemm_core_end']:.1f} (per-core ceiling = max)")
-    p(f"# load average start {header['load_start']}, end {header['load_end']} "
-      f"(other jobs share the {header['cores']} cores); elapsed {header['elapsed_s']:.0f} s")
-    p("# first[s]: first call at first_lanes lanes on a fresh kernel (trace+compile+small run); "
-      "compile[s] = first - second call; steady: min of repeats, us/prod*core = time*threads/lanes; "
-      "cpu = process CPU time / (wall*threads) of that call")
-    common.print_table(rows, MAIN_COLS, file=file)
-    notes = [f"  {r['task']} n={r['n']} {r['method']}: {r['note']}" for r in rows if r.get("note")]
-    if notes:
-        p("# notes:")
-        for s in notes:
-            p(s)
-    chk = [(r["task"], r["n"], r["flops_per_product"], r["flops_ir"]) for r in rows
-           if r["method"] == "sphgrid" and r.get("flops_ir")]
-    if chk:
-        p("# SphGrid flops/product: analytic (sphgrid_flops) vs counted in the kernel's LLVM IR: " +
-          ", ".join(f"{t} n={n}: {a}/{b}" for t, n, a, b in chk))
-    p("")
-    p("# summary: us per product per core (wall time*threads/lanes) and speedups measured in this run; "
-      "SHFFT / Gaunt C++ anchors: the issue's single-core numbers for the truncated triple product; "
-      "(cpu) columns use process CPU time per product instead (robust when other jobs share the cores)")
-    common.print_table(summary_rows(rows), _sum_cols(rows), file=file)
-    os.makedirs(out_dir, exist_ok=True)
-    csv_path = os.path.join(out_dir, "products.csv")
-    common.write_csv(csv_path, rows, FIELDS)
-    p(f"# wrote {csv_path}")
-    if plot:
-        png = os.path.join(out_dir, "products.png")
-        plot_rows(header, rows, png)
-        p(f"# wrote {png}")
-
-
-def plot_rows(header, rows, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    tasks = [t for t in ("TP", "TPI") if any(r["task"] == t for r in rows)]
-    metrics = [("us_per_product_core", "µs per product × threads\n(wall clock, per core)"),
-               ("cpu_us_per_product", "CPU µs per product\n(process CPU time, all threads)")]
-    fig, axes = plt.subplots(len(metrics), len(tasks), figsize=(6.2 * len(tasks), 4.2 * len(metrics)),
-                             squeeze=False, sharex=True)
-    style = dict(sphgrid=("tab:red", "o", "SphGrid (Dr.Jit)"), gaunt=("tab:orange", "s", "Gaunt (Dr.Jit)"),
-                 gaunt_unrolled=("tab:olive", "v", "Gaunt unrolled (Dr.Jit)"),
-                 recursive=("tab:green", "^", "recursive (Dr.Jit)"), numpy=("tab:purple", "D", "SphGrid numpy/BLAS"))
-    titles = dict(TP="truncated triple product (k=2, p=n)", TPI="triple product integral (k=3, p=1)")
-    for i, (key, ylabel) in enumerate(metrics):
-        for ax, task in zip(axes[i], tasks):
-            for m, (col, mk, lab) in style.items():
-                rr = sorted((r for r in rows if r["task"] == task and r["method"] == m and r.get(key)),
-                            key=lambda r: r["n"])
-                if rr:
-                    ax.plot([r["n"] for r in rr], [r[key] for r in rr], marker=mk, color=col, label=lab)
-                    red = [r for r in rr if r["lanes"] < header["lanes"]]
-                    if red:
-                        ax.plot([r["n"] for r in red], [r[key] for r in red], ls="none", marker=mk,
-                                mfc="white", color=col)
-                    for r in rr:
-                        if r.get("kernel") == "loop" and m == "gaunt":
-                            ax.annotate("loop kernel", (r["n"], r[key]), textcoords="offset points",
-                                        xytext=(-62, -4), fontsize=7, color=col)
-            if task == "TP":
-                ns = sorted(ANCHOR_SHFFT_US)
-                ax.plot(ns, [ANCHOR_SHFFT_US[n] for n in ns], "--", color="tab:blue", marker="x",
-                        label="SHFFT C++ (issue anchor, 1 core)")
-                ax.plot(ns, [ANCHOR_GAUNT_CPP_US[n] for n in ns], "--", color="tab:brown", marker="x",
-                        label="Gaunt C++ (issue anchor, 1 core)")
-            ax.set_yscale("log")
-            ax.set_ylabel(ylabel)
-            if i == 0:
-                ax.set_title(titles[task])
-            if i == len(metrics) - 1:
-                ax.set_xlabel("SH order n")
-            ax.grid(True, which="both", alpha=0.3)
-            ax.legend(fontsize=7)
-    fig.suptitle(f"{header['cpu']}, {header['threads']} thread(s), {header['lanes']} lanes, float32 "
-                 f"(hollow markers: fewer lanes); load avg at start {header.get('load_start', '?')}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def replot(csv_path, png_path, header):
-    """Redraw ``products.png`` from a ``products.csv`` (``header``: cpu, threads, lanes, load_start)."""
-    import csv
-    rows = []
-    with open(csv_path) as f:
-        for r in csv.DictReader(f):
-            d = {}
-            for k, v in r.items():
-                if v == "":
-                    d[k] = None
-                    continue
-                try:
-                    d[k] = int(v)
-                except ValueError:
-                    try:
-                        d[k] = float(v)
-                    except ValueError:
-                        d[k] = v
-            rows.append(d)
-    plot_rows(header, rows, png_path)
 
 
 def main(argv=None) -> int:

@@ -27,15 +27,15 @@ exact grid ``t* = n_G + p - 1`` and below it (``t = ceil(--below * t*)``).
 Implementations, each in float32 and float64 with identical code:
 
 * ``jit``: the Dr.Jit kernel (:func:`mi_shprod.product`, LLVM backend,
-  SoA inputs), float32 (its float64 result equals numpy's float64 one to
-  ~1e-15, so ``prec32`` compares it with that). Its Legendre recurrence runs
+  SoA inputs), run in float32 only: ``prec32`` compares it with the numpy
+  float64 result (the same maths in float64). Its Legendre recurrence runs
   *in the kernel* in the working precision. Its compile time grows with the kernel size (the loop body is
   ``O(Σ n_i² + N_phi Σ n_i + p²)`` operations and the loop carries p²
   accumulators: 4096 at p = 64); the first call (trace + LLVM compile, fresh
   on-disk cache) is measured, and an order is skipped for this implementation
   when the previous order's compile time, scaled by the kernel-size ratio to
   the power 1.5, predicts more than ``--jit-max-compile-s`` (the table says so).
-* ``numpy``: :func:`mi_shprod.numpy_sphgrid.np_product` (BLAS; tables computed in
+* ``numpy``: the numpy SphGrid product ``np_product`` (BLAS; tables computed in
   float64 and rounded once to float32; all arithmetic in the working
   precision), run at every order.
 
@@ -68,7 +68,7 @@ import time
 
 import numpy as np
 
-from . import common
+from . import api, common
 
 CASES = {
     "roundtrip": dict(k=1, p="n", inputs="uniform", desc="SH->grid->SH round trip"),
@@ -129,8 +129,7 @@ def build_parser(prog="python -m mi_shprod.bench stability"):
 def case_orders(case, n):
     c = CASES[case]
     orders = (n,) * c["k"]
-    from ..resolution import full_order
-    p = {"n": n, "nG": full_order(orders)}.get(c["p"], c["p"])
+    p = {"n": n, "nG": api.full_order(orders)}.get(c["p"], c["p"])
     return orders, int(p)
 
 
@@ -186,9 +185,7 @@ def product_norm(xs, t):
     """||F_1 ... F_k||_L2 per set (≈, Gauss–Legendre × uniform quadrature on the grid t):
     the size of the whole product, against which round-off is measured without
     the blow-up of a relative error where the output itself cancels."""
-    from ..grid import SphGrid
-    from ..resolution import grid_shape
-    g = SphGrid(*grid_shape(t))
+    g = api.SphGrid(*api.grid_shape(t))
     G = None
     for x in xs:
         v = g.forward(np.asarray(x, np.float64))
@@ -198,29 +195,26 @@ def product_norm(xs, t):
 
 
 def _np_run(xs, p, t, dtype):
-    from ..numpy_sphgrid import np_product
-    return np_product(*[x.astype(dtype) for x in xs], p=p, t=t, dtype=dtype)
+    return api.np_product(*[x.astype(dtype) for x in xs], p=p, t=t, dtype=dtype)
 
 
-def _jit_run(xs, p, t, double):
+def _jit_run(xs, p, t):
+    """The Dr.Jit float32 kernel on numpy inputs: (float64 result [N, p²], seconds of the call)."""
     import drjit as dr
-    from .. import product
-    from .tradeoff import _soa
-    Float = dr.llvm.Float64 if double else dr.llvm.Float
-    ins = [_soa(x, Float, np.float64 if double else np.float32) for x in xs]
+    ins = [common.soa(x, dr.llvm.Float) for x in xs]
     t0 = time.perf_counter()
-    out = product(*ins, p=p, t=t)
+    out = api.product(*ins, p=p, t=t)
     dr.eval(out)
     dr.sync_thread()
     sec = time.perf_counter() - t0
-    return np.stack([np.asarray(v, dtype=np.float64).reshape(-1) for v in out], axis=1), sec
+    return common.cols_to_numpy(out), sec
 
 
 # ----------------------------------------------------------------------------- run
 
 def _fill_jit(r, xs, p, t, g64, ref, scale):
     """Run the Dr.Jit float32 kernel and fill row r; returns its first-call seconds."""
-    j32, c32 = _jit_run(xs, p, t, False)
+    j32, c32 = _jit_run(xs, p, t)
     r["compile_s"] = c32
     r["prec32_mean"], r["prec32_max"] = _rel(j32, g64)
     r["prec32n_mean"], r["prec32n_max"] = _rel_to(j32, g64, scale)
@@ -229,8 +223,6 @@ def _fill_jit(r, xs, p, t, g64, ref, scale):
 
 
 def run(args, log):
-    from ..numpy_sphgrid import np_flops
-    from ..resolution import exact_resolution, grid_shape
     orders_list = [int(x) for x in args.orders.split(",") if x.strip()]
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     for c in cases:
@@ -243,13 +235,13 @@ def run(args, log):
     for n in orders_list:                      # order-major: a budget cut hits the highest orders of all cases
         for case in cases:
             orders, p = case_orders(case, n)
-            t_ex = exact_resolution(orders, p)
+            t_ex = api.exact_resolution(orders, p)
             ts = [t_ex]
             if args.below > 0:
                 tb = int(math.ceil(args.below * t_ex))
                 if tb < t_ex:
                     ts.append(tb)
-            fl = max(np_flops(orders, p, t) for t in ts)
+            fl = max(api.np_flops(orders, p, t) for t in ts)
             sets = int(min(args.max_sets, max(args.min_sets, args.flops // fl)))
             rng = np.random.default_rng([args.seed, n, sum(map(ord, case))])
             t0 = time.perf_counter()
@@ -260,7 +252,7 @@ def run(args, log):
             if p == 1:
                 scale = scale / (2 * math.sqrt(math.pi))   # g_0 = ∫G / (2√π): the same units
             for t in ts:
-                nt, nph = grid_shape(t)
+                nt, nph = api.grid_shape(t)
                 base = dict(case=case, desc=CASES[case]["desc"], k=len(orders), n=n, p=p, t=t, t_exact=t_ex,
                             exact=int(t >= t_ex), n_theta=nt, n_phi=nph, sets=sets)
                 # numpy, float32 and float64
@@ -274,7 +266,7 @@ def run(args, log):
                 if t == t_ex:
                     _input_rounding(r, xs, p, t, ref, scale)
                 rows.append(r)
-                # Dr.Jit float32 (its float64 result equals the numpy float64 one to ~1e-15: compared with that)
+                # Dr.Jit float32, compared with the numpy float64 result
                 ops = kernel_ops(orders, p, nt, nph)
                 r = dict(base, impl="jit", kernel_ops=ops)
                 pred = None
@@ -310,15 +302,13 @@ def run(args, log):
 def run_dr(args, compiled, log):
     """float32 error of the HDR cases vs the lighting's dynamic range, at a few orders
     (Dr.Jit rows only where this run compiled that kernel already)."""
-    from ..numpy_sphgrid import np_flops
-    from ..resolution import exact_resolution
     rows = []
     drs = [float(x) for x in args.dr.split(",") if x.strip()]
     for case in ("hdr_TP", "hdr_TPI"):
         for n in [int(x) for x in args.dr_orders.split(",") if x.strip()]:
             orders, p = case_orders(case, n)
-            t = exact_resolution(orders, p)
-            sets = int(min(args.max_sets // 2, max(args.min_sets, args.flops // np_flops(orders, p, t) // 2)))
+            t = api.exact_resolution(orders, p)
+            sets = int(min(args.max_sets // 2, max(args.min_sets, args.flops // api.np_flops(orders, p, t) // 2)))
             for dr_ in drs:
                 rng = np.random.default_rng([args.seed, n, int(math.log10(dr_) * 10), sum(map(ord, case))])
                 xs = make_inputs(case, orders, sets, rng, dynamic_range=dr_)
@@ -508,8 +498,7 @@ def main(argv=None) -> int:
         plot(rows, drrows, args.threshold, f"mi_shprod stability: float32 vs float64 ({common.cpu_model()}, "
              f"Dr.Jit {dr.__version__} LLVM / numpy BLAS)", png)
         paths.append(png)
-    from .common import publish
-    publish(paths, None if args.no_docs else args.docs)
+    common.publish(paths, None if args.no_docs else args.docs)
     return 0
 
 

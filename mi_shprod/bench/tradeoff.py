@@ -27,16 +27,15 @@ What is measured
   ``|g - g_ref| / |g_ref|`` per input set, mean and max over the sets.
   ``g_ref`` is the exact product in float64 (:func:`mi_shprod.product` at the
   exact grid, Dr.Jit LLVM Float64; cross-checked against the float64 numpy
-  :class:`~mi_shprod.grid.SphGrid` on the first sets, printed in the header).
+  :class:`mi_shprod.SphGrid` on the first sets, printed in the header).
   ``err64`` is the error of the same computation in float64 at the given t
   (the approximation error alone); ``err32`` that of the Dr.Jit float32
   kernel (what a float32 renderer gets: approximation + round-off).
 * Runtime: Dr.Jit LLVM float32, structure-of-arrays inputs (one lane = one
   product), steady state: min of ``--repeat`` calls after a warm-up call
   (compilation excluded), including ``dr.eval`` + ``dr.sync_thread``, divided
-  by the lanes: microseconds per product with all threads (2 on the
-  development machine, which other jobs share: expect noise, compare within a
-  run).
+  by the lanes: microseconds per product with all threads (``--threads``;
+  on a shared machine expect noise: compare within a run).
 * Inputs: ``uniform`` coefficients in [-1, 1] (the paper's, ``--sets`` sets;
   the paper uses 10^6), and rendering-like families from
   :mod:`mi_shprod.bench.inputs` (``--family-sets`` sets each): ``caps``,
@@ -48,7 +47,8 @@ What is measured
   input slot j of a product takes an independent random permutation of that
   pool.
 
-Outputs: tables on stdout (also ``DIR/tradeoff.txt``), ``DIR/tradeoff.csv``,
+Outputs (:mod:`mi_shprod.bench.tradeoff_report`): tables on stdout (also
+``DIR/tradeoff.txt``), ``DIR/tradeoff.csv``,
 ``DIR/tradeoff_multi.csv``, ``DIR/tradeoff.png`` (log error vs t and runtime
 vs t per task, the bound a dotted line) and ``DIR/tradeoff_multi.png``; the
 final files are copied to ``docs/bench/`` unless ``--no-docs``.
@@ -65,7 +65,8 @@ import zlib
 
 import numpy as np
 
-from . import common
+from . import api, common
+from .tradeoff_report import plot, report
 
 TASKS = {
     "a": dict(label="(a) orders (4,6,8) -> p=4", orders=(4, 6, 8), p=4, recursive=False),
@@ -116,30 +117,6 @@ def build_parser(prog="python -m mi_shprod.bench tradeoff"):
 
 # ----------------------------------------------------------------------------- Dr.Jit helpers
 
-def _soa(X, Float, dtype):
-    """numpy [N, m] -> m evaluated Dr.Jit Floats of width N, in Dr.Jit-owned memory.
-
-    (``Float(numpy_array)`` maps the numpy memory; the kernel's IR then records
-    each input's alignment (64 or 1 bytes), so inputs of varying alignment give
-    different kernels and recompile on every call. One mapped buffer gathered
-    into m aligned Floats avoids that.)
-    """
-    import drjit as dr
-    X = np.asarray(X)
-    N, m = X.shape
-    flat = Float(np.ascontiguousarray(X.T, dtype=dtype).ravel())
-    idx = dr.arange(dr.uint32_array_t(Float), N)
-    cols = [dr.gather(Float, flat, idx + k * N) for k in range(m)]
-    dr.eval(cols)
-    return cols
-
-
-def _to_np(outs):
-    import drjit as dr
-    dr.eval(outs)
-    return np.stack([np.asarray(v, dtype=np.float64).reshape(-1) for v in outs], axis=1)
-
-
 def _sync(outs):
     import drjit as dr
     dr.eval(outs)
@@ -148,14 +125,11 @@ def _sync(outs):
 
 
 def _sphgrid(ins, p, t):
-    from .. import product
-    out = product(*ins, p=p, t=t)
-    return _sync(out)
+    return _sync(api.product(*ins, p=p, t=t))
 
 
 def _recursive(ins, p):
-    from ..baselines import recursive_product
-    return _sync(recursive_product(*ins, p=p))
+    return _sync(api.baselines.recursive_product(*ins, p=p))
 
 
 def _rel(g, ref):
@@ -182,13 +156,14 @@ def _errs(r, prefix, g, ref):
     r[prefix + "_agg"] = math.sqrt(float(np.sum((g - ref) ** 2)) / den) if den > 0 else None
 
 
-def _timed(fn, repeat):
-    """(min seconds of ``repeat`` calls, result of the first call); the first call is a warm-up."""
-    first = fn()
+def _timed(fn, repeat, *fargs):
+    """(min seconds of ``repeat`` calls ``fn(*fargs)``, result of the first call); the
+    first call is a warm-up."""
+    first = fn(*fargs)
     best = math.inf
     for _ in range(max(1, repeat)):
         t0 = time.perf_counter()
-        fn()
+        fn(*fargs)
         best = min(best, time.perf_counter() - t0)
     return best, first
 
@@ -242,10 +217,6 @@ def _stable(s):
     return zlib.crc32(s.encode())
 
 
-def _t3n2(key):
-    return 3 * max(TASKS[key]["orders"]) - 2
-
-
 def _family_label(f):
     return {"scene": "scene (HDR light x Phong x visibility)",
             "shadow_field": "shadow field (HDR light x visibilities)"}.get(f, f)
@@ -260,22 +231,20 @@ def t_values(t_exact, frac, past):
 
 def run_sweep(args, pools, families, log):
     import drjit as dr
-    from ..product import resolve_grid
-    from ..resolution import exact_resolution
     F32, F64 = dr.llvm.Float, dr.llvm.Float64
     rows = []
     for key in [k.strip() for k in args.tasks.split(",") if k.strip()]:
         task = TASKS[key]
         orders, p = task["orders"], task["p"]
-        t_ex = exact_resolution(orders, p)
+        t_ex = api.exact_resolution(orders, p)
         ts = t_values(t_ex, args.t_min, args.t_past)
         rng = np.random.default_rng([args.seed, ord(key)])
         sets = {"uniform": [rng.uniform(-1, 1, (args.sets, n * n)) for n in orders]}
         for f in families:
             sets[f] = pools.draw(f, orders, np.random.default_rng([args.seed, ord(key), _stable(f)]))
-        jit64 = {f: [_soa(X, F64, np.float64) for X in xs] for f, xs in sets.items()}
-        jit32 = {f: [_soa(X, F32, np.float32) for X in xs] for f, xs in sets.items()}
-        refs = {f: _to_np(_sphgrid(jit64[f], p, None)) for f in sets}
+        jit64 = {f: [common.soa(X, F64) for X in xs] for f, xs in sets.items()}
+        jit32 = {f: [common.soa(X, F32) for X in xs] for f, xs in sets.items()}
+        refs = {f: common.cols_to_numpy(_sphgrid(jit64[f], p, None)) for f in sets}
         common.progress(f"tradeoff {task['label']}: t = {ts[0]}..{ts[-1]} (exact from {t_ex}), "
                         f"{args.sets} uniform sets, families {', '.join(families) or '-'}")
         base = dict(task=key, label=task["label"], orders="x".join(map(str, orders)), k=len(orders), p=p,
@@ -283,31 +252,31 @@ def run_sweep(args, pools, families, log):
         if task["recursive"]:
             for f in sets:
                 r = dict(base, method="recursive", family=f, sets=len(sets[f][0]), t=None)
-                _errs(r, "err64", _to_np(_recursive(jit64[f], p)), refs[f])
+                _errs(r, "err64", common.cols_to_numpy(_recursive(jit64[f], p)), refs[f])
                 if f == "uniform":
-                    sec, g32 = _timed(lambda: _recursive(jit32[f], p), args.repeat)
+                    sec, g32 = _timed(_recursive, args.repeat, jit32[f], p)
                     r["lanes"], r["us_per_product"] = args.sets, sec / args.sets * 1e6
                 else:
                     g32 = _recursive(jit32[f], p)
-                _errs(r, "err32", _to_np(g32), refs[f])
+                _errs(r, "err32", common.cols_to_numpy(g32), refs[f])
                 rows.append(r)
         for t in ts:
-            nt, nph = resolve_grid(orders, p, t)
+            nt, nph = api.kernel_grid(orders, p, t)
             for f in sets:
                 r = dict(base, method="sphgrid", family=f, sets=len(sets[f][0]), t=t, n_theta=nt, n_phi=nph,
                          exact=int(t >= t_ex))
-                _errs(r, "err64", _to_np(_sphgrid(jit64[f], p, t)), refs[f])
+                _errs(r, "err64", common.cols_to_numpy(_sphgrid(jit64[f], p, t)), refs[f])
                 if f == "uniform":
-                    sec, g32 = _timed(lambda: _sphgrid(jit32[f], p, t), args.repeat)
+                    sec, g32 = _timed(_sphgrid, args.repeat, jit32[f], p, t)
                     r["lanes"], r["us_per_product"] = args.sets, sec / args.sets * 1e6
                 else:
                     g32 = _sphgrid(jit32[f], p, t)
-                _errs(r, "err32", _to_np(g32), refs[f])
+                _errs(r, "err32", common.cols_to_numpy(g32), refs[f])
                 rows.append(r)
             u = rows[-len(sets)]
             log(f"  {key} t={t:3d}: err64 mean {u['err64_mean']:.3g} max {u['err64_max']:.3g}, "
                 f"{u['us_per_product']:.3g} us/product")
-        del jit32, jit64
+        jit32 = jit64 = None   # free the inputs before the next task allocates its own
     return rows
 
 
@@ -315,8 +284,6 @@ def run_sweep(args, pools, families, log):
 
 def run_multi(args, pools, log):
     import drjit as dr
-    from ..product import resolve_grid
-    from ..resolution import exact_resolution
     F32, F64 = dr.llvm.Float, dr.llvm.Float64
     n = args.multi_n
     rows = []
@@ -333,209 +300,44 @@ def run_multi(args, pools, log):
             else:
                 xs = pools.draw(kind, orders, rng)
             N = xs[0].shape[0]
-            j64 = [_soa(X, F64, np.float64) for X in xs]
-            j32 = [_soa(X, F32, np.float32) for X in xs]
+            j64 = [common.soa(X, F64) for X in xs]
+            j32 = [common.soa(X, F32) for X in xs]
             lanes = max(N, args.time_lanes)
             need = any((k, p, m) not in timings for p in (1, n) for m in ("sphgrid exact", "sphgrid t=3n-2",
                                                                           "recursive"))
-            jt = [_soa(_tile(X, lanes), F32, np.float32) for X in xs] if need else None
+            jt = [common.soa(_tile(X, lanes), F32) for X in xs] if need else None
             for p in (1, n):
-                t_ex = exact_resolution(orders, p)
-                ref = _to_np(_sphgrid(j64, p, None))
+                t_ex = api.exact_resolution(orders, p)
+                ref = common.cols_to_numpy(_sphgrid(j64, p, None))
                 base = dict(family=label, k=k, n=n, p=p, t_exact=t_ex, sets=N, lanes=lanes)
                 methods = [("sphgrid exact", t_ex), ("sphgrid t=3n-2", 3 * n - 2), ("recursive", None)]
                 for name, t in methods:
                     r = dict(base, method=name, t=t)
                     tkey = (k, p, name)             # the kernels (and times) do not depend on the values
                     if t is not None:
-                        r["n_theta"], r["n_phi"] = resolve_grid(orders, p, t)
+                        r["n_theta"], r["n_phi"] = api.kernel_grid(orders, p, t)
                         g64 = _sphgrid(j64, p, t)
                         g32 = _sphgrid(j32, p, t)
                         if tkey not in timings:
-                            timings[tkey] = (_timed(lambda: _sphgrid(jt, p, t), args.repeat)[0], label)
+                            timings[tkey] = (_timed(_sphgrid, args.repeat, jt, p, t)[0], label)
                         if name.endswith("3n-2") and t >= t_ex:
                             r["note"] = "3n-2 >= bound: exact"
                     else:
                         g64 = _recursive(j64, p)
                         g32 = _recursive(j32, p)
                         if tkey not in timings:
-                            timings[tkey] = (_timed(lambda: _recursive(jt, p), args.repeat)[0], label)
+                            timings[tkey] = (_timed(_recursive, args.repeat, jt, p)[0], label)
                         if k == 2:
                             r["note"] = "k=2: recursive = Gaunt product (exact)"
                     sec, r["timed_with"] = timings[tkey]
-                    _errs(r, "err64", _to_np(g64), ref)
-                    _errs(r, "err32", _to_np(g32), ref)
+                    _errs(r, "err64", common.cols_to_numpy(g64), ref)
+                    _errs(r, "err32", common.cols_to_numpy(g32), ref)
                     r["us_per_product"] = sec / lanes * 1e6
                     rows.append(r)
                 log(f"  multi {fam} k={k} p={p}: " + ", ".join(
                     f"{r['method']} {r['err64_mean']:.2g}/{r['us_per_product']:.3g}us" for r in rows[-3:]))
-            del j64, j32, jt
+            j64 = j32 = jt = None   # free the inputs before the next k allocates its own
     return rows
-
-
-# ----------------------------------------------------------------------------- report
-
-SWEEP_COLS = [("task", "task", None), ("family", "inputs", None), ("t", "t", None), ("grid", "grid", None),
-              ("ex", "exact", None), ("err64_mean", "err64 mean", "{:.2e}"), ("err64_max", "err64 max", "{:.2e}"),
-              ("err64_agg", "err64 agg", "{:.2e}"), ("err32_mean", "err32 mean", "{:.2e}"),
-              ("err32_max", "err32 max", "{:.2e}"), ("us_per_product", "us/product", "{:.3g}")]
-FAM_COLS = [("task", "task", None), ("t", "t", None), ("ex", "exact", None)]
-MULTI_COLS = [("family", "inputs", None), ("k", "k", None), ("p", "p", None), ("method", "method", None),
-              ("t", "t", None), ("err64_mean", "err64 mean", "{:.2e}"), ("err64_max", "err64 max", "{:.2e}"),
-              ("err64_agg", "err64 agg", "{:.2e}"), ("err32_mean", "err32 mean", "{:.2e}"),
-              ("err32_agg", "err32 agg", "{:.2e}"), ("us_per_product", "us/product", "{:.3g}"),
-              ("note", "note", None)]
-
-
-def _disp(r):
-    d = dict(r)
-    d["grid"] = f"{r['n_theta']}x{r['n_phi']}" if r.get("n_theta") else "-"
-    d["ex"] = ("yes" if r.get("exact") else "no") if r.get("t") is not None else "-"
-    if r.get("method") == "recursive":
-        d["t"] = "recursive"
-    return d
-
-
-def report(header, rows, mrows, families, file):
-    p = lambda *a: print(*a, file=file)  # noqa: E731
-    for line in header:
-        p(line)
-    p("")
-    p("# Part 1 (paper Fig. 5): uniform inputs in [-1,1]; err = relative L2 error of the output coefficients "
-      "vs the exact float64 product (err64: float64 at this t = approximation error alone; err32: Dr.Jit "
-      "float32 kernel); us/product: Dr.Jit LLVM float32, steady state, all threads")
-    for key in dict.fromkeys(r["task"] for r in rows):
-        rs = [r for r in rows if r["task"] == key and r["family"] == "uniform"]
-        rs = sorted(rs, key=lambda r: (r["method"] != "recursive", r.get("t") or 0))
-        t0 = rs[0]
-        p(f"\n## {t0['label']}: exact from t = {t0['t_exact']}"
-          + (f"; t = 3n-2 = {_t3n2(key)}" if TASKS[key]["recursive"] else "")
-          + f"; {t0['sets']} sets")
-        common.print_table([_disp(r) for r in rs], SWEEP_COLS[1:], file=file)
-    if families:
-        p("\n# Part 1, rendering-like inputs: float64 error at t (the approximation error) as mean / max / agg, "
-          "agg = sqrt(sum|g-ref|^2 / sum|ref|^2) over the sets; timings as above")
-        for key in dict.fromkeys(r["task"] for r in rows):
-            rs = [r for r in rows if r["task"] == key]
-            t_ex = rs[0]["t_exact"]
-            cols = list(FAM_COLS)
-            table = {}
-            for r in rs:
-                tk = "recursive" if r["method"] == "recursive" else r["t"]
-                d = table.setdefault(tk, dict(task=key, t=tk, ex=_disp(r)["ex"]))
-                d[r["family"]] = "/".join(common.fmt(r[f"err64_{s}"], "{:.1e}") for s in ("mean", "max", "agg"))
-            for f in ["uniform"] + list(families):
-                cols.append((f, f, None))
-            p(f"\n## {rs[0]['label']} (exact from t = {t_ex}; {rs[-1]['sets']} sets per family)")
-            order = sorted(table, key=lambda t: -1 if t == "recursive" else t)
-            common.print_table([table[t] for t in order], cols, file=file)
-        p("\n# float32 kernel error at the exact t* (round-off only), per family: mean / max / agg")
-        trs = []
-        for key in dict.fromkeys(r["task"] for r in rows):
-            rs = [r for r in rows if r["task"] == key and r["method"] == "sphgrid" and r["t"] == r["t_exact"]]
-            d = dict(task=key, t=rs[0]["t"] if rs else None)
-            for r in rs:
-                d[r["family"]] = "/".join(common.fmt(r[f"err32_{s}"], "{:.1e}") for s in ("mean", "max", "agg"))
-            trs.append(d)
-        common.print_table(trs, [("task", "task", None), ("t", "t*", None)]
-                           + [(f, f, None) for f in ["uniform"] + list(families)], file=file)
-    if mrows:
-        p("\n# Part 2: multiple products, n = %d, k inputs (lighting x (k-1) visibilities / uniform), p = 1 "
-          "(the integral, compared as g_0) and p = n; exact SphGrid (t = bound), approximate (t = 3n-2), "
-          "recursive (truncate to n after every Gaunt product)" % mrows[0]["n"])
-        for fam in dict.fromkeys(r["family"] for r in mrows):
-            rs = [r for r in mrows if r["family"] == fam]
-            p(f"\n## {fam}: {rs[0]['sets']} sets, timings at {rs[0]['lanes']} lanes"
-              + (f" (the kernels of '{rs[0]['timed_with']}', timed once: the values do not change them)"
-                 if rs[0].get("timed_with") and rs[0]["timed_with"] != fam else ""))
-            common.print_table(rs, MULTI_COLS[1:], file=file)
-
-
-ERR_FLOOR = 1e-16
-
-
-def _floor(e):
-    """Errors for a log axis: exact zeros (and None) drawn at ERR_FLOOR."""
-    return max(e or 0.0, ERR_FLOOR)
-
-
-def plot(rows, mrows, families, header_line, png, png_multi):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    keys = list(dict.fromkeys(r["task"] for r in rows))
-    if keys:
-        fig, axes = plt.subplots(2, len(keys), figsize=(4.2 * len(keys), 7.0), squeeze=False)
-        colors = dict(zip(["uniform"] + list(families), plt.rcParams["axes.prop_cycle"].by_key()["color"]))
-        for j, key in enumerate(keys):
-            ax, axt = axes[0, j], axes[1, j]
-            rs = [r for r in rows if r["task"] == key]
-            t_ex = rs[0]["t_exact"]
-            for f in ["uniform"] + list(families):
-                fr = sorted([r for r in rs if r["family"] == f and r["method"] == "sphgrid"], key=lambda r: r["t"])
-                if not fr:
-                    continue
-                t = [r["t"] for r in fr]
-                lw = 2.0 if f == "uniform" else 1.2
-                ax.semilogy(t, [_floor(r["err64_mean"]) for r in fr], "-o", ms=2.5, lw=lw,
-                            color=colors[f], label=f"{f} mean")
-                if f == "uniform":
-                    ax.semilogy(t, [_floor(r["err64_max"]) for r in fr], "--", lw=1.0,
-                                color=colors[f], label="uniform max")
-                    ax.semilogy(t, [_floor(r["err32_mean"]) for r in fr], ":", lw=1.2,
-                                color="gray", label="uniform mean, float32")
-                    axt.plot(t, [r["us_per_product"] for r in fr], "-o", ms=2.5, color="C3", label="SphGrid (float32)")
-                rec = [r for r in rs if r["family"] == f and r["method"] == "recursive"]
-                if rec and f == "uniform":
-                    ax.axhline(rec[0]["err64_mean"], color="C0", ls=":", lw=1.5, label="recursive (uniform mean)")
-                    axt.axhline(rec[0]["us_per_product"], color="C0", ls=":", lw=1.5, label="recursive")
-            for a in (ax, axt):
-                a.axvline(t_ex, color="k", ls=":", lw=1.2, label=f"exact bound t={t_ex}")
-                if TASKS[key]["recursive"]:
-                    a.axvline(_t3n2(key), color="C2", ls="-.", lw=1.0, label="t = 3n-2")
-                a.grid(alpha=0.3)
-                a.set_xlabel("t")
-            ax.set_title(rs[0]["label"], fontsize=10)
-            ax.set_ylabel(f"relative L2 error (float64; 0 drawn at {ERR_FLOOR:g})")
-            axt.set_ylabel("µs / product (LLVM float32)")
-            axt.set_ylim(bottom=0)
-            ax.legend(fontsize=6, loc="lower left")
-            axt.legend(fontsize=6, loc="upper left")
-        fig.suptitle(header_line, fontsize=8)
-        fig.tight_layout()
-        fig.savefig(png, dpi=130)
-        plt.close(fig)
-    if mrows:
-        fams = list(dict.fromkeys(r["family"] for r in mrows))
-        fig, axes = plt.subplots(len(fams), 4, figsize=(16, 3.6 * len(fams)), squeeze=False)
-        for i, fam in enumerate(fams):
-            for j, (pp, what) in enumerate([(1, "err"), (1, "time"), ("n", "err"), ("n", "time")]):
-                ax = axes[i, j]
-                for m, c, ls in (("sphgrid exact", "C3", "-"), ("sphgrid t=3n-2", "C3", "--"), ("recursive", "C0", ":")):
-                    rs = sorted([r for r in mrows if r["family"] == fam and r["method"] == m and
-                                 (r["p"] == 1) == (pp == 1)], key=lambda r: r["k"])
-                    if not rs:
-                        continue
-                    ks = [r["k"] for r in rs]
-                    if what == "err":
-                        ax.semilogy(ks, [_floor(r["err64_agg"]) for r in rs], ls, marker="o", ms=3,
-                                    color=c, label=f"{m} agg")
-                        ax.semilogy(ks, [_floor(r["err64_mean"]) for r in rs], ls, lw=0.7, alpha=0.5,
-                                    color=c, label=f"{m} mean of per-set")
-                        ax.semilogy(ks, [_floor(r["err32_agg"]) for r in rs], ls, lw=0.8,
-                                    color="gray" if c == "C3" else "C9", label=f"{m} float32 agg")
-                        ax.set_ylabel("rel. error (agg = sqrt(Σ|Δg|²/Σ|g|²))")
-                    else:
-                        ax.semilogy(ks, [r["us_per_product"] for r in rs], ls, marker="o", ms=3, color=c, label=m)
-                        ax.set_ylabel("µs / product (LLVM float32)")
-                ax.set_xlabel("k (inputs)")
-                ax.set_title(f"{fam}: p = {'1' if pp == 1 else 'n'}", fontsize=9)
-                ax.grid(alpha=0.3)
-                ax.legend(fontsize=6)
-        fig.suptitle(header_line, fontsize=8)
-        fig.tight_layout()
-        fig.savefig(png_multi, dpi=120)
-        plt.close(fig)
 
 
 def _header(args, families, threads, note, t_elapsed=None, load0=None, pools=None, refcheck=None):
@@ -560,20 +362,17 @@ def _header(args, families, threads, note, t_elapsed=None, load0=None, pools=Non
 
 def _refcheck(tasks):
     """max relative difference of the Dr.Jit float64 exact product vs the numpy SphGrid reference."""
-    from .. import product
-    from ..grid import SphGrid
-    from ..resolution import exact_resolution, grid_shape
     rng = np.random.default_rng(12345)
     worst = 0.0
     for key in tasks:
         orders, p = TASKS[key]["orders"], TASKS[key]["p"]
         xs = [rng.uniform(-1, 1, (16, n * n)) for n in orders]
-        g = SphGrid(*grid_shape(exact_resolution(orders, p)))
+        g = api.SphGrid(*api.grid_shape(api.exact_resolution(orders, p)))
         G = np.ones((16,) + g.shape)
         for x in xs:
             G = G * g.forward(x)
         ref = g.inverse(G, p)
-        got = product(*xs, p=p)
+        got = api.product(*xs, p=p)
         worst = max(worst, float(np.max(_rel(got, ref))))
     return worst
 
@@ -624,8 +423,7 @@ def main(argv=None) -> int:
         plot(rows, mrows, families, title, paths["png"], paths["mpng"])
         written += [paths["png"]] if rows else []
         written += [paths["mpng"]] if mrows else []
-    from .common import publish
-    publish(written, None if args.no_docs else args.docs)
+    common.publish(written, None if args.no_docs else args.docs)
     return 0
 
 
