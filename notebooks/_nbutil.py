@@ -7,6 +7,9 @@
   functions (θ vertical from the north pole at the top, φ horizontal from 0 at
   the left to 2π at the right; grayscale for functions, a blue--red diverging
   map centred at 0 for differences).
+* :func:`show_figure` / :func:`show_png` -- put a matplotlib figure, or a PNG a
+  benchmark wrote, into the notebook as a compact image (palette PNG for plots,
+  JPEG for pictures), so the saved notebooks stay small.
 * :func:`cap`, :func:`latlong_box`, :func:`visibility_sh` -- binary
   "visibility-like" functions (1 = visible, 0 = blocked by spherical caps or
   lat-long boxes) projected to SH with a fine Gauss--Legendre SphGrid.
@@ -95,6 +98,51 @@ def show_sphere(ax, img, title=None, diff=False, vmax=None, vmin=None, colorbar=
         cb.locator = MaxNLocator(3)
         cb.update_ticks()
     return im
+
+
+# ----------------------------------------------------------------------------- compact inline images
+
+def _quantized_png(im, colors: int) -> bytes:
+    # an octree palette without dithering keeps plots sharp and compresses them ~4x
+    import io
+    from PIL import Image as PILImage
+    buf = io.BytesIO()
+    im.convert("RGB").quantize(colors=colors, method=PILImage.Quantize.FASTOCTREE,
+                               dither=PILImage.Dither.NONE).save(buf, format="PNG", optimize=True)
+    return buf.getvalue()
+
+
+def _show(data: bytes, fmt: str):
+    from IPython.display import Image, display
+    display(Image(data=data, format=fmt))
+
+
+def show_figure(fig, fmt: str = "png", dpi: float | None = None, quality: int = 80, colors: int = 32):
+    """Show ``fig`` as one inline image and close it: ``fmt="png"`` (plots; a
+    ``colors``-colour palette PNG) or ``"jpeg"`` (rendered images and sphere maps;
+    JPEG ``quality``). ``dpi``: the figure's own by default."""
+    import io
+    import matplotlib.pyplot as plt
+    from PIL import Image as PILImage
+    buf = io.BytesIO()
+    if fmt == "jpeg":
+        fig.savefig(buf, format="jpeg", dpi=dpi, bbox_inches="tight", pil_kwargs={"quality": quality})
+        data = buf.getvalue()
+    else:
+        fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+        data = _quantized_png(PILImage.open(io.BytesIO(buf.getvalue())), colors)
+    plt.close(fig)
+    _show(data, fmt)
+
+
+def show_png(path, max_width: int = 800, colors: int = 32):
+    """Show a PNG file (e.g. a benchmark's plot) inline, scaled down to at most
+    ``max_width`` pixels and stored as a ``colors``-colour palette PNG."""
+    from PIL import Image as PILImage
+    im = PILImage.open(path)
+    if im.width > max_width:
+        im = im.resize((max_width, round(im.height * max_width / im.width)), PILImage.LANCZOS)
+    _show(_quantized_png(im, colors), "png")
 
 
 # ----------------------------------------------------------------------------- visibility-like inputs

@@ -28,6 +28,7 @@ pytest.importorskip("ipykernel")
 NB_DIR = Path(__file__).resolve().parent.parent / "notebooks"
 NOTEBOOKS = sorted(p.name for p in NB_DIR.glob("*.ipynb"))
 CELL_TIMEOUT = 600  # seconds per cell
+MAX_BYTES = 300_000  # a committed notebook, outputs included
 
 
 @pytest.fixture(scope="session")
@@ -64,6 +65,13 @@ def _has_output(cell) -> bool:
 
 def test_notebooks_found():
     assert NOTEBOOKS, f"no notebooks in {NB_DIR}"
+
+
+@pytest.mark.parametrize("name", NOTEBOOKS)
+def test_committed_notebook_is_small(name):
+    # saved outputs stay compact (figures through _nbutil.show_figure / show_png)
+    size = (NB_DIR / name).stat().st_size
+    assert size < MAX_BYTES, f"{name}: {size} bytes (limit {MAX_BYTES})"
 
 
 @pytest.mark.parametrize("name", NOTEBOOKS)

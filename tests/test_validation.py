@@ -6,7 +6,7 @@ Common ground (read once)
 * Reference: ``path`` with ``max_depth = 2`` (direct lighting from the environment,
   with shadows: what PRT models), :data:`REF_SEEDS` independent renders of
   :data:`REF_SPP` spp each, so its per-pixel standard error σ_r is *measured*
-  (``mi_shprod.validate.reference``; cached in ``.cache/mi_shprod/refs``).
+  (``mi_shprod.validation.reference``; cached in ``.cache/mi_shprod/refs``).
 * PRT is deterministic per camera ray, but the box pixel filter averages a few
   random positions per pixel, so a PRT image is a Monte-Carlo estimate of the same
   pixel integral too. It is rendered with a few seeds (``prt_estimate``), which
@@ -37,7 +37,7 @@ import mi_shprod  # noqa: F401  (libLLVM selection, registers 'shprt')
 import drjit as dr
 import mitsuba as mi
 
-from mi_shprod import validate as V
+from mi_shprod import validation as V
 from mi_shprod.prt.orders import clamped_cosine_zonal
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -223,7 +223,7 @@ def test_occlusion_converges_with_orders_sphgrid_and_gaunt(case):
     # Faces with a vertex buried under an occluder (upper hemisphere > 50 % blocked:
     # the torus and the teapot touch the ground in scene (a)) interpolate a dark value
     # into lit points — per-vertex PRT cannot represent a contact shadow inside a face,
-    # at any order — so those pixels (validate.contact_pixels) are excluded from the
+    # at any order — so those pixels (validation.contact_pixels) are excluded from the
     # bound, and their error is printed. Gaunt (method=gaunt) on the same camera rays
     # (seed 0) must equal SphGrid to float32 rounding at every rung, so it converges
     # identically.
@@ -497,3 +497,31 @@ def test_reference_cache_is_reused_and_keyed_by_content(tmp_path):
     mi.Bitmap(img).write(str(exr))
     keys.add(V.reference(str(xml), **kw).key)
     assert len(keys) == 5
+
+
+# ----------------------------------------------------------------------------- where the scenes are
+
+def test_scenes_dir_follows_the_environment_and_says_where_scenes_are_missing(tmp_path, monkeypatch):
+    # $MI_SHPROD_SCENES wins over the repository's scenes/ (a non-editable install has
+    # no scenes/ next to the package); a missing scene names the folder and the variable.
+    monkeypatch.delenv(V.SCENES_ENV, raising=False)
+    assert V.scenes_dir() == os.path.join(ROOT, "scenes")
+    assert V.scene_file("c") == os.path.join(ROOT, "scenes", "scene_c_spheres.xml")
+    monkeypatch.setenv(V.SCENES_ENV, str(tmp_path))
+    assert V.scenes_dir() == str(tmp_path) and V.SCENES["a"] == str(tmp_path / "scene_a_diffuse.xml")
+    with pytest.raises(V.ScenesNotFound) as ex:
+        V.scene_file(None)
+    assert str(tmp_path) in str(ex.value) and V.SCENES_ENV in str(ex.value)
+    from mi_shprod import cli
+    assert cli.main(["validate"]) == 2                          # one line, no traceback
+
+
+def test_demo_falls_back_to_the_builtin_scene(tmp_path, monkeypatch, capsys):
+    from mi_shprod import cli
+    monkeypatch.setenv(V.SCENES_ENV, str(tmp_path / "none"))
+    r = cli.demo(spp=1, ref_spp=4, variant="llvm_ad_rgb", out=str(tmp_path / "demo.exr"), ref_cache=False)
+    cap = capsys.readouterr()
+    assert "built-in demo scene" in cap.err and V.SCENES_ENV in cap.err
+    for word in ("n_V", "t=", "shading", "object pixels", "PSNR", "(linear, peak = reference max)", "speed"):
+        assert word in cap.out, word
+    assert r["reference_spp"] == 4 and (tmp_path / "demo.png").is_file() and (tmp_path / "demo_ref.exr").is_file()

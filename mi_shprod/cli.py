@@ -1,0 +1,350 @@
+r"""The command line: ``python -m mi_shprod {render,demo,validate}``.
+
+* ``render SCENE.xml`` (:func:`render_file`): loads a scene file
+  (``optimize=False``, so shape ids survive), renders it with ``shprt`` (the
+  scene's own ``shprt`` integrator when it has one and nothing overrides it, else
+  a new one with the scene file's ``shprt_*`` properties and the ``--set``
+  values), writes an EXR and a PNG, prints the per-shape orders and grids and the
+  time of every stage. ``--reference`` also renders Mitsuba's ``path`` integrator
+  with ``max_depth = 2`` (direct lighting, the integrand PRT computes) through
+  :func:`mi_shprod.validation.reference` (``--ref-spp`` samples per pixel in all,
+  split over ``--ref-seeds`` seeds so the reference's own noise is known; cached
+  on disk unless ``--no-ref-cache``) and prints the error and the speed ratio.
+* ``demo`` (:func:`demo`): ``render`` of the default scene (scene (a) in
+  :func:`mi_shprod.validation.scenes_dir`) with the reference. Where the scenes
+  folder is missing (a non-editable install without ``$MI_SHPROD_SCENES``), it
+  says where the scenes are expected and how to point at them, and renders the
+  built-in scene :func:`demo_scene_dict` instead.
+* ``validate [SCENE]``: :func:`mi_shprod.validation.side_by_side_report`, the
+  README picture PRT | reference | difference with its numbers (SCENE: a file or
+  a short name ``a``, ``a_sky``, ``b``, ``c``; default ``a``).
+
+Errors: the project's one definition, :func:`mi_shprod.validation.compare`
+(``rel_mse`` = Σ(x − r)² / Σ r², ``psnr`` = 10 log10(peak² / MSE) on linear
+radiance with peak = the reference's maximum over the pixels compared), over the
+pixels wholly covered by objects (:attr:`~mi_shprod.validation.ShapeMap.objects`;
+the background is the envmap itself). Times: ``shading`` is the integrator's own
+``timings['shading']``, the one definition used everywhere.
+
+User errors (a missing scene file, a bad ``--set``, an unknown variant, cuda
+without a GPU) print one line ``mi_shprod: ...`` to stderr and exit with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+from . import validation as V
+
+PROG = "python -m mi_shprod"
+
+
+class UsageError(SystemExit):
+    """A user error: :func:`main` prints ``mi_shprod: <message>`` and exits with 2."""
+
+
+# ---------------------------------------------------------------------------
+# variants, images, properties
+
+def pick_variant(variant: str | None = None) -> str:
+    """``variant`` if this Mitsuba build has it (and, for cuda, a GPU exists); without
+    one, ``cuda_ad_rgb`` where a CUDA device exists, else ``llvm_ad_rgb``."""
+    import mitsuba as mi
+    import drjit as dr
+    if variant:
+        if variant not in mi.variants():
+            raise UsageError(f"mi_shprod: variant '{variant}' is not available "
+                             f"(available: {', '.join(mi.variants())})")
+        if variant.startswith("cuda") and not dr.has_backend(dr.JitBackend.CUDA):
+            raise UsageError(f"mi_shprod: variant '{variant}' needs a CUDA GPU, but no CUDA device "
+                             "(or driver) was found on this machine; use an llvm_* variant such as "
+                             "'llvm_ad_rgb'")
+        return variant
+    if dr.has_backend(dr.JitBackend.CUDA) and "cuda_ad_rgb" in mi.variants():
+        return "cuda_ad_rgb"
+    return "llvm_ad_rgb"
+
+
+srgb = V.srgb
+
+
+def write_images(img, path_exr: str) -> tuple[str, str]:
+    """Write ``img`` (an array or an estimate) as EXR and as an sRGB PNG next to it;
+    returns both paths."""
+    import mitsuba as mi
+    os.makedirs(os.path.dirname(os.path.abspath(path_exr)), exist_ok=True)
+    arr = np.ascontiguousarray(V.as_image(img).astype(np.float32)[..., :3])
+    mi.Bitmap(arr).write(path_exr)
+    png = os.path.splitext(path_exr)[0] + ".png"
+    disp = (srgb(arr) * 255.0 + 0.5).astype(np.uint8)
+    mi.Bitmap(disp, pixel_format=mi.Bitmap.PixelFormat.RGB).write(png)
+    return path_exr, png
+
+
+def parse_props(items) -> dict:
+    """``--set NAME=VALUE`` items, typed by the property table
+    (:func:`mi_shprod.prt.properties.convert`)."""
+    from .prt.properties import convert
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise UsageError(f"mi_shprod: --set expects NAME=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        try:
+            out[k.strip()] = convert(k.strip(), v)
+        except ValueError as ex:
+            raise UsageError(f"mi_shprod: --set {it}: {ex}") from None
+    return out
+
+
+def parse_params(items) -> dict:
+    """``--param NAME=VALUE`` scene load parameters (strings, as Mitsuba takes them)."""
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise UsageError(f"mi_shprod: --param expects NAME=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        out[k.strip()] = v
+    return out
+
+
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer (>= 1), got {v}")
+    return v
+
+
+# ---------------------------------------------------------------------------
+# render
+
+def _integrator(scene, props: dict):
+    """The scene's own ``shprt`` integrator when it has one and ``props`` is empty,
+    else a new one with ``props`` (checked first, so a bad value is one clear line)."""
+    import mitsuba as mi
+    from .prt.integrator import integrator_class
+    from .prt.properties import Config
+    own = scene.integrator()
+    if isinstance(own, integrator_class()) and not props:
+        return own
+    try:
+        Config(props)
+    except ValueError as ex:
+        raise UsageError(f"mi_shprod: {ex}") from None
+    return mi.load_dict({"type": "shprt", **props})
+
+
+def _stage_lines(integ, seconds):
+    t = integ.timings
+    keys = [("precompute.lighting", "lighting projection"), ("precompute.brdf", "BRDF orders"),
+            ("precompute.visibility", "visibility precompute"), ("prepare", "precompute total"),
+            ("shading", "shading (render)")]
+    lines = [f"  {label:<24} {t[k]:8.3f} s" for k, label in keys if k in t]
+    lines.append(f"  {'total (shprt)':<24} {seconds:8.3f} s")
+    return lines
+
+
+def render_file(scene_path, out: str | None = None, spp: int | None = None,
+                variant: str | None = None, reference: bool = False, ref_spp: int = 1024,
+                ref_seeds: int = 4, ref_cache: bool = True, props: dict | None = None,
+                out_stream=None, quiet: bool = False, name: str | None = None) -> dict:
+    """Render one scene with ``shprt`` (and, with ``reference``, the path-traced
+    reference); returns a report dict. ``scene_path``: a scene file, or a scene dict
+    (then ``name`` names the outputs). See the module docstring."""
+    import mitsuba as mi
+    import drjit as dr
+    out_stream = out_stream or sys.stdout
+
+    def say(*a):
+        if not quiet:
+            print(*a, file=out_stream, flush=True)
+
+    v = pick_variant(variant)
+    mi.set_variant(v)
+    is_file = isinstance(scene_path, (str, os.PathLike))
+    if is_file and not os.path.isfile(scene_path):
+        raise UsageError(f"mi_shprod: scene file not found: {scene_path}")
+    name = name or (os.path.basename(scene_path) if is_file else "scene")
+    t0 = time.perf_counter()
+    scene = V.load_scene(scene_path)
+    t_load = time.perf_counter() - t0
+    # shprt properties the scene file keeps as <default name="shprt_NAME" .../>
+    # (see scenes/README.md), overridden by explicit props
+    file_props = V.prt_properties(scene_path) if is_file and str(scene_path).endswith(".xml") else {}
+    integ = _integrator(scene, {**file_props, **(props or {})})
+    film = scene.sensors()[0].film()
+    W, H = (int(x) for x in film.crop_size())
+    spp_eff = spp or scene.sensors()[0].sampler().sample_count()
+    say(f"mi_shprod: {name} | variant {v} | {W}x{H} px, {spp_eff} spp | scene load {t_load:.2f} s")
+    t0 = time.perf_counter()
+    img = np.array(mi.render(scene, integrator=integ, spp=spp_eff, seed=0))
+    dr.sync_thread()
+    secs = time.perf_counter() - t0
+    say(integ.last_summary)
+    say("stages:")
+    for line in _stage_lines(integ, secs):
+        say(line)
+    stem = os.path.splitext(name)[0]
+    out = out or os.path.join("out", stem + ".exr")
+    exr, png = write_images(img, out)
+    say(f"wrote {exr} and {png}")
+    report = {"scene": scene_path if is_file else name, "variant": v, "spp": spp_eff,
+              "timings": dict(integ.timings), "seconds": secs, "out": [exr, png],
+              "summary": integ.last_summary}
+    if reference:
+        hide = bool(getattr(integ, "config", None) and integ.config.hide_emitters)
+        k, per = V.split_spp(ref_spp, ref_seeds)
+        ref = V.reference(scene_path, spp=per, seeds=k, hide_emitters=hide, cache=ref_cache)
+        rexr, rpng = write_images(ref, os.path.splitext(out)[0] + "_ref.exr")
+        smap = V.shape_map(scene)
+        mask = smap.objects if smap.objects.any() else None
+        m = V.compare(img, ref, mask)
+        shading = integ.timings.get("shading", secs)
+        say(f"reference: path, max_depth=2 (direct lighting), {k} seeds x {per} spp = {ref.total_spp} spp: "
+            f"{ref.seconds:.3f} s{' (loaded from the cache)' if ref.cached else ''} -> {rexr}")
+        where = (f"{m['pixels']} object pixels (wholly covered by shapes; background excluded)"
+                 if mask is not None else f"all {m['pixels']} pixels (no pixel is wholly covered by a shape)")
+        say(f"error vs reference over {where}: relative MSE {m['rel_mse']:.3e}, "
+            f"PSNR {m['psnr']:.2f} dB (linear, peak = reference max); reference noise alone: relative MSE "
+            f"{m['noise_rel_mse']:.3e}")
+        say(f"mean RGB shprt {np.round(m['mean_rgb'], 4).tolist()} vs reference "
+            f"{np.round(m['ref_mean_rgb'], 4).tolist()} (mean error {100 * m['mean_err']:+.2f} %)")
+        say(f"speed: reference / shprt = {ref.seconds / secs:.1f}x (total incl. precompute), "
+            f"{ref.seconds / max(shading, 1e-9):.1f}x (shading only)")
+        report.update(reference_seconds=ref.seconds, reference_spp=ref.total_spp, reference_cached=ref.cached,
+                      metrics=m, reference_out=[rexr, rpng])
+    return report
+
+
+# ---------------------------------------------------------------------------
+# demo
+
+def demo_scene_dict():
+    """Built-in scene for the demo where the scene files are not found: a diffuse
+    ball on a plane under a two-level environment map."""
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+    env = np.ones((32, 64, 3), dtype=np.float32)
+    env[:12] *= 3.0
+    return {
+        "type": "scene",
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0, -4, 2.5], target=[0, 0, 0.5], up=[0, 0, 1]),
+                   "sampler": {"type": "independent", "sample_count": 16},
+                   "film": {"type": "hdrfilm", "width": 192, "height": 144, "rfilter": {"type": "box"}}},
+        "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
+        "ball": {"type": "sphere", "to_world": T().translate([0, 0, 0.6]).scale(0.6),
+                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.4, 0.3]}}},
+        "ground": {"type": "rectangle", "to_world": T().scale(3.0),
+                   "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.6, 0.6]}}},
+    }
+
+
+def demo(spp: int = 16, ref_spp: int = 1024, variant: str | None = None, out: str | None = None,
+         ref_seeds: int = 4, ref_cache: bool = True) -> dict:
+    """The README's main job: render the default scene (scene (a)) with shprt and
+    compare with the path tracer (direct lighting); prints orders, grids, times and
+    errors. Falls back to :func:`demo_scene_dict`, saying so, where the scenes are
+    not found."""
+    out = out or os.path.join("out", "demo.exr")
+    kw = dict(out=out, spp=spp, variant=variant, reference=True, ref_spp=ref_spp, ref_seeds=ref_seeds,
+              ref_cache=ref_cache)
+    try:
+        path = V.scene_file(None)
+    except V.ScenesNotFound as ex:
+        print(f"mi_shprod: {ex}; rendering the built-in demo scene instead", file=sys.stderr, flush=True)
+        import mitsuba as mi
+        mi.set_variant(pick_variant(variant))
+        return render_file(demo_scene_dict(), name="demo_scene", **kw)
+    return render_file(path, **kw)
+
+
+# ---------------------------------------------------------------------------
+# validate
+
+def validate(scene=None, output=None, spp=None, ref_spp=256, seeds=8, variant=None, params=None) -> dict:
+    """``python -m mi_shprod validate``: :func:`mi_shprod.validation.side_by_side_report`."""
+    import matplotlib
+    import mitsuba as mi
+    path = V.scene_file(scene)
+    mi.set_variant(pick_variant(variant or "llvm_ad_rgb"))
+    matplotlib.use("Agg")
+    output = output or os.path.join(V.ROOT, "docs", "images", "side_by_side.png")
+    return V.side_by_side_report(path, output, spp=spp, ref_spp=ref_spp,
+                                 ref_seeds=V.seed_list(seeds), **(params or {}))
+
+
+# ---------------------------------------------------------------------------
+# argument parsing
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=PROG,
+                                 description="SH PRT rendering with generalized SH products (Mitsuba 3).")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("render", help="render a scene file with the shprt integrator")
+    r.add_argument("scene", help="Mitsuba scene XML")
+    r.add_argument("-o", "--output", help="output EXR (a PNG is written next to it); default out/<scene>.exr")
+    r.add_argument("--spp", type=_positive_int, help="samples per pixel >= 1 (default: the scene's sampler)")
+    r.add_argument("--variant", help="Mitsuba variant (default: cuda_ad_rgb if available, else llvm_ad_rgb)")
+    r.add_argument("--reference", action="store_true",
+                   help="also render path (max_depth=2) and print relative MSE, PSNR and speed ratio")
+    _reference_args(r)
+    r.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="shprt property, e.g. --set brdf_orders='teapot:11' --set method=gaunt "
+                        "(replaces the scene's integrator)")
+    r.add_argument("-q", "--quiet", action="store_true")
+    d = sub.add_parser("demo", help="render the default scene and compare with the path tracer")
+    d.add_argument("--spp", type=_positive_int, default=16, help="shprt samples per pixel (default 16)")
+    _reference_args(d)
+    d.add_argument("--variant")
+    d.add_argument("-o", "--output", help="output EXR (default out/demo.exr)")
+    v = sub.add_parser("validate", help="PRT | path-traced reference | difference picture with its numbers")
+    v.add_argument("scene", nargs="?", help="scene file or short name a, a_sky, b, c (default a)")
+    v.add_argument("-o", "--output", help="PNG (default docs/images/side_by_side.png; numbers in .txt next to it)")
+    v.add_argument("--spp", type=_positive_int, help="shprt samples per pixel (default: the scene's)")
+    v.add_argument("--ref-spp", type=_positive_int, default=256, help="reference spp per seed (default 256)")
+    v.add_argument("--seeds", type=_positive_int, default=8, help="number of reference seeds >= 2 (default 8)")
+    v.add_argument("--variant", help="Mitsuba variant (default llvm_ad_rgb)")
+    v.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="scene load parameter, e.g. resx=128")
+    return ap
+
+
+def _reference_args(p):
+    p.add_argument("--ref-spp", type=_positive_int, default=1024,
+                   help="reference samples per pixel in all (default 1024)")
+    p.add_argument("--ref-seeds", type=_positive_int, default=4,
+                   help="reference renders (seeds) the samples are split over, >= 2 (default 4)")
+    p.add_argument("--no-ref-cache", action="store_true", help="render the reference even if it is cached")
+
+
+def main(argv=None) -> int:
+    a = build_parser().parse_args(argv)
+    try:
+        if a.cmd == "render":
+            render_file(a.scene, out=a.output, spp=a.spp, variant=a.variant, reference=a.reference,
+                        ref_spp=a.ref_spp, ref_seeds=a.ref_seeds, ref_cache=not a.no_ref_cache,
+                        props=parse_props(a.set), quiet=a.quiet)
+        elif a.cmd == "demo":
+            demo(spp=a.spp, ref_spp=a.ref_spp, variant=a.variant, out=a.output, ref_seeds=a.ref_seeds,
+                 ref_cache=not a.no_ref_cache)
+        else:
+            if a.seeds < 2:
+                raise UsageError("mi_shprod: --seeds must be >= 2 (the reference's noise is measured "
+                                 "from the spread of its renders)")
+            validate(a.scene, a.output, spp=a.spp, ref_spp=a.ref_spp, seeds=a.seeds, variant=a.variant,
+                     params=parse_params(a.param))
+    except UsageError as ex:
+        print(str(ex), file=sys.stderr)
+        return 2
+    except FileNotFoundError as ex:          # a scene file, or the scenes folder (ScenesNotFound)
+        print(f"mi_shprod: {ex.args[0] if ex.args else ex}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,111 @@
+r"""``shprt`` renders for validation: images, Monte-Carlo estimates and their cost.
+
+``shprt`` is deterministic per camera ray, but the box pixel filter averages
+random positions, so a PRT image is a Monte-Carlo estimate of the pixel
+integral too: :func:`prt_estimate` renders it with several seeds and returns an
+:class:`~mi_shprod.validation.reference.Estimate` (mean, per-pixel standard
+error, shading times). :func:`product_work` is the deterministic SH-product cost
+of a render, :func:`orders_of` the orders a render used, and
+:func:`contact_pixels` marks pixels on mesh faces with a heavily occluded vertex,
+where per-vertex visibility cannot represent a contact shadow inside the face.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .metrics import ShapeMap
+from .reference import Estimate
+from .scenes import load_scene
+
+
+def render_prt(scene, integrator, spp: int = 4, seed: int = 0):
+    """Render with a ``shprt`` integrator; returns ``(image, timings)`` where timings
+    holds the integrator's stages (``prepare``, ``shading``, ``total``, ...)."""
+    import mitsuba as mi
+    import drjit as dr
+    sc = load_scene(scene)
+    img = mi.render(sc, integrator=integrator, spp=int(spp), seed=int(seed))
+    img = np.array(img, dtype=np.float32)
+    dr.sync_thread()
+    return img, dict(integrator.timings)
+
+
+def prt_estimate(scene, integrator, spp: int = 4, seeds=range(4)) -> Estimate:
+    """Render ``scene`` with one ``shprt`` integrator once per seed (the
+    precomputation is done once); the result's ``stderr`` is PRT's own pixel-sampling
+    noise (its shading is deterministic per camera ray). ``timings``: ``shading``
+    summed over the renders, ``prepare`` of the first, ``first_shading`` (includes
+    kernel compilation), ``warm_shading`` and ``warm_shading_min`` (mean and minimum
+    of the others: the minimum is the robust one on a shared machine)."""
+    sc = load_scene(scene)
+    imgs, shade = [], []
+    prep = 0.0
+    t0 = time.perf_counter()
+    for i, s in enumerate(seeds):
+        img, tm = render_prt(sc, integrator, spp, s)
+        imgs.append(img)
+        shade.append(tm.get("shading", 0.0))
+        if i == 0:
+            prep = tm.get("prepare", 0.0)
+    secs = time.perf_counter() - t0
+    warm = shade[1:] if len(shade) > 1 else shade
+    timings = {"shading": float(sum(shade)), "prepare": prep, "first_shading": shade[0],
+               "warm_shading": float(np.mean(warm)), "warm_shading_min": float(np.min(warm))}
+    return Estimate(np.stack(imgs), spp, list(seeds), secs, timings)
+
+
+def product_work(integrator, smap: ShapeMap, spp: int) -> dict:
+    """Deterministic SH-product cost of a render: for the expected number of camera
+    samples on each shape (from ``smap`` and ``spp``), the grid points
+    ``N_θ·N_φ`` of the shape's group (``grid_points``) and the SH coefficients of the
+    per-lane factors ``n_V² + n_ρ²`` (``coefficients``), summed."""
+    st = integrator.state
+    g_pts = coeffs = 0.0
+    per_shape = {}
+    for e in st.entries:
+        n = float(smap.fractions[e.index].sum() * spp) if e.index < len(smap.fractions) else 0.0
+        nt, nph = e.group.shape_grid
+        nv = e.vis.order if e.vis.mode != "none" else 0
+        c = (nv * nv if nv else 0) + e.brdf_order ** 2
+        g_pts += n * nt * nph
+        coeffs += n * c
+        per_shape[e.name] = {"samples": n, "grid": (nt, nph), "t": e.group.t, "n_V": e.vis.order,
+                             "n_rho": e.brdf_order}
+    return {"grid_points": g_pts, "coefficients": coeffs, "shapes": per_shape}
+
+
+def contact_pixels(integrator, smap: ShapeMap, threshold: float = 0.5) -> np.ndarray:
+    """Pixels where per-vertex visibility cannot represent contact shadows.
+
+    A face one of whose vertices has more than ``threshold`` of its upper hemisphere
+    occluded (a vertex under or against an occluder, e.g. where a torus touches the
+    ground) interpolates that vertex's dark visibility linearly across the face,
+    into points that see much more of the sky: the classic per-vertex PRT contact
+    artifact, an error of the visibility's discretization that no SH order removes.
+    Returns the [H, W] mask of pixels with a sub-sample on such a face (needs a
+    rendered integrator and ``smap`` from :func:`~mi_shprod.validation.metrics.shape_map`).
+    """
+    import drjit as dr
+    st = integrator.state
+    out = np.zeros(smap.index.shape, bool)
+    for e in st.entries:
+        if e.vis.mode != "vertex" or e.vis.coeffs is None or smap.hits is None:
+            continue
+        v00 = e.vis.coeffs[:, 0].astype(np.float64)
+        # ∫V dΩ = 2√π v00 = 2π (lower hemisphere, V := 1) + visible part of the upper one
+        upper = (2.0 * math.sqrt(math.pi) * v00 - 2.0 * math.pi) / (2.0 * math.pi)
+        F = np.asarray(dr.detach(e.shape.faces_buffer()), dtype=np.int64).reshape(-1, 3)
+        bad_face = (upper[F] < 1.0 - threshold).any(1)
+        hit = smap.hits == e.index
+        out |= (hit & bad_face[np.where(hit, smap.prims, 0)]).any(-1)
+    return out
+
+
+def orders_of(integrator) -> dict:
+    """``{shape: (n_L, n_V, n_ρ, t)}`` of a rendered integrator."""
+    st = integrator.state
+    return {e.name: (st.lighting.order, e.vis.order if e.vis.mode != "none" else 1, e.brdf_order, e.group.t)
+            for e in st.entries}
