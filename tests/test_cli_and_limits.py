@@ -31,7 +31,7 @@ def test_cli_rejects_bad_spp(value, tmp_path):
 
 @pytest.mark.skipif(dr.has_backend(dr.JitBackend.CUDA), reason="a CUDA device exists here")
 def test_cuda_variant_without_a_gpu_says_so():
-    from mi_shprod.render import pick_variant
+    from mi_shprod.cli import pick_variant
     if "cuda_ad_rgb" not in mi.variants():
         pytest.skip("this Mitsuba build has no CUDA variants")
     with pytest.raises(SystemExit, match="no CUDA device"):
@@ -58,17 +58,15 @@ def test_grid_t_far_below_the_exact_bound_warns():
     assert "WARNING" not in near.last_summary
 
 
-def test_render_and_validate_share_one_metric_definition():
-    from mi_shprod import render as R
-    from mi_shprod import validate as V
+def test_the_one_metric_definition():
+    from mi_shprod import validation as V
     rng = np.random.default_rng(0)
     ref = rng.uniform(0.1, 2.0, (6, 8, 3))
     img = ref + rng.normal(0, 0.05, ref.shape)
     mask = np.zeros((6, 8), bool)
     mask[1:5, 2:7] = True
-    a, b = R.metrics(img, ref, mask), V.compare(img, ref, mask)
-    assert a["psnr"] == b["psnr"] and a["rel_mse"] == b["rel_mse"]
-    # the definition itself: linear radiance, peak = the reference's maximum over the mask
+    a = V.compare(img, ref, mask)
+    # the definition: linear radiance, peak = the reference's maximum over the mask
     err = (img - ref)[mask]
     peak = ref[mask].max()
     assert np.isclose(a["psnr"], 10 * np.log10(peak ** 2 / np.mean(err ** 2)))

@@ -421,7 +421,7 @@ def test_two_sided_receivers_are_shadowed_on_the_side_that_is_shaded(case):
     st = {e.name: e for e in integ.state.entries}
     assert st["floor"].vis.mode == "pixel"                          # not "unoccluded (V=1)"
     ref = path_reference(scene, spp=512)
-    from mi_shprod.validate import shape_map
+    from mi_shprod.validation import shape_map
     m = shape_map(scene).shape("floor")
     err = rel_mse(img[m], ref[m])
     # the missing shadow measured 2.6e-2 (and 1.155x path in the shadow); what is
