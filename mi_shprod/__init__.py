@@ -22,7 +22,7 @@ LIBLLVM_PATH = _llvm.configure()
 
 from .sh import eval_sh, sh_index, sh_lm  # noqa: E402
 from .resolution import exact_resolution, full_order, grid_shape  # noqa: E402
-from .grid import SphGrid, gauss_legendre  # noqa: E402
+from .quadrature import SphGrid, gauss_legendre  # noqa: E402
 from .product import product, product_integral, product_integral_channels  # noqa: E402
 from . import _register  # noqa: E402
 

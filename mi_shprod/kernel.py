@@ -36,10 +36,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from .grid import gauss_legendre, azimuth_table
-from .sh import legendre_table
-
-SQRT2 = math.sqrt(2.0)
+from .quadrature import gauss_legendre
+from .sh import SQRT2, Y00, legendre_q
 
 
 @lru_cache(maxsize=None)
@@ -53,25 +51,6 @@ def _row_table(n_theta: int) -> np.ndarray:
         T[r] = x[r], math.sqrt(max(0.0, 1.0 - x[r] ** 2)), w[r], (w[rb] if rb != r else 0.0)
     T.setflags(write=False)
     return T
-
-
-def _legendre_row(nc, x, s):
-    """C_l^m(θ) = K_l^m P_l^m(cos θ) for m <= l < nc from x = cos θ and s = sin θ,
-    by the normalized recurrence of :mod:`mi_shprod.sh` (no division, no pole
-    singularity); works on Dr.Jit values and on Python floats alike."""
-    from .sh import _recurrence
-    diag, a, b = _recurrence(nc)
-    C = {}
-    mm = 0.5 / math.sqrt(math.pi)
-    for m in range(nc):
-        if m > 0:
-            mm = (float(diag[m]) * s) * mm
-        C[(m, m)] = mm
-        if m + 1 < nc:
-            C[(m + 1, m)] = (math.sqrt(2 * m + 3) * x) * mm
-        for l in range(m + 2, nc):
-            C[(l, m)] = float(a[l, m]) * (x * C[(l - 1, m)] - float(b[l, m]) * C[(l - 2, m)])
-    return C
 
 
 def _is_lit(v):
@@ -151,7 +130,7 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=F
 
     def row_body(r, acc):
         x, sn, wa, wb = const(r, 0), const(r, 1), const(r, 2), const(r, 3)
-        Cl = _legendre_row(nc, x, sn)
+        Cl = legendre_q(nc, x, sn)   # C_l^m(θ_r) by the recurrence of mi_shprod.sh
         # 1. θ stage: s_m at rows a and b for every input (even/odd l+m split)
         S_in = []
         for f in inputs:
@@ -232,7 +211,7 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=F
         acc = [list(flat[c * nout:(c + 1) * nout]) for c in range(nchan_acc)]
     if dot is None:
         return acc
-    h = acc[0] if not integral else [acc[0][0] * (0.5 / math.sqrt(math.pi))]
+    h = acc[0] if not integral else [acc[0][0] * Y00]
     out = []
     for c in range(C):
         coeffs = dot[c]

@@ -10,7 +10,7 @@ selects the cheaper approximate variant.
 ``product_integral(*coeffs, t=None)`` returns ``∫ F_1 ⋯ F_k dΩ`` per lane
 (``p = 1``; ``= 2√π g_0``), the rendering case.
 
-Input forms, backends and precision: see :mod:`mi_shprod.backend`. Broadcast
+Input forms, backends and precision: see :mod:`mi_shprod.forms`. Broadcast
 inputs (1-D numpy vectors, or width-1 Dr.Jit Floats without gradients) have
 their grid values computed once on the host in float64 and shared by all
 lanes. Dr.Jit AD types are supported: gradients flow to every input (the row
@@ -31,12 +31,12 @@ two to a largest coefficient in [0.5, 1) (their exponents restored at the end).
 SoA/numpy lanes are computed unscaled, then a small second kernel flags every lane
 whose result is non-finite (any overflow inside the product makes the integral
 and the l = 0 output non-finite) or whose inputs are small enough for partial
-products to underflow (:func:`mi_shprod.backend.extreme_lanes`); if any lane is
+products to underflow (:func:`mi_shprod.forms.extreme_lanes`); if any lane is
 flagged, the call is recomputed (tensor inputs, and calls in symbolic scopes,
 are computed this way directly) with every lane input scaled per lane by
 ``2^-e`` (its largest coefficient brought to [1, 4)) and the result multiplied by
-``2^Σe`` in at most three exact steps (:func:`mi_shprod.backend.scale_lanes`,
-:func:`~mi_shprod.backend.restore_scale`). Powers of two are exact, so neither
+``2^Σe`` in at most three exact steps (:func:`mi_shprod.forms.scale_lanes`,
+:func:`~mi_shprod.forms.restore_scale`). Powers of two are exact, so neither
 path changes rounding, and the scale is a detached (piecewise constant) factor,
 so gradients are those of the unscaled maths. Cost at 2^18 lanes, k = 2-3,
 float32, LLVM, 1-2 threads, against the unscaled code: SoA inputs with the
@@ -61,13 +61,13 @@ import math
 import numpy as np
 
 from . import kernel
-from .backend import (prepare, finish, check_form, check_max_order, scale_lanes, restore_scale, host_normalize,
+from .forms import (prepare, finish, check_form, check_max_order, scale_lanes, restore_scale, host_normalize,
                       extreme_lanes, can_synchronize)
-from .grid import SphGrid
+from .quadrature import SphGrid
 from .resolution import full_order, check_p, exact_resolution, grid_shape
+from .sh import SQRT4PI, order_of
 
 NUMPY_CHUNK = 1 << 20
-_SQRT4PI = 2.0 * math.sqrt(math.pi)
 
 
 def resolve_grid(orders, p, t):
@@ -130,7 +130,7 @@ def _bcast_coeffs(bcast, channels=None):
     for ch in rows:
         fs = vecs + ([ch] if ch is not None else [])
         if not fs:
-            fs = [np.array([2.0 * math.sqrt(math.pi)])]  # the constant 1
+            fs = [np.array([SQRT4PI])]  # the constant 1
         if len(fs) == 1:
             out.append(np.asarray(fs[0], dtype=np.float64))
             continue
@@ -219,7 +219,7 @@ def _lanes(P, L, scaled, coef=1.0):
 
 def _checked(P, build, dc):
     """``build(scaled)`` -> result: run it unscaled and evaluate it; then a small
-    kernel checks every lane (:func:`backend.extreme_lanes` on ``dc(result)``: the
+    kernel checks every lane (:func:`forms.extreme_lanes` on ``dc(result)``: the
     integrals / l = 0 outputs; and on the inputs), and if any lane is flagged the whole
     call runs again scaled (inputs of extreme dynamic range only). Inside symbolic
     or frozen scopes (no evaluation allowed), and for tensor inputs, the scaled
@@ -361,7 +361,7 @@ def product(*coeffs, p, t=None):
         return _cast(out, _np_dtype(P)).reshape(P.batch_shape + (out.shape[-1],))
     L = _plan(P, p, t)
     n_out = L.p * L.p
-    coef = (1.0 / _SQRT4PI) if L.p == 1 else 1.0
+    coef = (1.0 / SQRT4PI) if L.p == 1 else 1.0
 
     def build(scaled):
         (outs,) = _lanes(P, L, scaled, coef)
@@ -395,7 +395,7 @@ def product_integral(*coeffs, t=None):
         resolve_grid(P.orders, 1, t)
         return _empty(P, 1, True)
     if P.kind == "numpy" and not P.lane:
-        out = _numpy_direct(P, 1, t)[..., 0] * _SQRT4PI
+        out = _numpy_direct(P, 1, t)[..., 0] * SQRT4PI
         return _cast(out, _np_dtype(P)).reshape(P.batch_shape)
     L = _plan(P, 1, t)
 
@@ -414,7 +414,7 @@ def _check_channels(channels):
                         "pass channels.filled(value) (an ndarray [C, n²])")
     try:
         a = np.asarray(channels)
-    except Exception as e:  # pragma: no cover - exotic objects
+    except (TypeError, ValueError) as e:  # objects numpy cannot convert, ragged lists
         raise TypeError(f"channels: expected a numpy array [C, n²], got {type(channels).__name__}") from e
     if a.dtype.kind == "c":
         raise TypeError(f"channels: expected real SH coefficients [C, n²], got complex dtype {a.dtype} "
@@ -428,7 +428,6 @@ def _check_channels(channels):
     a = a.astype(np.float64)
     if not np.all(np.isfinite(a)):
         raise ValueError("channels: contains NaN or Inf; SH coefficients must be finite")
-    from .sh import order_of
     check_max_order(order_of(a.shape[1], "channels"), "channels")
     return a
 

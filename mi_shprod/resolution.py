@@ -76,12 +76,6 @@ def _check_pos(v, name) -> int:
     return v
 
 
-def is_exact(orders, p: int, n_theta: int, n_phi: int) -> bool:
-    """True when an (n_theta, n_phi) grid computes the order-p product exactly."""
-    b = exact_resolution(orders, p)
-    return 2 * n_theta >= b and n_phi >= b
-
-
 def round_trip_order(n_theta: int, n_phi: int) -> int:
     """Largest order p whose SH -> grid -> SH round trip (the analysis of an order-p
     function) is exact on an ``n_theta × n_phi`` grid: ``min(N_theta, ⌊(N_phi + 1)/2⌋)``

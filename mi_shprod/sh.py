@@ -18,7 +18,7 @@ Conventions (every module of mi_shprod follows these)
 * **Mitsuba directions** a world-space direction ``d = (x, y, z)`` is used as is:
   ``θ = acos(z)``, ``φ = atan2(y, x)``. SH coefficients of lighting, visibility
   and BRDFs are all expressed in *world* coordinates this way. (Mitsuba's
-  ``envmap`` is Y-up in its own local frame; :mod:`mi_shprod.lighting` maps its
+  ``envmap`` is Y-up in its own local frame; :mod:`mi_shprod.prt.lighting` maps its
   pixels through the emitter's ``to_world`` to world directions first.)
 * **Normalization** orthonormal: ``∫ y_i y_j dΩ = δ_ij``; so ``∫ F dΩ = 2 sqrt(π) f_0``
   and ``∫ F G dΩ = <f, g>`` (paper Eq. 7-8).
@@ -28,6 +28,10 @@ Evaluation uses the stable normalized recurrence of the
 ``sin^m θ (cos mφ, sin mφ) = (Re, Im)(x + i y)^m``, so there is no division,
 no trigonometric call and no pole singularity; it is accurate in float64 to
 beyond n = 64 (tested) and free of overflow/underflow there in float32.
+:func:`legendre_q` (with :func:`legendre_column` and the constants of
+:func:`recurrence_coeffs`) is the package's only Legendre recurrence: the basis,
+the ``C_l^m`` tables (:func:`legendre_table`), the Dr.Jit product kernel's rows and
+the Gauss–Legendre nodes of :mod:`mi_shprod.quadrature` all use it.
 
 Largest order
 -------------
@@ -49,6 +53,8 @@ from functools import lru_cache
 import numpy as np
 
 SQRT2 = math.sqrt(2.0)
+SQRT4PI = 2.0 * math.sqrt(math.pi)   # 2√π = 1 / y_0^0: the DC coefficient of the constant 1
+Y00 = 0.5 / math.sqrt(math.pi)       # y_0^0 = Q_0^0 = 1 / (2√π)
 MAX_ORDER = 64   # largest accepted SH order (see the module docstring)
 
 
@@ -85,43 +91,58 @@ def check_order(n, name: str = "n") -> int:
 
 
 @lru_cache(maxsize=None)
-def _recurrence(n: int):
-    """Recurrence constants for Q_l^m (float64): diag, sub-diag and 3-term (a, b)."""
-    diag = np.ones(n)
-    for m in range(1, n):
-        diag[m] = math.sqrt((2 * m + 1) / (2 * m))
-    a = np.zeros((n, n))
-    b = np.zeros((n, n))
-    for m in range(n):
-        for l in range(m + 2, n):
-            a[l, m] = math.sqrt((4 * l * l - 1) / (l * l - m * m))
-            b[l, m] = math.sqrt(((l - 1) ** 2 - m * m) / (4 * (l - 1) ** 2 - 1))
-    return diag, a, b
+def recurrence_coeffs(n: int, m: int) -> tuple:
+    """The three-term recurrence constants of column m (float64, as Python floats):
+    ``((a_l, b_l) for l = m+2 .. n-1)`` with
+    ``a_l = sqrt((4l² - 1)/(l² - m²))``, ``b_l = sqrt(((l-1)² - m²)/(4(l-1)² - 1))``."""
+    l = np.arange(m + 2, n, dtype=np.float64)
+    a = np.sqrt((4 * l * l - 1) / (l * l - m * m))
+    b = np.sqrt(((l - 1) ** 2 - m * m) / (4 * (l - 1) ** 2 - 1))
+    return tuple(zip(a.tolist(), b.tolist()))
 
 
-def legendre_q(n: int, z, xp=np):
-    """Q[l][m] (list of lists, m <= l < n) with ``K_l^m P_l^m(z) = Q_l^m(z) sin^m θ``.
+def legendre_column(n: int, m: int, z, qmm):
+    """Yield ``Q_l^m(z)`` for ``l = m .. n-1`` from the diagonal value ``qmm = Q_m^m``:
+    ``Q_{m+1}^m = sqrt(2m+3) z Q_m^m``, ``Q_l^m = a_l (z Q_{l-1}^m - b_l Q_{l-2}^m)``
+    (:func:`recurrence_coeffs`). Generic over the array type (numpy, Dr.Jit, floats);
+    the sin θ factor of :func:`legendre_q` is in ``qmm`` and carries through."""
+    yield qmm
+    if m + 1 < n:
+        q0, q1 = qmm, (math.sqrt(2 * m + 3) * z) * qmm
+        yield q1
+        for a, b in recurrence_coeffs(n, m):
+            q0, q1 = q1, a * (z * q1 - b * q0)
+            yield q1
 
-    Works for numpy arrays (``xp=np``) and Dr.Jit arrays (any array supporting
-    ``*`` and ``-``). Q_0^0 = 1/sqrt(4π).
+
+def legendre_q(n: int, z, s=None, q00=None) -> dict:
+    """The normalized associated Legendre functions for ``m <= l < n``, as a dict
+    ``{(l, m): value}``:
+
+    * ``s=None``: ``Q_l^m(z)`` with ``K_l^m P_l^m(z) = Q_l^m(z) sin^m θ`` (polynomials,
+      no pole singularity; :func:`eval_sh` supplies ``sin^m θ`` through ``(x + iy)^m``);
+    * ``s = sin θ``: ``C_l^m = K_l^m P_l^m(cos θ) = Q_l^m s^m``, the factor ``s`` folded
+      into each diagonal step (``C_m^m = (sqrt((2m+1)/(2m)) s) C_{m-1}^{m-1}``).
+
+    The one normalized recurrence of the package: it works on numpy arrays, Dr.Jit
+    arrays and Python floats alike (``*`` and ``-`` only). ``q00`` is ``Q_0^0`` in the
+    caller's type: the Python float ``1/sqrt(4π)`` by default (constants stay
+    literals for Dr.Jit kernels), e.g. ``Y00 + 0 * z`` for an array of z's shape.
     """
-    diag, a, b = _recurrence(n)
-    Q = [[None] * (l + 1) for l in range(n)]
-    mm = 0.5 / math.sqrt(math.pi) + 0 * z  # Q_0^0 broadcast to z's shape/type
+    out = {}
+    mm = Y00 if q00 is None else q00
     for m in range(n):
         if m > 0:
-            mm = mm * float(diag[m])
-        Q[m][m] = mm
-        if m + 1 < n:
-            Q[m + 1][m] = math.sqrt(2 * m + 3) * z * mm
-        for l in range(m + 2, n):
-            Q[l][m] = float(a[l, m]) * (z * Q[l - 1][m] - float(b[l, m]) * Q[l - 2][m])
-    return Q
+            d = math.sqrt((2 * m + 1) / (2 * m))
+            mm = mm * d if s is None else (d * s) * mm
+        for l, q in enumerate(legendre_column(n, m, z, mm), start=m):
+            out[(l, m)] = q
+    return out
 
 
 def _eval_generic(n: int, x, y, z):
     """Basis list (flat order) from Cartesian components; generic over array type."""
-    Q = legendre_q(n, z)
+    Q = legendre_q(n, z, q00=Y00 + 0 * z)   # Q_0^0 broadcast to z's shape/type
     # (c_m, s_m) = Re/Im (x + i y)^m
     cs = [(1.0 + 0 * x, 0 * x)]
     for m in range(1, n):
@@ -129,9 +150,9 @@ def _eval_generic(n: int, x, y, z):
         cs.append((c * x - s * y, c * y + s * x))
     out = [None] * (n * n)
     for l in range(n):
-        out[sh_index(l, 0)] = Q[l][0]
+        out[sh_index(l, 0)] = Q[(l, 0)]
         for m in range(1, l + 1):
-            q = SQRT2 * Q[l][m]
+            q = SQRT2 * Q[(l, m)]
             out[sh_index(l, m)] = q * cs[m][0]
             out[sh_index(l, -m)] = q * cs[m][1]
     return out
@@ -168,21 +189,6 @@ def eval_sh(n: int, d):
             for v in out]
 
 
-def eval_sh_angles(n: int, theta, phi):
-    """Numpy convenience: basis at polar angle ``theta`` and azimuth ``phi``."""
-    theta, phi = np.broadcast_arrays(np.asarray(theta, float), np.asarray(phi, float))
-    st = np.sin(theta)
-    d = np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], axis=-1)
-    return eval_sh(n, d)
-
-
-def dir_from_angles(theta, phi):
-    """Unit direction(s) (numpy) from (θ, φ) under this module's convention."""
-    theta, phi = np.broadcast_arrays(np.asarray(theta, float), np.asarray(phi, float))
-    st = np.sin(theta)
-    return np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], axis=-1)
-
-
 @lru_cache(maxsize=None)
 def legendre_table(n: int, x_bytes: bytes) -> np.ndarray:
     """C[i, l, m] = K_l^m P_l^m(x_i) (m >= 0; zero for m > l), float64.
@@ -192,14 +198,11 @@ def legendre_table(n: int, x_bytes: bytes) -> np.ndarray:
     """
     x = np.frombuffer(x_bytes, dtype=np.float64)
     s = np.sqrt(np.maximum(0.0, 1.0 - x * x))
-    Q = legendre_q(n, x)
+    Q = legendre_q(n, x, q00=Y00 + 0 * x)
     C = np.zeros((x.size, n, n))
     for l in range(n):
         for m in range(l + 1):
-            C[:, l, m] = Q[l][m] * s ** m
+            C[:, l, m] = Q[(l, m)] * s ** m
     C.setflags(write=False)
     return C
 
-
-# 2√π = 1 / y_0^0: the DC coefficient of the constant function 1 (used throughout)
-SQRT4PI = 2.0 * math.sqrt(math.pi)

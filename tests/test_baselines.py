@@ -1,4 +1,4 @@
-"""Tests for mi_shprod.gaunt and mi_shprod.baselines against independent references:
+"""Tests for mi_shprod.baselines (gaunt, recursive) against independent references:
 
 * sympy.physics.wigner.real_gaunt (exact, computer algebra) for the Gaunt tensor;
 * brute-force Gauss-Legendre x uniform-phi quadrature with mi_shprod.sh.eval_sh
@@ -14,7 +14,7 @@ import pytest
 from sympy.physics.wigner import real_gaunt
 
 from mi_shprod.baselines import gaunt_product, gaunt_triple_integral, recursive_product
-from mi_shprod.gaunt import ZERO_TOL, gaunt_tensor
+from mi_shprod.baselines.gaunt import ZERO_TOL, gaunt_tensor
 from mi_shprod.sh import eval_sh, sh_lm
 
 RNG = np.random.default_rng(12345)
@@ -339,7 +339,7 @@ def test_bad_inputs_drjit():
 
 def test_chunked_paths(monkeypatch):
     """Chunked evaluation (unrolled kernels, numpy batch chunks) and auto -> loop."""
-    import mi_shprod.baselines as B
+    import mi_shprod.baselines.recursive as B
     a, b = rand(4, 21), rand(3, 21)
     ref = quad_product(5, a, b)
     monkeypatch.setattr(B, "NUMPY_CHUNK", 1000)  # several batch chunks

@@ -7,7 +7,7 @@ import pytest
 
 import mi_shprod as ms
 import drjit as dr
-from mi_shprod.grid import gauss_legendre, SphGrid
+from mi_shprod.quadrature import gauss_legendre, gauss_legendre_01, sphere_rule, SphGrid
 from conftest import float_t
 from reference import Quadrature, product_reference, real_sh_scipy
 
@@ -110,6 +110,61 @@ def test_gauss_legendre_matches_numpy():
         xr, wr = np.polynomial.legendre.leggauss(N)
         np.testing.assert_allclose(x[::-1], xr, atol=1e-14)
         np.testing.assert_allclose(w[::-1], wr, rtol=1e-12)
+
+
+def _monomial_integral(a, b, c):
+    """Closed form of ∫_{S²} x^a y^b z^c dΩ: 2 Γ(α)Γ(β)Γ(γ) / Γ(α+β+γ), α = (a+1)/2, ..."""
+    if a % 2 or b % 2 or c % 2:
+        return 0.0
+    g = math.gamma
+    return 2 * g((a + 1) / 2) * g((b + 1) / 2) * g((c + 1) / 2) / g((a + b + c + 3) / 2)
+
+
+def _monomials(dirs, D):
+    return {(a, b, e - a - b): dirs[:, 0] ** a * dirs[:, 1] ** b * dirs[:, 2] ** (e - a - b)
+            for e in range(D + 1) for a in range(e + 1) for b in range(e - a + 1)}
+
+
+@pytest.mark.parametrize("n_theta, n_phi, offset, rotated",
+                         [(1, 1, 0.0, False), (3, 5, 0.0, False), (4, 8, 0.5, False), (6, 12, 0.5, True),
+                          (9, 17, 0.0, True), (12, 20, 0.25, True)])
+def test_sphere_rule_exact_for_spherical_polynomials(n_theta, n_phi, offset, rotated):
+    """The GL(cos θ) × uniform-φ rule (any φ offset, any rotation of the rule)
+    integrates every monomial x^a y^b z^c of degree <= min(2 N_θ - 1, N_φ - 1)
+    exactly (closed form), and not all of degree D + 1."""
+    frame = np.linalg.qr(RNG.normal(size=(3, 3)))[0] if rotated else None
+    d, w = sphere_rule(n_theta, n_phi, phi_offset=offset, frame=frame)
+    assert d.shape == (n_theta * n_phi, 3) and w.shape == (n_theta * n_phi,)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-15)
+    D = min(2 * n_theta - 1, n_phi - 1)
+    for (a, b, c), v in _monomials(d, D).items():
+        assert abs(np.dot(w, v) - _monomial_integral(a, b, c)) < 1e-13, (a, b, c)
+    if frame is None:   # degree D + 1: z^(2 N_θ) or Re (x + iy)^(N_φ) is not integrated exactly
+        bad = d[:, 2] ** (2 * n_theta) if 2 * n_theta - 1 <= n_phi - 1 else \
+            np.real((d[:, 0] + 1j * d[:, 1]) ** n_phi)
+        exact = 4 * math.pi / (2 * n_theta + 1) if 2 * n_theta - 1 <= n_phi - 1 else 0.0
+        assert abs(np.dot(w, bad) - exact) > 1e-6
+
+
+def test_sphere_rule_forms():
+    """Int θ = Gauss–Legendre in cos θ (the SphGrid's points); caller θ nodes and the
+    frame (d = frame @ d) give the same rule; a graded θ map stays accurate."""
+    g = SphGrid(7, 12)
+    d, w = sphere_rule(7, 12)
+    np.testing.assert_array_equal(d.reshape(7, 12, 3), g.directions())
+    np.testing.assert_array_equal(w.reshape(7, 12), g.quadrature_weights())
+    x, wx = gauss_legendre(7)
+    d2, w2 = sphere_rule((np.arccos(x), wx), 12)
+    assert np.abs(d2 - d).max() < 1e-15 and np.abs(w2 - w).max() < 1e-15
+    R = np.linalg.qr(RNG.normal(size=(3, 3)))[0]
+    dr_, _ = sphere_rule(7, 12, phi_offset=0.5, frame=R)
+    np.testing.assert_allclose(dr_, sphere_rule(7, 12, phi_offset=0.5)[0] @ R.T, atol=1e-15)
+    # θ = h(v) = π v², GL in v ∈ [0, 1] (nodes crowd the pole): weights w_v h'(v) sin θ
+    v, wv = gauss_legendre_01(40)
+    th = math.pi * v * v
+    d3, w3 = sphere_rule((th, wv * 2 * math.pi * v * np.sin(th)), 24, phi_offset=0.5, frame=R)
+    for (a, b, c), val in _monomials(d3, 8).items():
+        assert abs(np.dot(w3, val) - _monomial_integral(a, b, c)) < 1e-12, (a, b, c)
 
 
 @pytest.mark.parametrize("n", [1, 5, 20, 64])

@@ -11,7 +11,7 @@ import pytest
 
 import drjit as dr
 import mi_shprod as ms
-from mi_shprod.grid import SphGrid
+from mi_shprod.quadrature import SphGrid
 from reference import Quadrature, product_reference, real_sh_scipy
 
 RNG = np.random.default_rng(4321)

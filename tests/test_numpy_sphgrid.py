@@ -1,13 +1,13 @@
 """The numpy/BLAS SphGrid implementation against the float64 SphGrid reference
-(:class:`mi_shprod.grid.SphGrid`) and the Dr.Jit kernel (:func:`mi_shprod.product`)."""
+(:class:`mi_shprod.quadrature.SphGrid`) and the Dr.Jit kernel (:func:`mi_shprod.product`)."""
 import math
 
 import numpy as np
 import pytest
 
 import mi_shprod
-from mi_shprod.grid import SphGrid
-from mi_shprod.numpy_sphgrid import np_product, np_product_integral, np_flops, default_chunk
+from mi_shprod.quadrature import SphGrid
+from mi_shprod.baselines.numpy_sphgrid import np_product, np_product_integral, np_flops, default_chunk
 from mi_shprod.resolution import exact_resolution, full_order, grid_shape
 
 ORDERS = (3, 5, 9)
@@ -125,7 +125,7 @@ def test_errors_and_flops():
 def test_sphgrid_flops_matches_kernel_ir():
     """The analytic flop count replays the kernel's loop body exactly (LLVM IR count)."""
     import drjit as dr
-    from mi_shprod.bench.common import ir_flops, sphgrid_flops
+    from mi_shprod.bench.flops import ir_flops, sphgrid_flops
     from mi_shprod.product import resolve_grid
     rng = np.random.default_rng(6)
     for orders, p in (((3, 5, 9), 9), ((4, 4, 4), 1)):

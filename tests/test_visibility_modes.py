@@ -24,7 +24,7 @@ import drjit as dr
 import mitsuba as mi
 
 from mi_shprod.prt import visibility as VZ
-from mi_shprod import validate as VA
+from mi_shprod import validation as VA
 from mi_shprod.scenegen import envmaps as E
 from mi_shprod.scenegen import meshes as M
 from mi_shprod.sh import eval_sh

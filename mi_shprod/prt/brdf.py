@@ -44,6 +44,7 @@ import math
 import numpy as np
 
 from .orders import clamped_cosine_zonal, order_from_spectrum, band_energy, diffuse_order
+from ..quadrature import gauss_legendre_01, sphere_rule
 from ..sh import eval_sh
 
 
@@ -186,32 +187,23 @@ def kappa_for_width(width: float, fraction: float = 0.4) -> float:
     return 0.5 * (lo + hi)
 
 
-def lobe_rule(n: int, kappa: float = 0.0, samples: float = 1.0):
+def lobe_rule(n: int, kappa: float = 0.0, samples: float = 1.0, frame=None):
     """Full-sphere rule around a pole (the lobe's mirror direction), graded toward it.
 
     ``n_θ = ⌈(n+6)·samples⌉`` Gauss–Legendre nodes in ``v ∈ [0, 1]`` mapped by
-    θ = h(v) (:func:`_graded`), × ``n_φ = ⌈(2n+8)·samples⌉`` uniform φ. For κ = 0
-    it integrates polynomials in (θ, φ) of the basis's degree well but is not a
-    Gauss rule in cos θ; grading concentrates nodes in a narrow lobe. Returns
-    (θ [n_θ], weights incl. sin θ h'(v) [n_θ], φ [n_φ], w_φ).
+    θ = h(v) (:func:`_graded`; weights ``w_v h'(v) sin θ``), × ``n_φ = ⌈(2n+8)·samples⌉``
+    uniform φ offset by half a step (:func:`mi_shprod.quadrature.sphere_rule`). For
+    κ = 0 it integrates polynomials in (θ, φ) of the basis's degree well but is not
+    a Gauss rule in cos θ; grading concentrates nodes in a narrow lobe. The pole is
+    +z, or ``frame[:, 2]`` with ``frame`` (3×3, columns: images of x, y, z).
+    Returns (dirs [n_θ·n_φ, 3] θ-major, weights [n_θ·n_φ], θ [n_θ] of the rows).
     """
-    from ..grid import gauss_legendre
     nt = max(2, int(math.ceil((n + 6) * samples)))
     nph = max(3, int(math.ceil((2 * n + 8) * samples)))
-    x, w = gauss_legendre(nt)
-    v = 0.5 * (x + 1.0)
+    v, wv = gauss_legendre_01(nt)
     th, dh = _graded(kappa, v)
-    wt = 0.5 * w * dh * np.sin(th)
-    ph = 2 * math.pi * (np.arange(nph) + 0.5) / nph
-    return th, wt, ph, 2 * math.pi / nph
-
-
-def _rule_tables(n, kappa, samples):
-    th, wt, ph, wph = lobe_rule(n, kappa, samples)
-    st, ct = np.sin(th), np.cos(th)
-    d = np.stack([st[:, None] * np.cos(ph)[None], st[:, None] * np.sin(ph)[None],
-                  np.broadcast_to(ct[:, None], (th.size, ph.size))], -1).reshape(-1, 3)
-    return d, np.repeat(wt * wph, ph.size)
+    d, w = sphere_rule((th, wv * dh * np.sin(th)), nph, phi_offset=0.5, frame=frame)
+    return d, w, th
 
 
 def project_lobe(si, n: int, samples: float = 1.0, kappa: float = 0.0, bsdf=None,
@@ -229,7 +221,7 @@ def project_lobe(si, n: int, samples: float = 1.0, kappa: float = 0.0, bsdf=None
     import mitsuba as mi
     import drjit as dr
     Float, UInt32 = mi.Float, mi.UInt32
-    d, wt = _rule_tables(n, kappa, samples)
+    d, wt, _ = lobe_rule(n, kappa, samples)
     K = d.shape[0]
     tx, ty, tz, tw = (Float(np.ascontiguousarray(a, dtype=np.float32)) for a in (d[:, 0], d[:, 1], d[:, 2], wt))
     ctx = mi.BSDFContext()
@@ -272,20 +264,17 @@ def lobe_width(bsdf, fraction: float = 0.5) -> float:
     """Angle around the mirror direction holding ``fraction`` of ∫ρ dΩ (median over
     viewing elevations cos θ_o ∈ {1, 0.75, 0.5, 0.25}; canonical frame, uv = ½)."""
     import mitsuba as mi
-    th, wt, ph, wph = lobe_rule(58, kappa=kappa_for_width(0.02), samples=1.0)  # 64 x 124
+    kappa = kappa_for_width(0.02)
     widths = []
     for c in _PROBE_COS:
         wi = np.array([math.sqrt(1 - c * c), 0.0, c])
         r = np.array([-wi[0], -wi[1], wi[2]])
         t1 = np.cross(r, [0.0, 1.0, 0.0]); t1 /= np.linalg.norm(t1)
         t2 = np.cross(r, t1)
-        st = np.sin(th)[:, None]
-        dirs = (st * np.cos(ph)[None])[..., None] * t1 + (st * np.sin(ph)[None])[..., None] * t2 \
-            + np.cos(th)[:, None, None] * r
-        dirs = dirs.reshape(-1, 3)
+        dirs, w, th = lobe_rule(58, kappa=kappa, samples=1.0, frame=np.column_stack([t1, t2, r]))  # 64 x 124
         si = _canonical_si(np.repeat(wi[None], dirs.shape[0], 0))
         f = _spec_np(bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(dirs[:, 0], dirs[:, 1], dirs[:, 2])))
-        mass = (f.mean(0).reshape(th.size, ph.size) * wt[:, None] * wph).sum(1)
+        mass = (f.mean(0) * w).reshape(th.size, -1).sum(1)
         cum = np.cumsum(mass)
         if cum[-1] <= 0:
             continue

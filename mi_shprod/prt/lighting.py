@@ -29,9 +29,8 @@ import time
 import numpy as np
 
 from .orders import order_from_spectrum, band_energy
-from ..sh import eval_sh
-
-SQRT4PI = 2.0 * math.sqrt(math.pi)
+from ..quadrature import gauss_legendre_01, product_directions, sphere_rule
+from ..sh import SQRT4PI, eval_sh
 
 
 class LightingError(ValueError):
@@ -120,19 +119,18 @@ def _to_world_matrix(emitter) -> np.ndarray:
     return R
 
 
-def _gauss01(q: int):
-    from ..grid import gauss_legendre
-    x, w = gauss_legendre(q)
-    return 0.5 * (x + 1.0), 0.5 * w
-
-
 def envmap_quadrature(H: int, W: int, q: int = 3):
     """Pixel-aligned quadrature of an H×W Mitsuba envmap in its *local* frame.
 
     Returns ``(theta [Nt], wtheta [Nt], phi [Np], wphi [Np])`` with
     ``∫ F dΩ ≈ Σ_ij wtheta_i wphi_j F(θ_i, φ_j)`` (the ``sin θ`` is in ``wtheta``).
+
+    A composite rule (``q`` Gauss nodes per pixel cell in θ and in φ), not the
+    Gauss–Legendre(cos θ) × uniform-φ :func:`mi_shprod.quadrature.sphere_rule`: its
+    cells follow Mitsuba's envmap bitmap layout (module docstring), where the
+    bilinear lookup has its kinks, so it stays with the emitter code.
     """
-    u, wu = _gauss01(q)
+    u, wu = gauss_legendre_01(q)
     dth = math.pi / (H - 1)
     th = (np.arange(H - 1)[:, None] + u[None, :]).ravel() * dth
     wth = np.tile(wu, H - 1) * dth * np.sin(th)
@@ -259,10 +257,8 @@ def _project_any(emitter, n, th, wth, ph, wph, R, chunk):
 
 
 def _local_dirs(th, ph):
-    """Mitsuba envmap local frame (Y up): d = (sinφ sinθ, cosθ, -cosφ sinθ)."""
-    st, ct = np.sin(th)[:, None], np.cos(th)[:, None]
-    sp, cp = np.sin(ph)[None, :], np.cos(ph)[None, :]
-    return np.stack([sp * st, np.broadcast_to(ct, (th.size, ph.size)), -cp * st], -1)
+    """Mitsuba envmap local frame (Y up): d = (sinφ sinθ, cosθ, -cosφ sinθ), [Nθ, Nφ, 3]."""
+    return product_directions(np.cos(th), np.sin(th), ph, frame=_frame_map())
 
 
 def _frame_map():
@@ -279,14 +275,7 @@ def band_rotations(G: np.ndarray, n: int):
     reflections included, and the basis is orthonormal), so D_l is exact to
     round-off. (einsum, not LAPACK: tiny problems, no BLAS thread contention.)
     """
-    from ..grid import gauss_legendre
-    x, w = gauss_legendre(n + 1)
-    nph = 2 * n + 1
-    ph = 2 * math.pi * np.arange(nph) / nph
-    st = np.sqrt(np.maximum(0.0, 1 - x * x))
-    s = np.stack([st[:, None] * np.cos(ph)[None], st[:, None] * np.sin(ph)[None],
-                  np.broadcast_to(x[:, None], (x.size, nph))], -1).reshape(-1, 3)
-    wt = np.repeat(w * (2 * math.pi / nph), nph)
+    s, wt = sphere_rule(n + 1, 2 * n + 1)   # exact to degree min(2n + 1, 2n) >= 2(n - 1)
     Ys = eval_sh(n, s)
     Yg = eval_sh(n, s @ G.T)
     D = []

@@ -30,7 +30,8 @@ import re
 
 import numpy as np
 
-from ..sh import MAX_ORDER
+from ..quadrature import gauss_legendre_01
+from ..sh import MAX_ORDER, SQRT4PI, legendre_table
 
 
 class PropertyError(ValueError):
@@ -197,10 +198,7 @@ def clamped_cosine_zonal(n: int) -> np.ndarray:
     ``2π x K_l P_l(x)`` is a polynomial of degree ``l + 1 <= n``, so this is exact.
     ``c_0 = √π/2``, ``c_1 = √(π/3)``, ``c_2 = √(5π)/8``, ``c_l = 0`` for odd l > 1.
     """
-    from ..grid import gauss_legendre
-    from ..sh import legendre_table
-    x, w = gauss_legendre(n + 1)
-    x01, w01 = 0.5 * (x + 1.0), 0.5 * w
+    x01, w01 = gauss_legendre_01(n + 1)
     C = legendre_table(n, np.ascontiguousarray(x01, dtype=np.float64).tobytes())
     c = np.array([2 * math.pi * np.sum(w01 * x01 * C[:, l, 0]) for l in range(n)])
     c[3::2] = 0.0  # exact zeros (odd l > 1), not quadrature round-off
@@ -222,5 +220,5 @@ def visibility_order(coeffs, tolerance: float, max_order: int):
     The total energy of each point's V is ``2√π v_00`` (since V² = V).
     """
     c = np.asarray(coeffs, dtype=np.float64)
-    total = float(np.sum(2.0 * math.sqrt(math.pi) * c[:, 0]))
+    total = float(np.sum(SQRT4PI * c[:, 0]))
     return order_from_spectrum(band_energy(c), total, tolerance, max_order)

@@ -60,9 +60,9 @@ import math
 
 import numpy as np
 
-from ..sh import eval_sh
+from ..quadrature import sphere_rule
+from ..sh import SQRT4PI, eval_sh
 
-SQRT4PI = 2.0 * math.sqrt(math.pi)
 # Mitsuba shapes (``shape.class_name()``) whose visibility is computed at the shading
 # points: analytic shapes and the few-vertex built-in meshes (rectangle: 4, cube: 24).
 PIXEL_CLASSES = {"Sphere", "Cylinder", "Disk", "Rectangle", "Cube", "BSplineCurve",
@@ -83,19 +83,16 @@ def uses_vertices(shape) -> bool:
 
 
 class SphereRule:
-    """GL(cos θ) × uniform φ rule over the whole sphere for order-n visibility."""
+    """The visibility rule for order n and ``samples`` directions (module docstring,
+    "Quadrature"): :func:`mi_shprod.quadrature.sphere_rule` with ``N_θ`` nodes in
+    cos θ × ``N_φ = 2 N_θ`` azimuths offset by half a step, as ``dirs`` [S, 3] and
+    ``weights`` [S]."""
 
     def __init__(self, n: int, samples: int):
-        from ..grid import gauss_legendre
         self.n = int(n)
         self.n_theta = max(self.n, int(math.ceil(math.sqrt(max(1, samples) / 2.0))))
         self.n_phi = 2 * self.n_theta
-        x, w = gauss_legendre(self.n_theta)
-        ph = 2 * math.pi * (np.arange(self.n_phi) + 0.5) / self.n_phi
-        s = np.sqrt(np.maximum(0.0, 1 - x * x))
-        self.dirs = np.stack([s[:, None] * np.cos(ph)[None], s[:, None] * np.sin(ph)[None],
-                              np.broadcast_to(x[:, None], (x.size, ph.size))], -1).reshape(-1, 3)
-        self.weights = np.repeat(w * (2 * math.pi / self.n_phi), self.n_phi)
+        self.dirs, self.weights = sphere_rule(self.n_theta, self.n_phi, phi_offset=0.5)
 
     @property
     def size(self) -> int:
@@ -105,9 +102,6 @@ class SphereRule:
         """w_k y_i(ω_k): float32 [S, n²]."""
         n = self.n if n is None else n
         return (eval_sh(n, self.dirs) * self.weights[:, None]).astype(np.float32)
-
-    def describe(self) -> str:
-        return f"GL x uniform {self.n_theta}x{self.n_phi}"
 
 
 def default_eps(scene) -> float:

@@ -19,8 +19,7 @@ are computed in float64 and rounded once).
 Chunking and threads: lanes are processed in chunks whose temporaries stay
 below ``max_bytes`` (hard limit, 256 MB by default); the default chunk aims at
 :data:`TARGET_BYTES` (4 MiB) of temporaries, which keeps the grids in the
-CPU's L2/L3 cache (measured ~2x faster than 256 MB chunks on a 2-core Xeon for
-n = 12..20). With ``threads > 1`` the chunks are distributed over a pool of
+CPU's L2/L3 cache. With ``threads > 1`` the chunks are distributed over a pool of
 Python threads (numpy releases the GIL inside BLAS and element-wise ops); BLAS
 itself is then limited to one thread per worker through ``threadpoolctl``
 when it is installed (small GEMMs parallelize poorly inside BLAS). With
@@ -38,13 +37,12 @@ from functools import lru_cache
 
 import numpy as np
 
-from .grid import gauss_legendre, azimuth_table
-from .resolution import check_p, exact_resolution, grid_shape
-from .sh import legendre_table, order_of
+from ..quadrature import gauss_legendre, azimuth_table
+from ..resolution import check_p, exact_resolution, grid_shape
+from ..sh import SQRT4PI, legendre_table, order_of
 
 MAX_BYTES = 256 << 20      # hard limit on the temporaries of one chunk
 TARGET_BYTES = 4 << 20     # default chunk: temporaries about this size (cache friendly)
-_SQRT4PI = 2.0 * math.sqrt(math.pi)
 
 
 def _m_perm(n: int):
@@ -217,7 +215,7 @@ def np_product_integral(*coeffs, t=None, dtype=None, chunk=None, max_bytes=MAX_B
         chunk = min(int(chunk), max(1, int(max_bytes // chunk_bytes_per_lane(
             orders, 1, n_theta, n_phi, dtype.itemsize))))
     g = _run(arrs, orders, N, dtype, 1, n_theta, n_phi, chunk, max_bytes, threads)
-    return g[:, 0] * dtype.type(_SQRT4PI)
+    return g[:, 0] * dtype.type(SQRT4PI)
 
 
 def np_flops(orders, p, t=None) -> int:

@@ -1,14 +1,34 @@
-r"""Spherical grids (SphGrid): Gauss–Legendre in θ × uniform φ, and their tables.
+r"""Quadrature on the sphere: Gauss–Legendre nodes, spherical grids (SphGrid) and
+every Gauss–Legendre(cos θ) × uniform-φ direction set of the package.
 
+Gauss–Legendre
+--------------
+:func:`gauss_legendre` gives the ``n`` nodes ``x_i`` (the roots of ``P_n``, sorted
+descending: θ ascending from the north pole) and weights
+``ω_i = 2 / ((1 - x_i²) P'_n(x_i)²)`` (paper Eq. 31), by Newton's method on the
+normalized Legendre recurrence of :mod:`mi_shprod.sh` started from Tricomi's
+asymptotic estimate, polished to float64 round-off (checked against
+``numpy.polynomial.legendre.leggauss`` and ``scipy.special.roots_legendre`` in the
+tests for N up to 512). :func:`gauss_legendre_01` is the same rule on ``[0, 1]``.
+
+Direction sets
+--------------
+:func:`sphere_rule` is the one product rule on the sphere: ``N_θ`` Gauss–Legendre
+nodes in ``cos θ`` × ``N_φ`` uniform azimuths ``φ_j = 2π (j + o) / N_φ`` (offset
+``o`` in steps), weights ``ω_i · 2π/N_φ``. It integrates spherical polynomials of
+degree ``<= min(2 N_θ - 1, N_φ - 1)`` exactly (any offset; any rotation ``frame``
+of the rule). Its users: :meth:`SphGrid.directions` (the product grid), the
+per-band rotation matrices of the lighting, the visibility rule (half-step
+offset), and, with caller-supplied θ nodes and weights (a graded rule around a
+pole) and a frame, the BRDF lobe rules. :func:`product_directions` turns any
+(θ nodes × φ nodes) product into unit directions, optionally in a rotated frame.
+
+Spherical grids
+---------------
 A grid of resolution ``N_theta × N_phi`` (paper Section 5.1) has nodes
-
-* ``cos θ_i = x_i``: the roots of the Legendre polynomial ``P_{N_theta}``, sorted
-  descending (θ ascending from the north pole), with Gauss–Legendre weights
-  ``ω_i = 2 / ((1 - x_i²) P'_{N_theta}(x_i)²)`` (Eq. 31);
-* ``φ_j = 2π j / N_phi``, ``j = 0..N_phi-1``.
-
-Tables (computed once in float64, cached per resolution; the Dr.Jit kernels
-convert them to the working precision once per backend/dtype):
+``cos θ_i = x_i`` (Gauss–Legendre) and ``φ_j = 2π j / N_phi``. Tables (computed
+once in float64, cached per resolution; the Dr.Jit kernels convert them to the
+working precision once per backend/dtype):
 
 * ``C[i, l, m] = K_l^m P_l^m(x_i)`` for ``m >= 0`` (Eq. 21, see :mod:`mi_shprod.sh`);
 * ``R[j, m + n - 1] = R_m(φ_j)`` (1, √2 cos mφ, √2 sin |m|φ);
@@ -30,21 +50,17 @@ conversions take any order up to the grid limit
 ``sh.MAX_ORDER``: full-order products go beyond it. The numpy methods here are
 the float64 reference implementation; :mod:`mi_shprod.kernel` is the vectorized
 Dr.Jit one.
-
-Nodes come from Newton's method on the three-term recurrence started from
-Tricomi's asymptotic estimate, polished to float64 round-off; checked against
-``numpy.polynomial.legendre.leggauss`` and ``scipy.special.roots_legendre`` in the
-tests for N up to 512.
 """
 from __future__ import annotations
 
 import math
+import warnings
 from functools import lru_cache
 
 import numpy as np
 
 from .resolution import grid_shape, round_trip_order, MAX_T
-from .sh import legendre_table, order_of
+from .sh import Y00, legendre_column, legendre_table, order_of, sh_lm
 
 
 def _table_order(n, name: str = "n") -> int:
@@ -59,10 +75,12 @@ def _table_order(n, name: str = "n") -> int:
 
 
 def _legendre_and_derivative(n: int, x: np.ndarray):
-    """(P_n(x), P_n'(x)) by the three-term recurrence."""
-    p0, p1 = np.ones_like(x), x.copy()
-    for j in range(2, n + 1):
-        p0, p1 = p1, ((2 * j - 1) * x * p1 - (j - 1) * p0) / j
+    """(P_n(x), P_n'(x)) from the normalized recurrence (``Q_l^0 = K_l P_l``, sh)."""
+    q0 = q1 = None
+    for q in legendre_column(n + 1, 0, x, Y00 + 0 * x):
+        q0, q1 = q1, q
+    p1 = q1 / math.sqrt((2 * n + 1) / (4 * math.pi))
+    p0 = q0 / math.sqrt((2 * n - 1) / (4 * math.pi))
     return p1, n * (x * p1 - p0) / (x * x - 1.0)
 
 
@@ -90,6 +108,48 @@ def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
     x.setflags(write=False)
     w.setflags(write=False)
     return x, w
+
+
+def gauss_legendre_01(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(v, w): the n-node Gauss–Legendre rule on [0, 1] (descending), float64."""
+    x, w = gauss_legendre(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def product_directions(z, s, phi, frame=None) -> np.ndarray:
+    """Unit directions ``[N_θ, N_φ, 3]`` of the nodes (θ_i, φ_j), from
+    ``z = cos θ_i``, ``s = sin θ_i`` and ``phi``: ``(s cos φ, s sin φ, z)`` in the
+    conventions of :mod:`mi_shprod.sh`; with ``frame`` (3×3) the rule is rotated,
+    ``d = frame @ d`` (its columns are the images of x, y and the pole z)."""
+    z, s, phi = (np.asarray(a, dtype=np.float64) for a in (z, s, phi))
+    d = np.stack([s[:, None] * np.cos(phi)[None], s[:, None] * np.sin(phi)[None],
+                  np.broadcast_to(z[:, None], (z.size, phi.size))], -1)
+    if frame is None:
+        return d
+    F = np.asarray(frame, dtype=np.float64)
+    return d[..., :1] * F[:, 0] + d[..., 1:2] * F[:, 1] + d[..., 2:] * F[:, 2]
+
+
+def sphere_rule(theta, n_phi: int, phi_offset: float = 0.0, frame=None):
+    """The product rule θ nodes × ``n_phi`` uniform azimuths on the whole sphere.
+
+    ``theta``: an int ``N_θ`` (Gauss–Legendre in ``cos θ``: :func:`gauss_legendre`),
+    or a pair ``(θ_i, w_i)`` of caller-chosen polar nodes and weights (the
+    ``sin θ`` included, e.g. a rule graded toward the pole). Azimuths
+    ``φ_j = 2π (j + phi_offset) / n_phi``; ``frame`` rotates the rule
+    (:func:`product_directions`). Returns ``(dirs [N_θ·n_phi, 3], weights
+    [N_θ·n_phi])``, θ-major, with ``∫ F dΩ ≈ Σ_k weights_k F(dirs_k)``; for int
+    ``theta`` exact for spherical polynomials of degree ``<= min(2 N_θ - 1, n_phi - 1)``.
+    """
+    if isinstance(theta, (int, np.integer)):
+        z, w = gauss_legendre(int(theta))
+        s = np.sqrt(np.maximum(0.0, 1 - z * z))
+    else:
+        th, w = (np.asarray(a, dtype=np.float64) for a in theta)
+        z, s = np.cos(th), np.sin(th)
+    phi = 2 * math.pi * (np.arange(n_phi) + phi_offset) / n_phi
+    d = product_directions(z, s, phi, frame).reshape(-1, 3)
+    return d, np.repeat(w * (2 * math.pi / n_phi), n_phi)
 
 
 @lru_cache(maxsize=None)
@@ -149,13 +209,11 @@ class SphGrid:
 
     def directions(self) -> np.ndarray:
         """Unit directions of the grid points, shape [N_theta, N_phi, 3]."""
-        st = np.sqrt(np.maximum(0.0, 1 - self.x ** 2))[:, None]
-        return np.stack([st * np.cos(self.phi)[None], st * np.sin(self.phi)[None],
-                         np.broadcast_to(self.x[:, None], (self.n_theta, self.n_phi))], -1)
+        return sphere_rule(self.n_theta, self.n_phi)[0].reshape(self.n_theta, self.n_phi, 3)
 
     def quadrature_weights(self) -> np.ndarray:
         """Per-point weights ω_i · 2π/N_phi, shape [N_theta, N_phi]: ∫F dΩ ≈ Σ w F."""
-        return np.repeat(self.weights[:, None] * (2 * math.pi / self.n_phi), self.n_phi, 1)
+        return sphere_rule(self.n_theta, self.n_phi)[1].reshape(self.n_theta, self.n_phi)
 
     # -- reference (float64 numpy) conversions ------------------------------
     def _cr(self, n):
@@ -167,7 +225,6 @@ class SphGrid:
         return Cm, self.azimuth(n)
 
     def _s_index(self, n):
-        from .sh import sh_lm
         ls, ms = sh_lm(n)
         return ls, ms + n - 1
 
@@ -205,7 +262,6 @@ class SphGrid:
             if exact:
                 raise ValueError(msg + "; use a finer grid, or exact=False for the approximate "
                                  "(aliased) analysis")
-            import warnings
             warnings.warn(msg + ": the result is the approximate (aliased) analysis; pass "
                           "exact=False to ask for it or exact=True to refuse it", RuntimeWarning,
                           stacklevel=2)

@@ -100,7 +100,7 @@ def numpy_inputs(coeffs, names):
         check_form(c, name)
         try:
             a = np.asarray(c)
-        except Exception as e:  # pragma: no cover - exotic objects
+        except (TypeError, ValueError) as e:  # objects numpy cannot convert, ragged lists
             raise TypeError(f"{name}: expected a numpy array [..., n²], got {type(c).__name__}") from e
         if a.dtype == object or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
             raise TypeError(f"{name}: expected real SH coefficients (float or int array [..., n²]), "
@@ -132,7 +132,7 @@ def default_backend():
     if mi is not None:
         try:
             v = mi.variant()
-        except Exception:  # pragma: no cover
+        except AttributeError:  # pragma: no cover - mitsuba still being imported
             v = None
         if v and v.startswith("cuda"):
             return dr.JitBackend.CUDA
@@ -145,11 +145,6 @@ def float_type(backend, double: bool, ad: bool = True):
     if ad:
         mod = mod.ad
     return mod.Float64 if double else mod.Float
-
-
-def tensor_type(Float):
-    import drjit as dr
-    return dr.tensor_t(Float)
 
 
 def prepare(coeffs, names=None) -> Prepared:

@@ -31,8 +31,7 @@ Entries with ``|G| <= 1e-14`` (the selection rules: triangle inequality, even
 result is a :class:`GauntTensor` of COO arrays sorted by (k, i, j), built once
 per order triple (``functools.lru_cache``) and read-only.
 
-Cost (2-core CPU): orders (10, 10, 10) 0.03 s / 40k nonzeros; (20, 20, 20) 0.5 s / 1.37M
-nonzeros (~33 MB); (20, 20, 39) 0.8 s / 2.5M.
+Size: orders (10, 10, 10) have 40k nonzeros; (20, 20, 20) 1.37M (~33 MB); (20, 20, 39) 2.5M.
 """
 from __future__ import annotations
 
@@ -41,7 +40,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .sh import check_order, legendre_table, sh_index
+from ..quadrature import gauss_legendre
+from ..sh import check_order, legendre_table, sh_index
 
 ZERO_TOL = 1e-14
 
@@ -94,8 +94,7 @@ def gaunt_tensor(n1: int, n2: int, n3: int) -> GauntTensor:
     """Sparse real Gaunt tensor ``∫ y_i y_j y_k dΩ`` for orders (n1, n2, n3)."""
     n1, n2, n3 = (check_order(n, name) for n, name in ((n1, "n1"), (n2, "n2"), (n3, "n3")))
     L = n1 + n2 + n3 - 3
-    x, w = np.polynomial.legendre.leggauss(L // 2 + 1)
-    x = np.ascontiguousarray(x, dtype=np.float64)
+    x, w = gauss_legendre(L // 2 + 1)
     nmax = max(n1, n2, n3)
     # C[t, l, μ] = K_l^μ P_l^μ(x_t); multiply by sqrt(2) for μ > 0 -> θ factor of y_l^{±μ}
     C = legendre_table(nmax, x.tobytes()).copy()

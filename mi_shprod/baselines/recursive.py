@@ -5,7 +5,7 @@ Functions
 ---------
 * :func:`gaunt_product` ``(f1, f2, p)``: order-p truncated coefficients of F1·F2,
   ``g_k = Σ_{i,j} G[i,j,k] f1_i f2_j`` with the real Gaunt tensor of
-  :mod:`mi_shprod.gaunt` -- exact for every ``1 <= p <= n1 + n2 - 1``.
+  :mod:`mi_shprod.baselines.gaunt` -- exact for every ``1 <= p <= n1 + n2 - 1``.
 * :func:`gaunt_triple_integral` ``(f1, f2, f3)``: ``∫ F1 F2 F3 dΩ =
   Σ G[i,j,k] f1_i f2_j f3_k`` per lane -- exact.
 * :func:`recursive_product` ``(*coeffs, p)``: ``(((f1 ⊗ f2) ⊗ f3) ⊗ ...)``,
@@ -13,7 +13,7 @@ Functions
   docstring for the truncation rule).
 
 Input forms (the same as :mod:`mi_shprod.product`; the Dr.Jit forms are
-normalized by :func:`mi_shprod.backend.prepare`)
+normalized by :func:`mi_shprod.forms.prepare`)
 --------------------------------------------------------------------------
 * numpy arrays ``[..., n_i²]`` with broadcasting batch shapes: computed in
   float64 numpy (vectorized over the batch, chunked to bound memory), returns a
@@ -37,11 +37,9 @@ Dr.Jit kernels (``kernel=`` keyword)
   nonzero, Gaunt values as literals). Up to :data:`CHUNK_TERMS` nonzeros the
   outputs stay lazy and fuse into the caller's kernel; beyond that, groups of
   outputs are ``dr.eval``-ed every ~CHUNK_TERMS terms, because LLVM compile
-  time grows faster than linearly with kernel size (Dr.Jit 1.5 / LLVM 19:
-  ~0.15 s for 1k FMA-with-constant ops in one kernel, ~1.1 s for 5k, ~55 s for
-  50k). Compiled kernels are cached by Dr.Jit in memory and on disk
-  (``~/.drjit``), so compilation is paid once per machine and (orders,
-  precision); later calls only trace and run.
+  time grows faster than linearly with kernel size. Compiled kernels are cached
+  by Dr.Jit in memory and on disk (``~/.drjit``), so compilation is paid once per
+  machine and (orders, precision); later calls only trace and run.
 ``"loop"``: one small symbolic-loop kernel over ``p²·N`` lanes, ordered as
   (block of :data:`LOOP_BLOCK` lanes, k, lane) so a SIMD packet shares k; each
   lane loops over the nonzeros of its k, gathering the packed (i, j) index, the
@@ -51,20 +49,10 @@ Dr.Jit kernels (``kernel=`` keyword)
   loop); the unrolled kernel is, so use ``kernel="unrolled"`` under AD.
 ``"auto"`` (default): unrolled when the tensor has at most
   :data:`UNROLL_MAX_NNZ` nonzeros (orders up to 10 at p = n), or on LLVM when
-  N >= :data:`UNROLL_MIN_LANES` (there the one-time compile costs about as much
-  as a single loop call, and every later call is ~30x faster); else loop
-  (small batches of high orders, and CUDA, where gathers are cheap and huge
-  kernels compile slowly -- the CUDA choice is not benchmarked here).
-
-Measured on a 2-core AVX-512 Xeon (LLVM, float32, 2^16 lanes, p = n, SoA inputs;
-the machine was shared with other jobs, ranges are quiet..busy)::
-
-    n   nonzeros  unrolled: cold cache | new process, disk cache | later calls   loop: every call
-    10     40418        5.7-14 s       |         1.1 s           | 0.18-0.7 s       4.0 s
-    20   1368583        437-690 s      |         25 s            | 11.6-21 s        360-430 s
-
-(Gaunt tensor build: 0.03 s for n = 10, 0.4-1.1 s for n = 20. Tracing the
-unrolled n = 20 product peaks at ~1.5 GB RSS.)
+  N >= :data:`UNROLL_MIN_LANES` (there the one-time compile is repaid by the
+  faster later calls); else loop (small batches of high orders, and CUDA, where
+  gathers are cheap and huge kernels compile slowly). Timings of both kernels:
+  ``python -m mi_shprod.bench products`` (docs/bench).
 """
 from __future__ import annotations
 
@@ -74,8 +62,9 @@ from functools import lru_cache
 import numpy as np
 
 from .gaunt import gaunt_tensor
-from .resolution import check_p
-from .sh import order_of
+from ..forms import finish, numpy_inputs, prepare
+from ..resolution import check_p
+from ..sh import order_of
 
 UNROLL_MAX_NNZ = 65536   # "auto": unrolled kernel up to this many Gaunt nonzeros ...
 UNROLL_MIN_LANES = 1 << 16  # ... or, on LLVM, from this many lanes on (see module docstring)
@@ -105,7 +94,6 @@ def _check_kernel(kernel) -> str:
 
 def _np_inputs(coeffs, names):
     """Validated float64 arrays, their orders and the broadcast batch shape."""
-    from .backend import numpy_inputs
     arrs, orders, bshape = numpy_inputs(coeffs, names)
     return [a.astype(np.float64, copy=False) for a in arrs], orders, bshape
 
@@ -222,9 +210,8 @@ class _Op:
 
 
 def _dr_prepare(coeffs, names):
-    """backend.prepare + conversion to _Op operands (in argument order)."""
+    """forms.prepare + conversion to _Op operands (in argument order)."""
     import drjit as dr
-    from .backend import prepare
     P = prepare(list(coeffs), names=list(names))
     ops = [None] * len(coeffs)
     for i, cols in P.lane:
@@ -384,7 +371,6 @@ def _dr_dot(R: _Op, C: _Op):
 def _dr_finish(P, R: _Op):
     """Return R in the input form of P (SoA list or tensor [N, p²])."""
     import drjit as dr
-    from .backend import finish
     if P.kind == "tensor" and R._cols is None:
         buf, addr = R._flat  # loop kernel layout -> row-major [N, p²] by one gather
         nc, N = R.n ** 2, R.N
