@@ -23,12 +23,12 @@ LIBLLVM_PATH = _llvm.configure()
 from .sh import eval_sh, sh_index, sh_lm  # noqa: E402
 from .resolution import exact_resolution, full_order, grid_shape  # noqa: E402
 from .quadrature import SphGrid, gauss_legendre  # noqa: E402
-from .product import product, product_integral, product_integral_channels  # noqa: E402
+from .product import kernel_grid, product, product_integral, product_integral_channels  # noqa: E402
 from . import _register  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["eval_sh", "sh_index", "sh_lm", "exact_resolution", "full_order", "grid_shape",
-           "SphGrid", "gauss_legendre", "product", "product_integral", "product_integral_channels",
+           "SphGrid", "gauss_legendre", "kernel_grid", "product", "product_integral", "product_integral_channels",
            "LIBLLVM_PATH", "__version__"]
 
 _register.when_mitsuba_loads()

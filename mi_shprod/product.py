@@ -70,7 +70,7 @@ from .sh import SQRT4PI, order_of
 NUMPY_CHUNK = 1 << 20
 
 
-def resolve_grid(orders, p, t):
+def kernel_grid(orders, p, t=None):
     """(n_theta, n_phi) for ``t``.
 
     ``t=None``/``'exact'``: the exact grid for these orders and p, i.e.
@@ -167,7 +167,7 @@ def _plan(P, p, t, channels=None):
     orders = list(P.orders) + ([int(round(math.sqrt(channels.shape[1])))] if channels is not None else [])
     L = _Plan()
     L.p = p = check_p(p, orders)
-    L.n_theta, L.n_phi = resolve_grid(orders, p, t)
+    L.n_theta, L.n_phi = kernel_grid(orders, p, t)
     if P.kind != "numpy":
         _jit_broadcasts(P)
     bcast, E_host = _normalized_bcast(P)
@@ -290,7 +290,7 @@ def _numpy_direct(P, p, t):
     """All-broadcast numpy inputs: the float64 reference path (one product), with
     the inputs scaled by powers of two and the scale restored by ``np.ldexp``."""
     p = check_p(p, P.orders)
-    n_theta, n_phi = resolve_grid(P.orders, p, t)
+    n_theta, n_phi = kernel_grid(P.orders, p, t)
     g = SphGrid(n_theta, n_phi)
     bcast, E = _normalized_bcast(P)
     G = np.ones((n_theta, n_phi))
@@ -354,7 +354,7 @@ def product(*coeffs, p, t=None):
     P = prepare(coeffs)
     if P.width == 0:
         p = check_p(p, P.orders)
-        resolve_grid(P.orders, p, t)
+        kernel_grid(P.orders, p, t)
         return _empty(P, p * p, False)
     if P.kind == "numpy" and not P.lane:
         out = _numpy_direct(P, p, t)
@@ -392,7 +392,7 @@ def product_integral(*coeffs, t=None):
             return r
     P = prepare(coeffs)
     if P.width == 0:
-        resolve_grid(P.orders, 1, t)
+        kernel_grid(P.orders, 1, t)
         return _empty(P, 1, True)
     if P.kind == "numpy" and not P.lane:
         out = _numpy_direct(P, 1, t)[..., 0] * SQRT4PI
@@ -436,7 +436,7 @@ def _channels_host(P, channels, t):
     """All lane inputs broadcast (numpy vectors): ``Σ_grid w L_c ΠF`` per channel on
     the host in float64 (the same grid sums as the kernel path), scaled like it."""
     orders = list(P.orders) + [int(round(math.sqrt(channels.shape[1])))]
-    n_theta, n_phi = resolve_grid(orders, 1, t)
+    n_theta, n_phi = kernel_grid(orders, 1, t)
     g = SphGrid(n_theta, n_phi)
     bcast, E = _normalized_bcast(P)
     ch, e_ch = _normalize_rows(channels)
@@ -467,7 +467,7 @@ def product_integral_channels(channels, *lane_coeffs, t=None):
     _check_forms(lane_coeffs, names)
     P = prepare(lane_coeffs, names=names)
     if P.width == 0:
-        resolve_grid(list(P.orders) + [int(round(math.sqrt(channels.shape[1])))], 1, t)
+        kernel_grid(list(P.orders) + [int(round(math.sqrt(channels.shape[1])))], 1, t)
         return [_empty(P, 1, True) for _ in range(channels.shape[0])]
     if P.kind == "numpy" and not P.lane:
         return _channels_host(P, channels, t)

@@ -11,8 +11,9 @@ re-exported for reading; they act where they are defined, in :mod:`.recursive`.
 from .gaunt import GauntTensor, gaunt_tensor  # noqa: F401
 from .numpy_sphgrid import np_flops, np_product, np_product_integral  # noqa: F401
 from .recursive import (CHUNK_TERMS, KERNELS, LOOP_BLOCK, NUMPY_CHUNK, UNROLL_MAX_NNZ,  # noqa: F401
-                        UNROLL_MIN_LANES, gaunt_product, gaunt_triple_integral, recursive_product)
+                        UNROLL_MIN_LANES, choose_kernel, gaunt_product, gaunt_triple_integral,
+                        recursive_product)
 
-__all__ = ["gaunt_product", "gaunt_triple_integral", "recursive_product", "gaunt_tensor", "GauntTensor",
+__all__ = ["choose_kernel", "gaunt_product", "gaunt_triple_integral", "recursive_product", "gaunt_tensor", "GauntTensor",
            "np_product", "np_product_integral", "np_flops", "KERNELS", "UNROLL_MAX_NNZ",
            "UNROLL_MIN_LANES", "CHUNK_TERMS", "NUMPY_CHUNK", "LOOP_BLOCK"]

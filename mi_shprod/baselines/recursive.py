@@ -342,19 +342,23 @@ def _product_loop(A: _Op, B: _Op, p: int) -> _Op:
     return _Op(p, Float, N, flat=(acc, _addr_blocked(P2, blk)))
 
 
-def _choose_kernel(nnz: int, N: int, Float) -> str:
-    """The "auto" rule (see the module docstring)."""
-    import drjit as dr
+def choose_kernel(nnz: int, N: int, Float=None, llvm: bool | None = None) -> str:
+    """The ``kernel="auto"`` rule (see the module docstring): ``"unrolled"`` up to
+    ``UNROLL_MAX_NNZ`` nonzeros, or on LLVM from ``UNROLL_MIN_LANES`` lanes on, else
+    ``"loop"``. The backend comes from ``Float`` or, without one, from ``llvm``."""
     if nnz <= UNROLL_MAX_NNZ:
         return "unrolled"
-    if dr.backend_v(Float) == dr.JitBackend.LLVM and N >= UNROLL_MIN_LANES:
+    if llvm is None:
+        import drjit as dr
+        llvm = dr.backend_v(Float) == dr.JitBackend.LLVM
+    if llvm and N >= UNROLL_MIN_LANES:
         return "unrolled"
     return "loop"
 
 
 def _dr_product(A: _Op, B: _Op, p: int, kernel: str) -> _Op:
     if kernel == "auto":
-        kernel = _choose_kernel(gaunt_tensor(A.n, B.n, p).nnz, A.N, A.Float)
+        kernel = choose_kernel(gaunt_tensor(A.n, B.n, p).nnz, A.N, A.Float)
     return _product_unrolled(A, B, p) if kernel == "unrolled" else _product_loop(A, B, p)
 
 

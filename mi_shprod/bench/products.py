@@ -89,7 +89,6 @@ from .products_report import ANCHOR_GAUNT_CPP_US, ANCHOR_SHFFT_US, report
 METHODS = ("sphgrid", "gaunt", "recursive", "numpy")
 EXTRA_METHODS = ("gaunt_unrolled",)   # opt-in (--methods): Gaunt forced to the unrolled kernel
 CHECK_LANES = 256
-_SQRT4PI = 2.0 * math.sqrt(math.pi)
 
 
 def build_parser(prog="python -m mi_shprod.bench products"):
@@ -170,7 +169,7 @@ def _call(method, task, n, jit_in, np_in, threads, gkernel="auto"):
         return (run(lambda: gaunt_product(a, b, n, **kw)) if task == "TP"
                 else run(lambda: gaunt_triple_integral(a, b, c, **kw)))
     if method == "recursive":
-        return run(lambda: recursive_product(a, b, c, p=1, kernel=gkernel)[0] * _SQRT4PI)
+        return run(lambda: recursive_product(a, b, c, p=1, kernel=gkernel)[0] * api.SQRT4PI)
     raise ValueError(method)
 
 

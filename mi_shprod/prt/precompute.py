@@ -97,8 +97,8 @@ class Group:
         # exact groups pass t=None: the core then picks an even N_phi (>= t), which
         # is as exact and lets the kernel use its 4-fold phi symmetry
         self.t_arg = None if self.t == self.t_exact else self.t
-        from ..product import resolve_grid
-        self.shape_grid = resolve_grid(orders, 1, self.t_arg)
+        from ..product import kernel_grid
+        self.shape_grid = kernel_grid(orders, 1, self.t_arg)
         self.rule = None
 
     def chunk_lanes(self, channels: int, budget_floats: int = 1 << 26) -> int:

@@ -10,10 +10,10 @@ import mitsuba as mi
 
 from mi_shprod.prt import lighting as LT
 
-ASSETS = os.path.join(os.path.dirname(__file__), "..", "scenes", "assets")
+ASSETS = os.path.join(os.path.dirname(__file__), "..", "..", "scenes", "assets")
 
 
-pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")
+pytestmark = pytest.mark.usefixtures("mi_variant")
 
 
 def _env_scene(img, **kw):

@@ -12,7 +12,7 @@ from mi_shprod.prt import brdf as B
 from mi_shprod.prt import orders as O
 
 
-pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")
+pytestmark = pytest.mark.usefixtures("mi_variant")
 
 
 def _random_frames(N, seed=0):

@@ -126,7 +126,7 @@ def test_sphgrid_flops_matches_kernel_ir():
     """The analytic flop count replays the kernel's loop body exactly (LLVM IR count)."""
     import drjit as dr
     from mi_shprod.bench.flops import ir_flops, sphgrid_flops
-    from mi_shprod.product import resolve_grid
+    from mi_shprod.product import kernel_grid
     rng = np.random.default_rng(6)
     for orders, p in (((3, 5, 9), 9), ((4, 4, 4), 1)):
         ins = [[dr.llvm.Float(rng.uniform(-1, 1, 32).astype(np.float32)) for _ in range(n * n)]
@@ -138,7 +138,7 @@ def test_sphgrid_flops_matches_kernel_ir():
             hist = dr.kernel_history([dr.KernelType.JIT])
         irs = [h["ir"] if isinstance(h["ir"], str) else h["ir"].read() for h in hist]
         body = max(ir_flops(ir)[0] for ir in irs)
-        nt, _ = resolve_grid(orders, p, None)
+        nt, _ = kernel_grid(orders, p, None)
         assert body * ((nt + 1) // 2) == sphgrid_flops(orders, p)
 
 

@@ -40,7 +40,7 @@ import mitsuba as mi
 from mi_shprod import validation as V
 from mi_shprod.prt.orders import clamped_cosine_zonal
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ASSETS = os.path.join(ROOT, "scenes", "assets")
 CACHE = os.environ.get("MI_SHPROD_CACHE") or os.path.join(ROOT, ".cache", "mi_shprod")
 RES = dict(resx=64, resy=48)
@@ -53,12 +53,7 @@ def T():
     return mi.ScalarTransform4f()
 
 
-@pytest.fixture(autouse=True)
-def llvm_variant():
-    old = mi.variant()
-    mi.set_variant("llvm_ad_rgb")
-    yield
-    mi.set_variant(old or "llvm_ad_rgb")
+pytestmark = pytest.mark.usefixtures("mi_variant")
 
 
 def say(*a):
@@ -140,6 +135,7 @@ def _lighting_tail(emitter, n):
     return np.sqrt(np.maximum(energy - np.sum(co ** 2, 1), 0.0)), co
 
 
+@pytest.mark.slow
 def test_bandlimited_envmap_unoccluded_diffuse_matches_reference_within_noise():
     # Lighting: env_bl7, built from order-7 SH coefficients. Which comparison is right?
     # Mitsuba samples its *bilinearly interpolated* bitmap L_M, not the SH function
@@ -207,6 +203,7 @@ CASES = {
 EPS_VIS = 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_occlusion_converges_with_orders_sphgrid_and_gaunt(case):
     # Ladder n_V = n_ρ = n over LADDER at the scene's lighting order n_L (its maps are
@@ -277,6 +274,7 @@ ALPHAS = (0.4, 0.2, 0.1)
 GLOSSY_LADDER = (1, 2, 3, 4, 5, 6, 7, 9)
 
 
+@pytest.mark.slow
 def test_glossy_converges_and_rougher_lobes_need_lower_orders():
     # A rough gold sphere (GGX roughconductor, V ≡ 1) under env_bl7 (order n_L = 7).
     # With V ≡ 1, PRT = Σ_{l < min(n_L, n_ρ)} L_lm ρ_lm: raising n_ρ adds bands of the
@@ -332,6 +330,7 @@ def test_glossy_converges_and_rougher_lobes_need_lower_orders():
 
 # ----------------------------------------------------------------------------- 5
 
+@pytest.mark.slow
 def test_approximate_grid_is_faster_and_less_accurate_scene_c():
     # Scene (c) at n_L = 9, n_V = n_ρ = 12: the integrand of the product integral has
     # degree n_G − 1 = 9 + 12 + 12 − 3 = 30, so the exact grid is t = n_G = 31
@@ -363,6 +362,7 @@ def test_approximate_grid_is_faster_and_less_accurate_scene_c():
     assert m_ap["rel_mse"] > m_ex["rel_mse"] + m_ex["total_noise_rel_mse"]
 
 
+@pytest.mark.slow
 def test_auto_orders_reach_uniform_high_order_at_lower_cost_scene_b():
     # 'auto' picks per-shape orders from the spectra (tolerance 1e-3 here: the glossy
     # teapot gets 12, the diffuse sphere and plane a lower BRDF order); it must reach

@@ -10,7 +10,7 @@ import mitsuba as mi
 from mi_shprod.prt import brdf as B
 from mi_shprod.prt import lighting as LG
 
-pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")
+pytestmark = pytest.mark.usefixtures("mi_variant")
 
 # plugin -> (kind, two_sided) or the exception it raises
 BSDFS = {

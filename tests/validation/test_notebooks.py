@@ -25,7 +25,7 @@ nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 pytest.importorskip("ipykernel")
 
-NB_DIR = Path(__file__).resolve().parent.parent / "notebooks"
+NB_DIR = Path(__file__).resolve().parent.parent.parent / "notebooks"
 NOTEBOOKS = sorted(p.name for p in NB_DIR.glob("*.ipynb"))
 CELL_TIMEOUT = 600  # seconds per cell
 MAX_BYTES = 300_000  # a committed notebook, outputs included
@@ -74,6 +74,7 @@ def test_committed_notebook_is_small(name):
     assert size < MAX_BYTES, f"{name}: {size} bytes (limit {MAX_BYTES})"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NOTEBOOKS)
 def test_notebook_runs(name, kernel_dir):
     from jupyter_client.kernelspec import KernelSpecManager

@@ -8,7 +8,6 @@ import pytest
 import mi_shprod as ms
 import drjit as dr
 from mi_shprod.quadrature import gauss_legendre, gauss_legendre_01, sphere_rule, SphGrid
-from conftest import float_t
 from reference import Quadrature, product_reference, real_sh_scipy
 
 RNG = np.random.default_rng(1234)
@@ -52,7 +51,7 @@ def test_eval_sh_axes_convention():
         assert np.all(np.abs(np.delete(y[1:], idx - 1)) < 1e-14)
 
 
-def test_eval_sh_drjit_matches_numpy_and_drjit_sh_eval(backend):
+def test_eval_sh_drjit_matches_numpy_and_drjit_sh_eval(backend, float_t):
     Float64 = float_t(backend, True, ad=False)
     Array3 = dr.cuda.Array3f64 if backend == "cuda" else dr.llvm.Array3f64
     d = random_dirs(100)
@@ -201,9 +200,7 @@ def _ps(orders):
 
 
 @pytest.mark.parametrize("orders", [c[0] for c in CASES], ids=str)
-@pytest.mark.parametrize("double", [True, False], ids=["f64", "f32"])
-def test_product_exact_at_bound(orders, double, backend):
-    Float = float_t(backend, double)
+def test_product_exact_at_bound(orders, double, Float):
     fs = [RNG.uniform(-1, 1, (16, n * n)) for n in orders]
     quad = Quadrature(ms.full_order(orders) + 4, 2 * ms.full_order(orders) + 8)
     tol = 1e-12 if double else 1e-5
@@ -265,7 +262,7 @@ def test_float32_error_growth_reported(capsys):
 
 
 # --------------------------------------------------------------------------- input forms
-def test_input_forms_agree(backend):
+def test_input_forms_agree(backend, float_t):
     orders = (3, 4, 2)
     fs = [RNG.uniform(-1, 1, (10, n * n)) for n in orders]
     ref, _ = product_reference(fs, 4)
@@ -285,7 +282,7 @@ def test_input_forms_agree(backend):
     assert o3.shape == (2, 5, 16) and o3.dtype == np.float32 and rel(o3.reshape(10, 16), ref) < 1e-5
 
 
-def test_broadcast_forms(backend):
+def test_broadcast_forms(backend, float_t):
     orders = (5, 3, 4)
     fs = [RNG.uniform(-1, 1, (12, n * n)) for n in orders]
     light = fs[0][0]
@@ -359,7 +356,7 @@ def test_bad_inputs():
         ms.product_integral(f3, {"a": 1})
 
 
-@pytest.mark.skipif(not __import__("conftest").HAS_CUDA, reason="no CUDA device/driver on this machine")
+@pytest.mark.skipif(not dr.has_backend(dr.JitBackend.CUDA), reason="no CUDA device/driver on this machine")
 def test_mixed_backends_rejected():
     f = RNG.uniform(-1, 1, (4, 9)).astype(np.float32)
     with pytest.raises(TypeError, match="mixed backends"):

@@ -19,11 +19,11 @@ from mi_shprod.prt import integrator as IG  # noqa: F401
 from mi_shprod.prt import precompute as PC
 from mi_shprod.prt import lighting as LG
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ASSETS = os.path.join(ROOT, "scenes", "assets")
 SPHERE_PLY = os.path.join(ASSETS, "sphere.ply")
 PLANE_PLY = os.path.join(ASSETS, "plane.ply")
-pytestmark = [pytest.mark.usefixtures("llvm_rgb_variant"),
+pytestmark = [pytest.mark.usefixtures("mi_variant"),
               pytest.mark.skipif(not os.path.isfile(SPHERE_PLY), reason="scene assets not generated")]
 def T():
     return mi.ScalarTransform4f()
@@ -358,6 +358,7 @@ def _peak_mb(spp, wave):
     return float(r.stdout.split("RSS_MB")[-1])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs Linux /proc for peak RSS")
 def test_peak_memory_stays_bounded_as_spp_grows():
     wave = 1 << 16

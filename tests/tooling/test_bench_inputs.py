@@ -194,7 +194,7 @@ def test_pareto_front_and_render_names():
 
 def test_the_dispatcher_and_commands_load_no_drjit():
     """So that a command can still point DRJIT_CACHE_DIR at a fresh folder (no re-exec)."""
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     code = ("import sys, mi_shprod.bench.__main__ as m, importlib\n"
             "[importlib.import_module(mod) for mod, _ in m.COMMANDS.values()]\n"
             "print('drjit' in sys.modules)")

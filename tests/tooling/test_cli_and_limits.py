@@ -12,8 +12,8 @@ import mitsuba as mi
 
 from mi_shprod.prt import integrator as IG
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+pytestmark = pytest.mark.usefixtures("mi_variant")
 
 
 def _cli(*args):

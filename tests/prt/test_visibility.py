@@ -11,7 +11,7 @@ import mitsuba as mi
 
 from mi_shprod.prt import visibility as VZ
 
-ASSETS = os.path.join(os.path.dirname(__file__), "..", "scenes", "assets")
+ASSETS = os.path.join(os.path.dirname(__file__), "..", "..", "scenes", "assets")
 SPHERE_PLY = os.path.join(ASSETS, "sphere.ply")
 PLANE_PLY = os.path.join(ASSETS, "plane.ply")
 SQRT4PI = 2 * math.sqrt(math.pi)
@@ -20,7 +20,7 @@ needs_assets = pytest.mark.skipif(not (os.path.isfile(SPHERE_PLY) and os.path.is
                                   reason="scene assets not generated")
 
 
-pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")
+pytestmark = pytest.mark.usefixtures("mi_variant")
 
 
 def _scene(**shapes):

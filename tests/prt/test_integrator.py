@@ -11,7 +11,7 @@ import mitsuba as mi
 
 from mi_shprod.prt import integrator as IG
 
-ASSETS = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "scenes", "assets"))
+ASSETS = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "scenes", "assets"))
 SPHERE_PLY = os.path.join(ASSETS, "sphere.ply")
 PLANE_PLY = os.path.join(ASSETS, "plane.ply")
 needs_assets = pytest.mark.skipif(not (os.path.isfile(SPHERE_PLY) and os.path.isfile(PLANE_PLY)),
@@ -21,12 +21,7 @@ VARIANTS = ["llvm_ad_rgb", pytest.param("cuda_ad_rgb", marks=[
     pytest.mark.cuda, pytest.mark.skipif(not HAS_CUDA, reason="no CUDA backend")])]
 
 
-@pytest.fixture(autouse=True)
-def llvm_variant():
-    old = mi.variant()
-    mi.set_variant("llvm_ad_rgb")
-    yield
-    mi.set_variant(old or "llvm_ad_rgb")
+pytestmark = pytest.mark.usefixtures("mi_variant")
 
 
 def sensor(w=32, h=24, spp=1, origin=(0, -4, 2.0), target=(0, 0, 0.5)):
@@ -275,7 +270,7 @@ def _run(args, cwd, timeout=240):
     import subprocess
     import sys
     env = dict(os.environ, MI_SHPROD_CACHE=str(cwd / "cache"))
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True,
                           timeout=timeout)

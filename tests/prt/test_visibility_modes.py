@@ -31,7 +31,7 @@ from mi_shprod.sh import eval_sh
 
 SQRT4PI = 2 * math.sqrt(math.pi)
 
-pytestmark = pytest.mark.usefixtures("llvm_rgb_variant")
+pytestmark = pytest.mark.usefixtures("mi_variant")
 
 
 def _tf():

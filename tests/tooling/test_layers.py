@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PKG = os.path.join(ROOT, "mi_shprod")
 SUBPACKAGES = ("prt", "validation", "bench", "scenegen")
 TOOLING = ("validation", "bench", "scenegen", "cli", "__main__")
