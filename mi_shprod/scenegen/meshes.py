@@ -224,6 +224,18 @@ def icosphere(level: int = 3, radius: float = 1.0):
 # --------------------------------------------------------------------------- #
 # Torus
 # --------------------------------------------------------------------------- #
+def _periodic_grid_faces(v, n_u: int, n_v: int) -> np.ndarray:
+    """Two triangles per cell of an n_u x n_v grid of vertices (index u * n_v + w),
+    periodic in both directions (a tube closed on itself), wound outward."""
+    i, j = np.meshgrid(np.arange(n_u), np.arange(n_v), indexing="ij")
+    i1, j1 = (i + 1) % n_u, (j + 1) % n_v
+    a, b, c, d = i * n_v + j, i1 * n_v + j, i1 * n_v + j1, i * n_v + j1
+    f = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    if signed_volume(v, f) < 0:
+        f = f[:, [0, 2, 1]]
+    return np.ascontiguousarray(f, dtype=np.int32)
+
+
 def torus(major: float = 1.0, minor: float = 0.35, n_major: int = 48, n_minor: int = 24):
     """Torus around +z: centre circle radius ``major``, tube radius ``minor``."""
     u = np.arange(n_major) * (2 * np.pi / n_major)
@@ -232,14 +244,8 @@ def torus(major: float = 1.0, minor: float = 0.35, n_major: int = 48, n_minor: i
     ring = major + minor * np.cos(Wm)
     v = np.stack([ring * np.cos(U), ring * np.sin(U), minor * np.sin(Wm)], -1).reshape(-1, 3)
     n = np.stack([np.cos(Wm) * np.cos(U), np.cos(Wm) * np.sin(U), np.sin(Wm)], -1).reshape(-1, 3)
-    i, j = np.meshgrid(np.arange(n_major), np.arange(n_minor), indexing="ij")
-    i1, j1 = (i + 1) % n_major, (j + 1) % n_minor
-    a, b, c, d = i * n_minor + j, i1 * n_minor + j, i1 * n_minor + j1, i * n_minor + j1
-    f = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
-                        np.stack([a, c, d], -1).reshape(-1, 3)])
-    if signed_volume(v, f) < 0:
-        f = f[:, [0, 2, 1]]
-    return np.ascontiguousarray(v), np.ascontiguousarray(f, dtype=np.int32), n
+    f = _periodic_grid_faces(v, n_major, n_minor)
+    return np.ascontiguousarray(v), f, n
 
 
 # --------------------------------------------------------------------------- #
@@ -271,14 +277,8 @@ def torus_knot(p: int = 2, q: int = 3, major: float = 1.0, minor: float = 0.45, 
     w = np.arange(n_ring) * (2 * np.pi / n_ring)
     n = (np.cos(w)[None, :, None] * Nf[:, None, :] + np.sin(w)[None, :, None] * Bf[:, None, :]).reshape(-1, 3)
     v = np.repeat(c, n_ring, axis=0) + tube * n
-    i, j = np.meshgrid(np.arange(n_seg), np.arange(n_ring), indexing="ij")
-    i1, j1 = (i + 1) % n_seg, (j + 1) % n_ring
-    a, b, cc, d = i * n_ring + j, i1 * n_ring + j, i1 * n_ring + j1, i * n_ring + j1
-    f = np.concatenate([np.stack([a, b, cc], -1).reshape(-1, 3),
-                        np.stack([a, cc, d], -1).reshape(-1, 3)])
-    if signed_volume(v, f) < 0:
-        f = f[:, [0, 2, 1]]
-    return np.ascontiguousarray(v), np.ascontiguousarray(f, dtype=np.int32), np.ascontiguousarray(n)
+    f = _periodic_grid_faces(v, n_seg, n_ring)
+    return np.ascontiguousarray(v), f, np.ascontiguousarray(n)
 
 
 # --------------------------------------------------------------------------- #
