@@ -24,11 +24,13 @@ from .sh import eval_sh, sh_index, sh_lm  # noqa: E402
 from .resolution import exact_resolution, full_order, grid_shape  # noqa: E402
 from .quadrature import SphGrid, gauss_legendre  # noqa: E402
 from .product import kernel_grid, product, product_integral, product_integral_channels  # noqa: E402
+from .rotation import sh_rotate, sh_rotation  # noqa: E402
 from . import _register  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["eval_sh", "sh_index", "sh_lm", "exact_resolution", "full_order", "grid_shape",
            "SphGrid", "gauss_legendre", "kernel_grid", "product", "product_integral", "product_integral_channels",
+           "sh_rotation", "sh_rotate",
            "LIBLLVM_PATH", "__version__"]
 
 _register.when_mitsuba_loads()

@@ -73,6 +73,14 @@ class Fingerprint:
     def __hash__(self):
         return hash(self.key)
 
+    def changed(self, other) -> set:
+        """Names of the parameters that differ between two fingerprints of one object
+        (everything, marked ``"<object>"``, when they are not of the same object)."""
+        if self.key[0] != other.key[0]:
+            return {"<object>"}
+        a, b = dict(self.key[1]), dict(other.key[1])
+        return {k for k in set(a) | set(b) if a.get(k) != b.get(k)}
+
     def __repr__(self):
         return f"Fingerprint({len(self._refs)} parameters)"
 

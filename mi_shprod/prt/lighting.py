@@ -383,7 +383,58 @@ def project_lighting(scene, order=None, tolerance: float = 0.01, max_order: int 
         n = order
         captured = float(np.sum(bands) / total) if total > 0 else 1.0
         reached = True
-    return Lighting(kind, em, coeffs, total, n, captured, reached, desc, time.perf_counter() - t0)
+    L = Lighting(kind, em, coeffs, total, n, captured, reached, desc, time.perf_counter() - t0)
+    L.to_world, L.scale = _to_world_matrix(em), _scale_of(em)
+    return L
+
+
+def _scale_of(emitter) -> float:
+    import mitsuba as mi
+    params = mi.traverse(emitter)
+    return float(np.asarray(params["scale"]).reshape(-1)[0]) if "scale" in params else 1.0
+
+
+def _rotation_part(M):
+    """The rotation of a similarity (rotation × positive uniform scale), else None."""
+    U, S, Vt = np.linalg.svd(M)
+    R = U @ Vt
+    if S.min() <= 0 or S.max() / S.min() > 1 + 1e-5 or np.linalg.det(R) < 0:
+        return None
+    return R
+
+
+def relight(prev: Lighting, emitter, changed) -> Lighting | None:
+    """The lighting after a change of only the envmap's ``to_world`` and/or ``scale``,
+    from the previous frame's projection without re-projecting the bitmap; None when
+    that is not possible (other parameters changed, a non-similarity transform).
+
+    With the emitter's world direction d_w = T d_local, the radiance after the change
+    is L_new(ω) = L_old(R_relᵀ ω) with R_rel = R_new R_oldᵀ (the rotation parts), so
+    its coefficients are ``sh_rotation(R_rel) @ l_old`` (exact: rotations map each
+    band onto itself, so order, captured energy and spectrum are unchanged); a new
+    ``scale`` s multiplies the coefficients by s / s_old.
+    """
+    from ..rotation import sh_rotation
+    if prev.kind != "envmap" or not set(changed) <= {"to_world", "scale"} or prev.emitter is not emitter:
+        return None
+    old_T, old_s = getattr(prev, "to_world", None), getattr(prev, "scale", None)
+    if old_T is None or not old_s:
+        return None
+    t0 = time.perf_counter()
+    new_T, new_s = _to_world_matrix(emitter), _scale_of(emitter)
+    R_old, R_new = _rotation_part(old_T), _rotation_part(new_T)
+    if R_old is None or R_new is None:
+        return None
+    coeffs = prev.coeffs * (new_s / old_s)
+    n = int(round(math.sqrt(coeffs.shape[1])))
+    R_rel = R_new @ R_old.T
+    if not np.allclose(R_rel, np.eye(3), atol=1e-12):
+        coeffs = coeffs @ sh_rotation(R_rel, n).T
+    L = Lighting(prev.kind, emitter, coeffs, prev.energy * (new_s / old_s) ** 2, prev.order, prev.captured,
+                 prev.reached, prev.quadrature.split(" (relit")[0] + " (relit: rotated/scaled, not re-projected)",
+                 time.perf_counter() - t0)
+    L.to_world, L.scale = new_T, new_s
+    return L
 
 
 def monte_carlo_projection(emitter, n: int, samples: int = 1 << 18, seed: int = 0):
