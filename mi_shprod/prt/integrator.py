@@ -14,6 +14,8 @@ from .logs import warn
 from .orders import PropertyError  # noqa: F401  (re-exported: the error of bad properties)
 from .precompute import GradientError, PRTScene, SceneFingerprints  # noqa: F401
 from .properties import DEFAULTS, Config, doc_table  # noqa: F401
+from . import shading as _shading
+from .vertex_shading import VertexShader
 
 log = logging.getLogger("mi_shprod")
 
@@ -114,6 +116,9 @@ def _define_class():
             self.config = Config.from_props(props)
             self._state = None
             self._frame = None
+            self._fps = None
+            self._vertex = VertexShader()   # shading='vertex': per-vertex colours per frame
+            self._vframe = None
             self._in_render = False
             self.timings = {}
             self.last_summary = ""
@@ -127,6 +132,7 @@ def _define_class():
             """
             fps = SceneFingerprints(scene)
             fps.check_gradients(scene)
+            self._fps = fps
             prev = self._state
             if prev is not None and prev.fps == fps:
                 return prev
@@ -142,6 +148,11 @@ def _define_class():
         def state(self):
             return self._state
 
+        @property
+        def vertex_frame(self):
+            """The last frame's per-vertex colours (``shading='vertex'``), or None."""
+            return self._vertex.frame
+
         def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
             if self._in_render:   # the C++ render re-enters through this override
                 return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
@@ -152,6 +163,10 @@ def _define_class():
             self._in_render = True
             self._frame = state
             try:
+                # shading='vertex': the vertex colours once for the whole call (all passes)
+                vf = self._vertex.prepare(state, scene, sensor, self._fps) \
+                    if self.config.shading == "vertex" else None
+                self._vframe = vf
                 if len(passes) == 1:
                     img = mi.SamplingIntegrator.render(self, scene, sensor, seed, passes[0], develop, evaluate)
                 else:
@@ -169,15 +184,22 @@ def _define_class():
             finally:
                 self._in_render = False
                 self._frame = None
+                self._vframe = None
             t2 = time.perf_counter()
             self.timings = {"prepare": t1 - t0, "shading": t2 - t1, "total": t2 - t0,
                             "passes": len(passes)}
+            if vf is not None:
+                self.timings.update({"vertex": vf.seconds, "vertex_lanes": 0 if vf.reused else vf.lanes,
+                                     "vertex_reused": vf.reused})
             self.timings.update({f"precompute.{k}": v for k, v in state.timings.items()})
             return img
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
             state = self._frame if self._frame is not None else self.prepare_scene(scene)
-            L, valid = state.shade(scene, ray, active)
+            if self._vframe is not None:
+                L, valid = _shading.shade(state, scene, ray, active, vertex=self._vframe)
+            else:   # shading='pixel', or sample() called outside render(): per hit
+                L, valid = state.shade(scene, ray, active)
             return L, valid, []
 
         def aov_names(self):

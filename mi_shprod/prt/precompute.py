@@ -80,13 +80,19 @@ class ShapeEntry:
         self.brdf_capped = False
         self.ptr = None
         self.group = None
+        self.site = "pixel"        # where it is shaded: 'pixel' (camera hits) or 'vertex'
 
 
 class Group:
-    """Shading points of shapes sharing (visibility mode, n_V, n_ρ, BRDF path)."""
+    """Shading points of shapes sharing (visibility mode, n_V, n_ρ, BRDF path, site).
 
-    def __init__(self, key, n_L, n_V, n_rho, vmode, kind, gray, kappa, grid_t, two_sided=False):
+    ``site``: 'pixel' (the group's points are camera hits) or 'vertex' (its points are
+    the members' mesh vertices, shaded once per frame: :mod:`.vertex_shading`)."""
+
+    def __init__(self, key, n_L, n_V, n_rho, vmode, kind, gray, kappa, grid_t, two_sided=False,
+                 site="pixel"):
         self.key = key
+        self.site = site
         self.n_L, self.n_V, self.n_rho = n_L, n_V, n_rho
         self.vmode, self.kind, self.gray, self.kappa = vmode, kind, gray, kappa
         self.two_sided = two_sided
@@ -140,15 +146,24 @@ class PRTScene:
         if prev is not None and prev.fps.scene is not self.fps.scene:
             prev = None
 
-        # -- lighting (reprojected only when an emitter changed)
+        # -- lighting: reused when no emitter changed, rotated/scaled when only the
+        # envmap's to_world/scale did (no re-projection), else projected
+        self.lighting = None
         if prev is not None and prev.fps.emitters == self.fps.emitters:
             self.lighting = copy.copy(prev.lighting)
-            self.lighting.order, self.lighting.capped = prev.light_order_raw, False
             self.reused.append("lighting")
-            self.timings["lighting"] = 0.0
-        else:
+        elif prev is not None and len(prev.fps.emitters) == len(self.fps.emitters) == 1:
+            base = copy.copy(prev.lighting)
+            base.order = prev.light_order_raw
+            self.lighting = _lighting.relight(base, prev.lighting.emitter,
+                                              prev.fps.emitters[0].changed(self.fps.emitters[0]))
+            if self.lighting is not None:
+                self.reused.append("lighting (rotated/scaled)")
+        if self.lighting is None:
             self.lighting = _lighting.project_lighting(scene, cfg.light_order, cfg.tolerance, cfg.max_order)
-            self.timings["lighting"] = self.lighting.time
+        else:
+            self.lighting.order, self.lighting.capped = prev.light_order_raw, False
+        self.timings["lighting"] = self.lighting.time if "lighting" not in self.reused else 0.0
         self.light_order_raw = self.lighting.order
         self.env = self.lighting.emitter
 
@@ -232,11 +247,12 @@ class PRTScene:
             nV = e.vis.order if vmode != "none" else 1
             kappa = round(e.kappa, 2) if e.brdf.kind == "projected" else 0.0
             two = bool(e.brdf.two_sided) if vmode == "pixel" else False
-            key = (vmode, nV, e.brdf_order, e.brdf.kind, e.brdf.gray, kappa, two)
+            e.site = _vertex_shading.site(cfg, e)
+            key = (vmode, nV, e.brdf_order, e.brdf.kind, e.brdf.gray, kappa, two, e.site)
             g = self.groups.get(key)
             if g is None:
                 g = Group(key, self.lighting.order, nV, e.brdf_order, vmode, e.brdf.kind,
-                          e.brdf.gray, kappa, cfg.grid_t, two)
+                          e.brdf.gray, kappa, cfg.grid_t, two, site=e.site)
                 if vmode == "pixel":
                     g.rule = _vis.SphereRule(nV, cfg.pixel_visibility_samples)
                 self.groups[key] = g
@@ -416,3 +432,4 @@ def _progress_bar():
 
 from . import shading as _shading  # noqa: E402  (they use the classes above)
 from . import summary as _summary  # noqa: E402
+from . import vertex_shading as _vertex_shading  # noqa: E402

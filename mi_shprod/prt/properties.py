@@ -73,6 +73,7 @@ def _int(lo, hi):
 
 METHODS = ("sphgrid", "gaunt", "recursive")
 WINDOWS = ("none", "hann", "lanczos")
+SHADINGS = ("pixel", "vertex")
 
 TABLE = (
     Prop("light_order", "|int| or |string|", "auto", _order,
@@ -107,6 +108,20 @@ TABLE = (
          "``sphgrid`` (the spherical-grid generalized product), ``gaunt`` (exact "
          "Gaunt-tensor triple product) or ``recursive`` (recursive pairwise Gaunt "
          "products, truncated to max order; an approximation).", "``sphgrid``"),
+    Prop("shading", "|string|", "pixel", _choice(*SHADINGS),
+         "Where the exitant radiance is computed. ``pixel``: at every camera sample's hit "
+         "point. ``vertex``: once per frame (per ``render()`` call, shared by all its "
+         "samples and passes) at every vertex of each mesh whose visibility is per vertex "
+         "(with V the vertex's own coefficients, ρ the BSDF lobe at the vertex seen from "
+         "the camera), then interpolated at the hits with their barycentrics, as in the "
+         "paper's per-vertex PRT: the frame's product count is the vertex count, not "
+         "pixels × spp, so a mesh with fewer vertices than camera samples shades faster; "
+         "the price is the interpolation error of the exitant radiance across a triangle "
+         "(~h²·|∂²L_o| for edge length h: negligible on fine meshes, visible on coarse "
+         "ones and on glossy highlights narrower than a triangle; vertices facing away "
+         "from the camera shade to 0 for one-sided BSDFs, darkening silhouette "
+         "triangles). Analytic shapes and render-time-visibility shapes stay per pixel.",
+         "``pixel``"),
     Prop("visibility_samples", "|int|", 2048, _int(1, 1 << 20),
          "Number of ray directions per vertex (or shading point) over the sphere for "
          "the visibility projection: a Gauss-Legendre × uniform grid N_θ × 2N_θ with "

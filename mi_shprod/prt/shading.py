@@ -3,6 +3,12 @@ gather each group's shading points, their visibility (interpolated per vertex or
 cast at render time), BRDF lobe and the lighting, and integrate the product
 ``∫ L V ρ dω`` per channel with the group's method and grid.
 
+With ``shading = 'vertex'`` the groups whose site is 'vertex' were shaded at their
+mesh vertices before the frame (:mod:`.vertex_shading`); camera hits on them only
+interpolate those colours (``vertex``: the frame's
+:class:`~mi_shprod.prt.vertex_shading.VertexFrame`). :func:`_shade_lanes` is the one
+BRDF-and-product step both sites use.
+
 (``self`` is the PRTScene throughout.)
 """
 from __future__ import annotations
@@ -14,8 +20,12 @@ from . import visibility as _vis
 from ..sh import SQRT4PI
 
 
-def shade(self, scene, ray, active=True):
-    """Radiance of camera rays (Spectrum) and the hit mask."""
+def shade(self, scene, ray, active=True, vertex=None):
+    """Radiance of camera rays (Spectrum) and the hit mask.
+
+    ``vertex``: the frame's per-vertex colours (a ``VertexFrame``), or None: every
+    group is then shaded at the hits (also the vertex-site groups, e.g. when
+    ``sample()`` is called outside ``render()``)."""
     import mitsuba as mi
     import drjit as dr
     active = mi.Bool(active)
@@ -28,7 +38,12 @@ def shade(self, scene, ray, active=True):
         result = dr.select(miss, self.env.eval(si, miss), result)
     prim_uv = mi.Point2f(pi.prim_uv)
     dr.eval(si, prim_uv, result, valid)
+    if vertex is not None:
+        result = vertex.interpolate(si, prim_uv, valid, result)
+        dr.eval(result)
     for g in self.groups.values():
+        if vertex is not None and g.site == "vertex":
+            continue
         mask = mi.Bool(False)
         for e in g.members:
             mask |= valid & (si.shape == e.ptr)
@@ -65,9 +80,15 @@ def _visibility_lanes(self, g, scene, si, uv):
     return V
 
 def _shade_group(self, g, scene, si, uv):
+    return _shade_lanes(self, g, si, _visibility_lanes(self, g, scene, si, uv))
+
+
+def _shade_lanes(self, g, si, V):
+    """Exitant radiance (Spectrum, not clamped) of group ``g`` at the points ``si``
+    (``si.wi`` toward the viewer, in the shading frame; ``si.shape`` set) with
+    visibility ``V`` (n_V² Floats, or None for V ≡ 1): ∫ L V ρ dΩ per channel."""
     import mitsuba as mi
     import drjit as dr
-    V = _visibility_lanes(self, g, scene, si, uv)
     C = self.channels
     cos_i = mi.Frame3f.cos_theta(si.wi)
     if g.kind == "diffuse":

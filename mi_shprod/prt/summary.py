@@ -80,6 +80,14 @@ def summary(self) -> str:
         if caps:
             notes.append(f"note: shape '{e.name}': auto {' and '.join(caps)} capped where higher bands "
                          "integrate to zero against the other factors (exact)")
+    if getattr(cfg, "shading", "pixel") == "vertex":
+        vx = [e for e in self.entries if e.site == "vertex"]
+        px = [e.name for e in self.entries if e.site != "vertex"]
+        nv = sum(int(e.shape.vertex_count()) for e in vx)
+        notes.append("shading per vertex, once per frame: "
+                     + (", ".join(f"'{e.name}' ({e.shape.vertex_count()})" for e in vx) or "no shape")
+                     + f" = {nv} vertices, interpolated at the hits"
+                     + (f"; per pixel (no per-vertex visibility): {', '.join(px)}" if px else ""))
     if self.reused:
         notes.append("reused from the previous frame: " + ", ".join(self.reused))
     lines.append(f"  groups: {len(self.groups)} (orders / BSDF path); "

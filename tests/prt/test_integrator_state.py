@@ -200,8 +200,9 @@ def test_warm_frames_hash_nothing_and_each_change_redoes_only_its_part(counters)
     steps = [
         ("env.data", lambda: mi.TensorXf(np.ascontiguousarray(np.array(params["env.data"])[::-1])),
          {"lighting": 1}),
-        ("env.to_world", lambda: mi.Transform4f().rotate([0, 0, 1], 40) @ params["env.to_world"], {"lighting": 1}),
-        ("env.scale", lambda: 2.5, {"lighting": 1}),
+        # a rotation or a new scale is relit from the previous projection (no projection)
+        ("env.to_world", lambda: mi.Transform4f().rotate([0, 0, 1], 40) @ params["env.to_world"], {}),
+        ("env.scale", lambda: 2.5, {}),
         ("ball.bsdf.alpha.value", lambda: 0.1, {"brdf": 1}),
         ("ball.vertex_positions", lambda: params["ball.vertex_positions"] + 0.15, {"geometry": 1}),
     ]
