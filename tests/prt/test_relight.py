@@ -81,3 +81,38 @@ def test_swapped_bitmap_reprojects_only_the_lighting():
     img = _render(scene, integ)
     assert "visibility" in integ.state.reused and not any("lighting" in r for r in integ.state.reused)
     np.testing.assert_allclose(img, _render(scene, _shprt()), rtol=1e-4, atol=1e-5 * img.max())
+
+
+def test_relit_frames_reuse_the_compiled_kernels():
+    """Lighting enters the kernels as opaque values: once a relit frame has run, the
+    next relit frames (other rotations) compile nothing new in shprt's render.
+    (Mitsuba's own envmap update after ``params.update()`` bakes the new transform
+    into one small kernel of its own; that one is run before the render and not
+    counted.)"""
+    import drjit as dr
+    scene = _scene()
+    integ = _shprt()
+    params = mi.traverse(scene)
+    missed = []
+
+    def relit_frame(deg, record=False):
+        params["env.to_world"] = mi.Transform4f().rotate([0, 0, 1], deg) @ params["env.to_world"]
+        params.update()
+        dr.eval()
+        dr.kernel_history_clear()
+        _render(scene, integ)
+        if record:
+            hist = [h for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT]
+            assert hist, "no kernels launched?"
+            missed.extend(h["hash"] for h in hist if not h["cache_hit"])
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        _render(scene, integ)
+        relit_frame(10)
+        relit_frame(10)
+        for deg in (33, 71, 5):
+            relit_frame(deg, record=True)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert not missed, missed
