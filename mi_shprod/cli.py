@@ -1,4 +1,4 @@
-r"""The command line: ``python -m mi_shprod {render,demo,validate}``.
+r"""The command line: ``python -m mi_shprod {render,demo,validate,relight}``.
 
 * ``render SCENE.xml`` (:func:`render_file`): loads a scene file
   (``optimize=False``, so shape ids survive), renders it with ``shprt`` (the
@@ -18,6 +18,17 @@ r"""The command line: ``python -m mi_shprod {render,demo,validate}``.
 * ``validate [SCENE]``: :func:`mi_shprod.validation.side_by_side_report`, the
   README picture PRT | reference | difference with its numbers (SCENE: a file or
   a short name ``a``, ``a_sky``, ``b``, ``c``; default ``a``).
+* ``relight SCENE.xml`` (:func:`relight_file`): an animation of the scene's one
+  ``envmap`` emitter (:func:`envmap_param`) rotating ``--rotate`` degrees about
+  ``--axis`` (world z by default) over ``--frames`` frames, the Mitsuba way
+  (``params = mi.traverse(scene); params['<env id>.to_world'] = R @ T0;
+  params.update()``), rendered with ``shprt``, which rotates the projected lighting
+  instead of re-projecting it. Writes a GIF through Pillow (or, without Pillow or
+  for an output that is not ``.gif``, one PNG per frame into a folder, saying so)
+  and prints the frames per second of frames 2..N (the first frame, which holds the
+  precomputation and kernel compilation, is timed and reported on its own).
+  ``--shading vertex`` shades per vertex (needs the integrator's ``shading``
+  property). A scene without an envmap is a user error.
 
 Errors: the project's one definition, :func:`mi_shprod.validation.compare`
 (``rel_mse`` = Σ(x − r)² / Σ r², ``psnr`` = 10 log10(peak² / MSE) on linear
@@ -282,6 +293,195 @@ def validate(scene=None, output=None, spp=None, ref_spp=256, seeds=8, variant=No
 
 
 # ---------------------------------------------------------------------------
+# relight
+
+def envmap_param(scene) -> tuple:
+    """``(emitter, key)``: the scene's one ``envmap`` emitter and the key of its
+    ``to_world`` in ``mi.traverse(scene)`` (``'<id>.to_world'``; Mitsuba names an
+    emitter without an id ``object_<address>``, so the key is found by the object).
+    A scene with no envmap, or with several, is a :class:`UsageError`."""
+    import mitsuba as mi
+    ems = list(scene.emitters())
+    envs = [e for e in ems if e.class_name() == "EnvironmentMapEmitter"]
+    if len(envs) != 1:
+        found = ", ".join(sorted({e.class_name() for e in ems})) or "no emitters"
+        what = "has no envmap emitter" if not envs else f"has {len(envs)} envmap emitters"
+        raise UsageError(f"mi_shprod: relight: the scene {what} (found: {found}); relighting rotates "
+                         "the scene's one <emitter type=\"envmap\">")
+    env = envs[0]
+    params = mi.traverse(scene)
+    key = f"{env.id()}.to_world" if env.id() else None
+    if key not in params:
+        props = getattr(params, "properties", {})
+        keys = [k for k in params.keys() if k.endswith(".to_world") and k in props and props[k][2] is env]
+        if len(keys) != 1:
+            raise UsageError("mi_shprod: relight: cannot find the envmap's 'to_world' among the scene's "
+                             "parameters (give the emitter an id)")
+        key = keys[0]
+    return env, key
+
+
+def _rgb8(img, exposure: float = 1.0) -> np.ndarray:
+    arr = np.asarray(V.as_image(img), dtype=np.float64)[..., :3] * float(exposure)
+    return (srgb(arr) * 255.0 + 0.5).astype(np.uint8)
+
+
+def write_animation(frames, out: str, fps: float = 24.0) -> tuple[str, str]:
+    """``frames`` (uint8 [H, W, 3] sRGB) as a looping GIF at ``out`` through Pillow;
+    where Pillow is missing or ``out`` does not end in ``.gif``, as PNG files
+    ``frame_0000.png``, ... in a folder (``out`` without ``.gif`` and with
+    ``_frames``, or ``out`` itself). Returns ``(kind, path, frames stored)``, kind
+    ``'gif'`` or ``'png'`` (Pillow merges identical consecutive GIF frames, adding
+    their durations, so a GIF may store fewer), and says on stderr why PNG frames
+    were written instead of a GIF."""
+    import mitsuba as mi
+    out = os.fspath(out)
+    if out.lower().endswith(".gif"):
+        try:
+            from PIL import Image
+        except ImportError:
+            folder = out[:-4] + "_frames"
+            print(f"mi_shprod: Pillow is not installed, so no GIF was written: writing {len(frames)} PNG "
+                  f"frames to {folder}/ instead (pip install pillow for the GIF)", file=sys.stderr, flush=True)
+        else:
+            os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+            ims = [Image.fromarray(np.ascontiguousarray(f)) for f in frames]
+            ims[0].save(out, save_all=True, append_images=ims[1:], duration=max(1, round(1000.0 / fps)),
+                        loop=0)
+            with Image.open(out) as im:
+                stored = int(getattr(im, "n_frames", 1))
+            return "gif", out, stored
+    else:
+        folder = out
+    os.makedirs(folder, exist_ok=True)
+    for i, f in enumerate(frames):
+        mi.Bitmap(np.ascontiguousarray(f), pixel_format=mi.Bitmap.PixelFormat.RGB).write(
+            os.path.join(folder, f"frame_{i:04d}.png"))
+    return "png", folder, len(frames)
+
+
+def relight_file(scene_path, out: str | None = None, frames: int = 72, rotate: float = 360.0,
+                 axis=(0.0, 0.0, 1.0), shading: str | None = None, spp: int | None = None,
+                 variant: str | None = None, props: dict | None = None, params: dict | None = None,
+                 gif_fps: float = 24.0, exposure: float = 1.0, progress: bool = True,
+                 out_stream=None, quiet: bool = False) -> dict:
+    """``python -m mi_shprod relight``: render ``frames`` frames of ``scene_path``
+    with its envmap rotated by ``rotate * i / frames`` degrees about ``axis`` (frame
+    i = 0..frames-1), write the animation (:func:`write_animation`) and print the
+    FPS; returns a report dict (``fps`` over frames 2..N, ``first_s``, per-frame
+    ``frame_s``, ``lighting_s``, ``shading_s``, ``image_s``, ``relit`` frames)."""
+    import mitsuba as mi
+    import drjit as dr
+    out_stream = out_stream or sys.stdout
+
+    def say(*a):
+        if not quiet:
+            print(*a, file=out_stream, flush=True)
+
+    v = pick_variant(variant)
+    mi.set_variant(v)
+    if not os.path.isfile(scene_path):
+        raise UsageError(f"mi_shprod: scene file not found: {scene_path}")
+    if int(frames) < 1:
+        raise UsageError(f"mi_shprod: --frames must be >= 1, got {frames}")
+    ax = [float(x) for x in axis]
+    if len(ax) != 3 or not any(ax):
+        raise UsageError(f"mi_shprod: --axis expects X,Y,Z (not all 0), got {axis!r}")
+    from .prt.properties import DEFAULTS as PROPS
+    extra = {}
+    if shading is not None:
+        if "shading" in PROPS:
+            extra["shading"] = shading
+        elif shading == "vertex":
+            raise UsageError("mi_shprod: --shading vertex: this shprt has no 'shading' property yet "
+                             "(per-vertex shading is not available in this version); use --shading pixel")
+    name = os.path.basename(scene_path)
+    stem = os.path.splitext(name)[0]
+    out = out or os.path.join("out", stem + "_relight.gif")
+    try:
+        scene = V.load_scene(scene_path, **(params or {}))
+    except FileNotFoundError:
+        raise
+    except Exception as ex:
+        raise UsageError(f"mi_shprod: cannot load {scene_path}: {str(ex).splitlines()[0]}") from None
+    env, key = envmap_param(scene)
+    file_props = V.prt_properties(scene_path) if str(scene_path).endswith(".xml") else {}
+    integ = _integrator(scene, {**file_props, **(props or {}), **extra})
+    film = scene.sensors()[0].film()
+    W, H = (int(x) for x in film.crop_size())
+    spp_eff = spp or scene.sensors()[0].sampler().sample_count()
+    mp = mi.traverse(scene)
+    T0 = mi.Transform4f(mp[key])
+    say(f"mi_shprod relight: {name} | variant {v} | {W}x{H} px, {spp_eff} spp | {frames} frames, "
+        f"{rotate:g} deg about ({', '.join(f'{x:g}' for x in ax)}) of envmap '{key}'"
+        + (f" | shading {extra['shading']}" if "shading" in extra else ""))
+
+    def render(i):
+        t0 = time.perf_counter()
+        if i > 0:
+            mp[key] = mi.Transform4f().rotate(ax, float(rotate) * i / int(frames)) @ T0
+            mp.update()
+        img = mi.render(scene, integrator=integ, spp=spp_eff, seed=0)
+        t1 = time.perf_counter()
+        arr = np.array(img)
+        dr.sync_thread()
+        t2 = time.perf_counter()
+        return arr, t2 - t0, t2 - t1
+
+    imgs, rec = [], []
+    try:
+        arr, first, _ = render(0)
+        imgs.append(_rgb8(arr, exposure))
+        say(f"frame 1 (precomputation + kernel compilation): {first:.3f} s "
+            f"(precompute {integ.timings.get('prepare', 0.0):.3f} s)")
+        bar = None
+        if frames > 1 and progress and not quiet:
+            from tqdm import tqdm
+            bar = tqdm(total=frames - 1, desc="relight", unit="frame", file=sys.stderr, leave=False)
+        t_loop = time.perf_counter()
+        for i in range(1, int(frames)):
+            before = integ.state
+            arr, secs, t_img = render(i)
+            tm = integ.timings
+            changed = integ.state is not before     # else the state (and its timings) are the last frame's
+            rec.append(dict(frame_s=secs, shading_s=float(tm.get("shading", 0.0)), image_s=t_img,
+                            lighting_s=float(tm.get("precompute.lighting", 0.0)) if changed else 0.0,
+                            relit=changed and "lighting (rotated/scaled)" in integ.state.reused,
+                            unchanged=not changed))
+            imgs.append(_rgb8(arr, exposure))
+            if bar is not None:
+                bar.update(1)
+        loop = time.perf_counter() - t_loop
+        if bar is not None:
+            bar.close()
+    finally:
+        mp[key] = T0
+        mp.update()
+    kind, where, stored = write_animation(imgs, out, gif_fps)
+    report = {"scene": scene_path, "variant": v, "frames": int(frames), "spp": spp_eff, "first_s": first,
+              "out": where, "kind": kind, "stored_frames": stored, "timings": dict(integ.timings)}
+    if rec:
+        n = len(rec)
+        med = lambda k: float(np.median([r[k] for r in rec]))  # noqa: E731
+        fps = n / loop
+        relit = sum(r["relit"] for r in rec)
+        say(f"FPS {fps:.2f}: frames 2-{frames} ({n} frames) in {loop:.3f} s, excluding frame 1's "
+            f"precomputation; per frame (median): lighting {1e3 * med('lighting_s'):.2f} ms, shading "
+            f"{med('shading_s'):.4f} s, image {1e3 * med('image_s'):.2f} ms, frame {med('frame_s'):.4f} s; "
+            f"lighting rotated (not re-projected) in {relit}/{n} frames"
+            + (f" ({sum(r['unchanged'] for r in rec)} frames saw no change)" if any(r["unchanged"] for r in rec)
+               else ""))
+        report.update(fps=fps, loop_s=loop, relit=relit, per_frame=rec)
+    else:
+        say("FPS: n/a (one frame: only the first frame, which holds the precomputation)")
+        report.update(fps=None, relit=0, per_frame=[])
+    merged = (f"; the GIF stores {stored}: Pillow merged identical consecutive frames, same playback"
+              if stored != len(imgs) else "")
+    say(f"wrote {where} ({len(imgs)} frames{', GIF' if kind == 'gif' else ', PNG files'}{merged})")
+    return report
+
+
+# ---------------------------------------------------------------------------
 # argument parsing
 
 def build_parser() -> argparse.ArgumentParser:
@@ -314,7 +514,36 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--variant", help="Mitsuba variant (default llvm_ad_rgb)")
     v.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="scene load parameter, e.g. resx=128")
+    rl = sub.add_parser("relight", help="animation of the scene's envmap rotating (GIF), with the FPS")
+    rl.add_argument("scene", help="Mitsuba scene XML with one envmap emitter")
+    rl.add_argument("--frames", type=_positive_int, default=72, help="frames (default 72)")
+    rl.add_argument("--rotate", type=float, default=360.0,
+                    help="degrees the envmap turns over all frames (default 360: frame i at 360*i/frames)")
+    rl.add_argument("--axis", default="0,0,1", help="rotation axis in world space (default 0,0,1)")
+    rl.add_argument("-o", "--output", help="output GIF (default out/<scene>_relight.gif); a name without "
+                                           ".gif is a folder of PNG frames")
+    rl.add_argument("--shading", choices=("pixel", "vertex"),
+                    help="shprt shading mode (default: the integrator's; vertex needs its 'shading' property)")
+    rl.add_argument("--spp", type=_positive_int, help="samples per pixel (default: the scene's sampler)")
+    rl.add_argument("--variant", help="Mitsuba variant (default: cuda_ad_rgb if available, else llvm_ad_rgb)")
+    rl.add_argument("--set", action="append", metavar="NAME=VALUE", help="shprt property (as for render)")
+    rl.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="scene load parameter, e.g. resx=128")
+    rl.add_argument("--gif-fps", type=float, default=24.0, help="playback rate of the GIF (default 24)")
+    rl.add_argument("--exposure", type=float, default=1.0, help="linear exposure before sRGB (default 1)")
+    rl.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rl.add_argument("-q", "--quiet", action="store_true")
     return ap
+
+
+def _axis(text):
+    try:
+        ax = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        ax = ()
+    if len(ax) != 3 or not any(ax):
+        raise UsageError(f"mi_shprod: --axis expects X,Y,Z (not all 0), got {text!r}")
+    return ax
 
 
 def _reference_args(p):
@@ -332,6 +561,13 @@ def main(argv=None) -> int:
             render_file(a.scene, out=a.output, spp=a.spp, variant=a.variant, reference=a.reference,
                         ref_spp=a.ref_spp, ref_seeds=a.ref_seeds, ref_cache=not a.no_ref_cache,
                         props=parse_props(a.set), quiet=a.quiet)
+        elif a.cmd == "relight":
+            if not a.gif_fps > 0:
+                raise UsageError(f"mi_shprod: --gif-fps must be > 0, got {a.gif_fps}")
+            relight_file(a.scene, out=a.output, frames=a.frames, rotate=a.rotate, axis=_axis(a.axis),
+                         shading=a.shading, spp=a.spp, variant=a.variant, props=parse_props(a.set),
+                         params=parse_params(a.param), gif_fps=a.gif_fps, exposure=a.exposure,
+                         progress=not a.no_progress, quiet=a.quiet)
         elif a.cmd == "demo":
             demo(spp=a.spp, ref_spp=a.ref_spp, variant=a.variant, out=a.output, ref_seeds=a.ref_seeds,
                  ref_cache=not a.no_ref_cache)

@@ -10,6 +10,9 @@
 * :func:`show_figure` / :func:`show_png` -- put a matplotlib figure, or a PNG a
   benchmark wrote, into the notebook as a compact image (palette PNG for plots,
   JPEG for pictures), so the saved notebooks stay small.
+* :func:`read_csv` -- a benchmark CSV as rows of dicts (numbers as floats);
+  :func:`relight_grid` -- frames at several rotations over their differences from
+  references (``04_relighting``).
 * :func:`cap`, :func:`latlong_box`, :func:`visibility_sh` -- binary
   "visibility-like" functions (1 = visible, 0 = blocked by spherical caps or
   lat-long boxes) projected to SH with a fine Gauss--Legendre SphGrid.
@@ -181,3 +184,58 @@ def visibility_sh(blocked, n: int, t: int = 1024) -> np.ndarray:
     g = SphGrid(t)
     V = 1.0 - np.asarray(blocked(g.directions()), dtype=float)
     return g.inverse(V, n)
+
+
+# ----------------------------------------------------------------------------- relighting (04_relighting)
+
+def read_csv(path) -> list:
+    """Rows of a benchmark CSV as dicts; numbers become floats, empty cells None."""
+    import csv
+
+    def conv(v):
+        if v is None or v == "":
+            return None
+        try:
+            return float(v)
+        except ValueError:
+            return v
+    with open(path, newline="") as fh:
+        return [{k: conv(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def relight_grid(columns: dict, rows: list, mask=None, vmax: float = 0.1, dpi: float = 72,
+                 panel_in: float = 2.2, suptitle=None):
+    """One column per rotation, one row per image kind, the last row(s) signed differences.
+
+    ``columns``: ``{column title: {row label: image or estimate}}``; ``rows``: the row
+    labels to draw, in order. A row label ``"a − b"`` draws
+    :func:`mi_shprod.validation.difference_rgba` of images ``a`` and ``b`` (luminance,
+    divided by ``b``'s mean luminance over ``mask``, ``RdBu_r`` clipped at ``±vmax``);
+    any other label draws that image (:func:`mi_shprod.validation.display`, sRGB).
+    ``columns[title]['notes']`` (optional) maps a row label to a subtitle. Returns the figure."""
+    import matplotlib.pyplot as plt
+    from mi_shprod import validation as V
+    titles = list(columns)
+    first = next(iter(columns[titles[0]][r] for r in rows if " − " not in r))
+    H, W = V.as_image(first).shape[:2]
+    ph = panel_in * H / W
+    fig, axs = plt.subplots(len(rows), len(titles), figsize=(panel_in * len(titles), (ph + 0.32) * len(rows) + 0.5),
+                            dpi=dpi, squeeze=False)
+    for j, t in enumerate(titles):
+        col = columns[t]
+        notes = col.get("notes", {})
+        for i, r in enumerate(rows):
+            ax = axs[i, j]
+            if " − " in r:
+                a, b = r.split(" − ")
+                im, _ = V.difference_rgba(col[a], col[b], mask, vmax, relative=True)
+            else:
+                im = V.display(col[r])
+            ax.imshow(im, interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"{t}: {r}" + (f"\n{notes[r]}" if r in notes else ""), fontsize=7)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=9)
+    fig.tight_layout()
+    return fig

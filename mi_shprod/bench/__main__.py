@@ -20,6 +20,9 @@ COMMANDS = {
     "render": ("mi_shprod.bench.render",
                "shprt render time (precompute, steady shading) and error vs path over orders/t/method; "
                "Pareto front; FPS at the paper's settings"),
+    "relight": ("mi_shprod.bench.relight",
+                "FPS while the envmap rotates (paper Table 2a: ~45k vertices at n = 10, ~99k at n = 15; "
+                "diffuse/glossy, pixel/vertex shading, sphgrid/gaunt), relit vs warm frame"),
     "stability": ("mi_shprod.bench.stability",
                   "float32 vs float64 error of round trips and products up to n = 64 (where float32 breaks down)"),
     "cuda-check": ("mi_shprod.bench.cuda_check",

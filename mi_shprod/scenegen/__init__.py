@@ -5,6 +5,10 @@
 * :mod:`.envmaps`  -- equirectangular EXR environment maps for Mitsuba's
   ``envmap``: exact SH band-limited maps (world z-up SH convention) and an HDR
   sky; the pixel <-> world-direction mapping (:func:`envmap_world_dirs`).
+* :mod:`.relight`  -- the relighting benchmark's scenes (paper Table 2(a): about
+  45k vertices at all orders 10 and 99k at all orders 15, diffuse and glossy, under
+  a band-limited envmap, with a ground plane): scene dicts and XML files whose
+  assets go to the cache folder, not to ``scenes/assets/``.
 * :func:`generate_all` -- writes every asset that ``scenes/*.xml`` reference
   to ``scenes/assets/`` (``python -m mi_shprod.scenegen``). The output is
   deterministic (no random numbers are involved).
@@ -21,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import envmaps, meshes, teapot_data  # noqa: F401
+from . import envmaps, meshes, relight, teapot_data  # noqa: F401
 from .envmaps import (BANDLIMITED_PRESETS, bandlimited_envmap, design_bandlimited,  # noqa: F401
                       envmap_lookup, envmap_pixel_coords, envmap_world_dirs, sky_envmap,
                       write_exr)
