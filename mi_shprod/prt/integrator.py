@@ -157,6 +157,7 @@ def _define_class():
             if self._in_render:   # the C++ render re-enters through this override
                 return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
             t0 = time.perf_counter()
+            before = self._state
             state = self.prepare_scene(scene)
             t1 = time.perf_counter()
             passes = _passes(scene, sensor, spp, self.config.max_wavefront) if develop else [int(spp)]
@@ -187,11 +188,13 @@ def _define_class():
                 self._vframe = None
             t2 = time.perf_counter()
             self.timings = {"prepare": t1 - t0, "shading": t2 - t1, "total": t2 - t0,
-                            "passes": len(passes)}
+                            "passes": len(passes), "precomputed": state is not before}
             if vf is not None:
                 self.timings.update({"vertex": vf.seconds, "vertex_lanes": 0 if vf.reused else vf.lanes,
                                      "vertex_reused": vf.reused})
-            self.timings.update({f"precompute.{k}": v for k, v in state.timings.items()})
+            # this frame's precomputation: zeros when nothing changed (the state is reused)
+            self.timings.update({f"precompute.{k}": (v if state is not before else 0.0)
+                                 for k, v in state.timings.items()})
             return img
 
         def sample(self, scene, sampler, ray, medium=None, active=True):

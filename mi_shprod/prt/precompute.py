@@ -16,7 +16,7 @@ from . import brdf as _brdf
 from . import lighting as _lighting
 from . import orders as _orders
 from . import visibility as _vis
-from .cache import Cache, Hasher, scene_geometry_hash
+from .cache import Cache, Hasher, geometry_hashes
 from .changes import fingerprint
 from .orders import PropertyError
 from .properties import Config
@@ -221,9 +221,9 @@ class PRTScene:
         t2 = time.perf_counter()
         same_geometry = same_shapes and prev.fps.geometry == self.fps.geometry
         if same_geometry:
-            self.geometry_hash, self.eps = prev.geometry_hash, prev.eps
+            self.geometry_hash, self.shape_hashes, self.eps = prev.geometry_hash, prev.shape_hashes, prev.eps
         else:
-            self.geometry_hash = scene_geometry_hash(scene)
+            self.geometry_hash, self.shape_hashes = geometry_hashes(scene)
             self.eps = cfg.ray_offset if cfg.ray_offset > 0 else _vis.default_eps(scene)
         for e in self.entries:
             old = prev.entries[e.index] if same_geometry else None
@@ -326,9 +326,11 @@ class PRTScene:
         else:
             P, Nn, F = _vis.mesh_vertex_data(e.shape)
         needs_coeffs = holds != "probe"
-        key = Hasher("visibility", self.geometry_hash, e.index, sid, e.cls, mode, holds, two,
+        # keyed by the shape's own geometry, not its index: mi.load_dict does not keep
+        # the order of scene.shapes() from one load to the next
+        key = Hasher("visibility", self.geometry_hash, self.shape_hashes[e.index], sid, e.cls, mode, holds, two,
                      n_pre, rule.n_theta, rule.n_phi, float(self.eps)).hexdigest()
-        expect = {"kind": "visibility", "shape": e.name, "index": e.index, "mode": mode, "holds": holds,
+        expect = {"kind": "visibility", "shape": e.name, "mode": mode, "holds": holds,
                   "two_sided": two, "order": n_pre, "rule": [rule.n_theta, rule.n_phi],
                   "rows": int(P.shape[0]), "dtype": "float32"}
         hit = self.cache.load(key, expect, _visibility_check(n_pre, int(P.shape[0]), needs_coeffs))

@@ -168,10 +168,10 @@ class _Counter:
 
 @pytest.fixture
 def counters(monkeypatch):
-    c = {"lighting": _Counter(LG.project_lighting), "geometry": _Counter(PC.scene_geometry_hash),
+    c = {"lighting": _Counter(LG.project_lighting), "geometry": _Counter(PC.geometry_hashes),
          "brdf": _Counter(PC._brdf.classify)}
     monkeypatch.setattr(PC._lighting, "project_lighting", c["lighting"])
-    monkeypatch.setattr(PC, "scene_geometry_hash", c["geometry"])
+    monkeypatch.setattr(PC, "geometry_hashes", c["geometry"])
     monkeypatch.setattr(PC._brdf, "classify", c["brdf"])
     return c
 
@@ -429,3 +429,26 @@ def test_two_sided_receivers_are_shadowed_on_the_side_that_is_shaded(case):
     # the missing shadow measured 2.6e-2 (and 1.155x path in the shadow); what is
     # left is the reference's noise at 512 spp and per-pixel sampling (~5e-4)
     assert err < 3e-3, err
+
+
+def test_cache_hits_when_the_scene_lists_its_shapes_in_another_order(tmp_path):
+    d = scene_dict("mesh")
+    props = dict(cache_dir=str(tmp_path), visibility_order=4, light_order=3)
+    first = shprt(**props)
+    a = render(mi.load_dict(d), first)
+    reordered = dict(reversed(list(d.items())))              # shapes inserted the other way round
+    scene_b = mi.load_dict(reordered)
+    assert [s.id() for s in scene_b.shapes()] != [e.name for e in first.state.entries]   # really reordered
+    second = shprt(**props)
+    b = render(scene_b, second)
+    assert all(e.vis.cached for e in second.state.entries if e.vis.mode == "vertex")
+    np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-7)
+
+
+def test_timings_say_whether_a_frame_precomputed():
+    scene = mi.load_dict(scene_dict("mesh"))
+    integ = shprt(cache=False, light_order=3, visibility_order=3)
+    render(scene, integ)
+    assert integ.timings["precomputed"] and integ.timings["precompute.visibility"] > 0
+    render(scene, integ)
+    assert not integ.timings["precomputed"] and integ.timings["precompute.visibility"] == 0.0
