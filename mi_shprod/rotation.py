@@ -419,24 +419,13 @@ def _rotate_lanes_drjit(r, cols, n):
                         x = dr.fma(w, lf[i], x)
                 h.append(x)
         cols = h
-    D1 = [[r0[3 * _YZX[i] + _YZX[j]] for j in range(3)] for i in range(3)]
-    out += [_fma_sum(zip(row, cols[1:4])) for row in D1]
-    if n < 3:
-        return out
-    A, B, G = _euler_zyz(r0)
-    pw = {}
-    for key, e in (("a", A), ("b", B), ("g", G)):
-        p = [None, e]
-        for _ in range(2, n):
-            p.append(_cmul(p[-1], e))
-        pw[key] = p
-    J = _j_rows(n)
-    for l in range(2, n):
-        rows, cols_t = J[l]
-        v = _zrot(cols[l * l:(l + 1) * (l + 1)], l, pw["g"])
-        v = _zrot(_sparse_apply(rows, v), l, pw["b"])
-        out += _zrot(_sparse_apply(cols_t, v), l, pw["a"])
-    return out
+    return _apply_bands(r0, cols, n, out)
+
+
+def _apply_bands(r, cols, n, out):
+    """Append bands 1..n-1 of ``cols`` rotated by ``r`` (9 Floats, row-major) to ``out``:
+    band 1 through ``D_1`` (the permuted R), bands ``l >= 2`` through
+    ``Z(α) J_lᵀ Z(β) J_l Z(γ)`` with the ZYZ Euler angles of ``r``."""
     D1 = [[r[3 * _YZX[i] + _YZX[j]] for j in range(3)] for i in range(3)]
     out += [_fma_sum(zip(row, cols[1:4])) for row in D1]
     if n < 3:

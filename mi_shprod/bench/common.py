@@ -262,3 +262,23 @@ def publish(paths, docs=None):
     for w in written:
         print(f"# wrote {w}")
     return written
+
+
+def tee(file=None):
+    """``(buffer, p, f)``: ``f`` is a file-like object writing to ``file`` (default
+    stdout) and to ``buffer`` (an ``io.StringIO``) alike, ``p(*args)`` prints to ``f``:
+    for a report that is shown and saved."""
+    import io
+    import sys
+    buf = io.StringIO()
+
+    class _Tee:
+        def write(self, s):
+            (file or sys.stdout).write(s)
+            buf.write(s)
+
+        def flush(self):
+            (file or sys.stdout).flush()
+
+    f = _Tee()
+    return buf, (lambda *a: print(*a, file=f)), f

@@ -57,7 +57,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import io
 import os
 import shutil
 import sys
@@ -307,18 +306,7 @@ def run(args, log=common.progress):
 def report(header, rows, frames, out_dir, docs_dir=None, plot=True, file=None):
     """Table on stdout and in ``relight.txt``, the CSVs and the plot; copied to
     ``docs_dir`` when given. Returns the paths written."""
-    buf = io.StringIO()
-
-    class Tee:
-        def write(self, s):
-            (file or sys.stdout).write(s)
-            buf.write(s)
-
-        def flush(self):
-            (file or sys.stdout).flush()
-
-    f = Tee()
-    p = lambda *a: print(*a, file=f)  # noqa: E731
+    buf, p, f = common.tee(file)
     p("# mi_shprod relight benchmark: shprt frames while the envmap rotates about world z "
       f"(360 deg over {header['frames']} frames; {header['configs']})")
     p(f"# machine: {header['cpu']}, {header['cores']} CPU cores shared with other jobs; Dr.Jit LLVM "

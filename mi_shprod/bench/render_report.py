@@ -4,10 +4,8 @@ fronts and the FPS table on stdout and in ``render.txt``, the CSVs
 :mod:`mi_shprod.bench.render_plots`."""
 from __future__ import annotations
 
-import io
 import os
 import shutil
-import sys
 
 from . import common
 from .render_plots import plot_pareto, plot_times
@@ -51,18 +49,7 @@ FPS_COLS = [("scene", "scene", None), ("setting", "setting", None), ("n_L", "n_L
 
 
 def report(header, rows, fps_rows, out_dir, docs_dir=None, plot=True, file=None):
-    buf = io.StringIO()
-
-    class Tee:
-        def write(self, s):
-            (file or sys.stdout).write(s)
-            buf.write(s)
-
-        def flush(self):
-            (file or sys.stdout).flush()
-
-    f = Tee()
-    p = lambda *a: print(*a, file=f)  # noqa: E731
+    buf, p, f = common.tee(file)
     p(f"# mi_shprod render benchmark: shprt vs path (max_depth=2) on {header['scenes']}")
     p(f"# machine: {header['cpu']}, {header['cores']} CPU cores shared with other jobs; Dr.Jit LLVM "
       f"({header['variant']}), {header['threads']} threads; drjit {header['drjit']}, "
