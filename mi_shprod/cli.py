@@ -83,17 +83,45 @@ def pick_variant(variant: str | None = None) -> str:
 srgb = V.srgb
 
 
-def write_images(img, path_exr: str) -> tuple[str, str]:
-    """Write ``img`` (an array or an estimate) as EXR and as an sRGB PNG next to it;
-    returns both paths."""
+IMAGE_EXTS = (".exr", ".png")
+
+
+def check_image_path(path: str, option: str = "-o") -> str:
+    """``path`` if its extension is one :func:`write_images` writes, else a UsageError."""
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in IMAGE_EXTS:
+        raise UsageError(f"mi_shprod: {option} {path}: unsupported image extension {ext or '(none)'!r}; "
+                         f"use {' or '.join(IMAGE_EXTS)}")
+    return path
+
+
+def _write_atomic(bitmap, path: str):
+    """Write a Bitmap through a temporary file in the same folder (same extension, so
+    Mitsuba picks the same format) and rename it: a failed write leaves no partial file."""
+    root, ext = os.path.splitext(path)
+    tmp = f"{root}.tmp{os.getpid()}{ext}"
+    try:
+        bitmap.write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_images(img, path: str) -> tuple[str, str]:
+    """Write ``img`` (an array or an estimate) as linear EXR and as a tonemapped sRGB
+    8-bit PNG, chosen by ``path``'s extension (``.exr`` or ``.png``), with the other
+    format next to it; both atomically. Returns ``(exr, png)`` paths."""
     import mitsuba as mi
-    os.makedirs(os.path.dirname(os.path.abspath(path_exr)), exist_ok=True)
+    check_image_path(path)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    stem = os.path.splitext(path)[0]
+    exr, png = stem + ".exr", stem + ".png"
     arr = np.ascontiguousarray(V.as_image(img).astype(np.float32)[..., :3])
-    mi.Bitmap(arr).write(path_exr)
-    png = os.path.splitext(path_exr)[0] + ".png"
-    disp = (srgb(arr) * 255.0 + 0.5).astype(np.uint8)
-    mi.Bitmap(disp, pixel_format=mi.Bitmap.PixelFormat.RGB).write(png)
-    return path_exr, png
+    _write_atomic(mi.Bitmap(arr), exr)
+    disp = np.ascontiguousarray((srgb(arr) * 255.0 + 0.5).astype(np.uint8))
+    _write_atomic(mi.Bitmap(disp, pixel_format=mi.Bitmap.PixelFormat.RGB), png)
+    return exr, png
 
 
 def parse_props(items) -> dict:
@@ -171,6 +199,8 @@ def render_file(scene_path, out: str | None = None, spp: int | None = None,
     (then ``name`` names the outputs). See the module docstring."""
     import mitsuba as mi
     import drjit as dr
+    if out:
+        check_image_path(out)          # before any rendering
     out_stream = out_stream or sys.stdout
 
     def say(*a):
@@ -490,7 +520,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("render", help="render a scene file with the shprt integrator")
     r.add_argument("scene", help="Mitsuba scene XML")
-    r.add_argument("-o", "--output", help="output EXR (a PNG is written next to it); default out/<scene>.exr")
+    r.add_argument("-o", "--output", help="output image, .exr (linear) or .png (sRGB 8-bit); the other format "
+                                          "is written next to it; default out/<scene>.exr")
     r.add_argument("--spp", type=_positive_int, help="samples per pixel >= 1 (default: the scene's sampler)")
     r.add_argument("--variant", help="Mitsuba variant (default: cuda_ad_rgb if available, else llvm_ad_rgb)")
     r.add_argument("--reference", action="store_true",

@@ -146,7 +146,16 @@ def _define_class():
 
         @property
         def state(self):
+            """The current :class:`~mi_shprod.prt.precompute.PRTScene` (None before the first render)."""
             return self._state
+
+        def summary(self) -> str:
+            """What ``shprt`` chose for the last precomputation, in words: orders, grids,
+            visibility mode, times and memory per shape, notes and warnings (the same
+            text the CLI prints). ``timings`` holds the last render's stage times
+            (``prepare``, ``shading``, ``total``, ``passes``, ``precomputed`` and
+            ``precompute.*``)."""
+            return self.last_summary
 
         @property
         def vertex_frame(self):

@@ -71,3 +71,37 @@ def test_the_one_metric_definition():
     peak = ref[mask].max()
     assert np.isclose(a["psnr"], 10 * np.log10(peak ** 2 / np.mean(err ** 2)))
     assert a["pixels"] == mask.sum()
+
+
+@pytest.mark.parametrize("ext", [".png", ".exr"])
+def test_render_writes_png_or_exr_by_extension(tmp_path, ext):
+    from mi_shprod import cli
+    scene = {"type": "scene", "env": {"type": "constant"}, "ball": {"type": "sphere"},
+             "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 12, "height": 8},
+                        "to_world": mi.ScalarTransform4f().look_at(origin=[0, -4, 0], target=[0, 0, 0],
+                                                                   up=[0, 0, 1])}}
+    out = tmp_path / ("img" + ext)
+    rep = cli.render_file(scene, out=str(out), spp=1, variant="llvm_ad_rgb", name="s", quiet=True,
+                          props={"cache": False, "progress": False})
+    exr, png = rep["out"]
+    assert {exr, png} == {str(tmp_path / "img.exr"), str(tmp_path / "img.png")}
+    a = np.array(mi.Bitmap(exr))
+    b = np.array(mi.Bitmap(png))
+    assert a.shape[:2] == (8, 12) and a.dtype == np.float32 and a.max() > 0
+    assert b.shape[:2] == (8, 12) and b.dtype == np.uint8 and b.max() > 0
+    assert not [p for p in os.listdir(tmp_path) if ".tmp" in p]
+
+
+def test_render_refuses_an_unknown_image_extension_before_rendering(tmp_path):
+    r = _cli("render", os.path.join(ROOT, "scenes", "scene_a_diffuse.xml"), "-o", str(tmp_path / "x.tif"))
+    assert r.returncode == 2 and "unsupported image extension" in r.stderr
+    assert "Traceback" not in r.stderr and not os.listdir(tmp_path)
+
+
+def test_integrator_summary_is_a_documented_method():
+    scene = mi.load_dict({"type": "scene", "env": {"type": "constant"}, "ball": {"type": "sphere"},
+                          "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8}}})
+    integ = mi.load_dict({"type": "shprt", "cache": False})
+    mi.render(scene, integrator=integ)
+    assert integ.summary() == integ.last_summary and "n_L=" in integ.summary()
+    assert integ.summary.__doc__ and "timings" in integ.summary.__doc__
