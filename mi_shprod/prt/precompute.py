@@ -58,6 +58,10 @@ class SceneFingerprints:
                 "BSDF parameters (e.g. a diffuse reflectance) do receive gradients through shprt.")
 
 
+class UnsupportedShapeError(ValueError):
+    """A shape kind the PRT precomputation cannot handle (e.g. a shapegroup instance)."""
+
+
 class GradientError(RuntimeError):
     """A gradient-enabled parameter that the PRT integrator cannot differentiate."""
 
@@ -185,20 +189,25 @@ class PRTScene:
                 raise _lighting.LightingError(
                     f"shprt: shape '{name}' is an area light; only distant lighting (envmap, "
                     "constant) is supported")
+            if s.class_name() == "Instance":
+                raise UnsupportedShapeError(
+                    f"shprt: shape '{name}' is an instance of a shapegroup; instancing is not supported "
+                    "(visibility and BRDFs are precomputed per shape, and an instance has no geometry of "
+                    "its own to sample): give each copy its own shape (e.g. the same mesh file loaded "
+                    "with its own to_world), or render with Mitsuba's 'path' or 'direct' integrator")
         ids = sorted(seen)
-        for prop, table in (("brdf_orders", cfg.brdf_orders), ("visibility_orders", cfg.visibility_orders)):
-            for sid in table:
-                if sid not in seen:
-                    raise PropertyError(
-                        f"shprt: property '{prop}' names shape id '{sid}', which is not in the scene "
-                        f"(shape ids: {', '.join(ids) if ids else 'none'}). Note that mi.load_file() "
-                        "merges meshes sharing a BSDF unless called with optimize=False.")
+        named = [(prop, sid) for prop, table in (("brdf_orders", cfg.brdf_orders),
+                                                 ("visibility_orders", cfg.visibility_orders))
+                 for sid in table]
         if cfg.pixel_visibility is not True:
-            for sid in cfg.pixel_visibility:
-                if sid not in seen:
-                    raise PropertyError(
-                        f"shprt: property 'pixel_visibility' names shape id '{sid}', which is not in "
-                        f"the scene (shape ids: {', '.join(ids) if ids else 'none'})")
+            named += [("pixel_visibility", sid) for sid in sorted(cfg.pixel_visibility)]
+        for prop, sid in named:
+            if sid not in seen:
+                raise PropertyError(
+                    f"shprt: property '{prop}' names shape id '{sid}', which is not in the scene "
+                    f"(shape ids: {', '.join(ids) if ids else 'none'}). Note that Mitsuba merges meshes "
+                    "sharing a BSDF when it loads a scene: keep ids with mi.load_file(path, "
+                    "optimize=False) or mi.load_dict(scene_dict, optimize=False).")
         same_shapes = prev is not None and prev.fps.shape_ptrs == self.fps.shape_ptrs
 
         # -- BRDFs (classification errors first: they are cheap); redone per changed BSDF

@@ -452,3 +452,23 @@ def test_timings_say_whether_a_frame_precomputed():
     assert integ.timings["precomputed"] and integ.timings["precompute.visibility"] > 0
     render(scene, integ)
     assert not integ.timings["precomputed"] and integ.timings["precompute.visibility"] == 0.0
+
+
+def test_shapegroup_instances_are_refused_with_a_clear_error():
+    scene = mi.load_dict({"type": "scene", "sensor": sensor(8, 6), "env": {"type": "constant"},
+                          "grp": {"type": "shapegroup", "b": {"type": "sphere"}},
+                          "copy1": {"type": "instance", "shapegroup": {"type": "ref", "id": "grp"}}})
+    with pytest.raises(Exception) as ex:
+        render(scene, shprt(cache=False))
+    msg = str(ex.value) + str(ex.value.__cause__)
+    assert "copy1" in msg and "instanc" in msg and "not implemented" not in msg
+
+
+@pytest.mark.parametrize("prop", ["brdf_orders", "visibility_orders", "pixel_visibility"])
+def test_unknown_shape_id_says_how_to_keep_ids(prop):
+    scene = mi.load_dict(scene_dict("mesh"))
+    value = "teapot:5" if prop != "pixel_visibility" else "teapot"
+    with pytest.raises(Exception) as ex:
+        render(scene, shprt(cache=False, **{prop: value}))
+    msg = str(ex.value) + str(ex.value.__cause__)
+    assert prop in msg and "teapot" in msg and "mi.load_dict(scene_dict, optimize=False)" in msg
