@@ -1,4 +1,4 @@
-r"""The command line: ``python -m mi_shprod {render,demo,validate,relight}``.
+r"""The command line: ``python -m mi_shprod {render,demo,validate,relight,cache}``.
 
 * ``render SCENE.xml`` (:func:`render_file`): loads a scene file
   (``optimize=False``, so shape ids survive), renders it with ``shprt`` (the
@@ -29,6 +29,9 @@ r"""The command line: ``python -m mi_shprod {render,demo,validate,relight}``.
   precomputation and kernel compilation, is timed and reported on its own).
   ``--shading vertex`` shades per vertex (needs the integrator's ``shading``
   property). A scene without an envmap is a user error.
+* ``cache [--info | --clear] [--dir DIR]``: :func:`mi_shprod.prt.cache.command`
+  (``--info``, the default: directory, entries, size, cap, oldest / newest use;
+  ``--clear``: deletes the cache's own entries only and prints them).
 
 Errors: the project's one definition, :func:`mi_shprod.validation.compare`
 (``rel_mse`` = Σ(x − r)² / Σ r², ``psnr`` = 10 log10(peak² / MSE) on linear
@@ -512,6 +515,20 @@ def relight_file(scene_path, out: str | None = None, frames: int = 72, rotate: f
 
 
 # ---------------------------------------------------------------------------
+# cache
+
+def cache_command(clear: bool = False, directory: str | None = None, out_stream=None) -> dict:
+    """``python -m mi_shprod cache``: :func:`mi_shprod.prt.cache.command`, printed."""
+    from .prt.cache import command
+    try:
+        lines, result = command(clear, directory)
+    except (ValueError, OSError) as ex:
+        raise UsageError(f"mi_shprod: {ex}") from None
+    print("\n".join(lines), file=out_stream or sys.stdout, flush=True)
+    return result
+
+
+# ---------------------------------------------------------------------------
 # argument parsing
 
 def build_parser() -> argparse.ArgumentParser:
@@ -564,6 +581,12 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--exposure", type=float, default=1.0, help="linear exposure before sRGB (default 1)")
     rl.add_argument("--no-progress", action="store_true", help="no progress bar")
     rl.add_argument("-q", "--quiet", action="store_true")
+    c = sub.add_parser("cache", help="show (--info) or empty (--clear) the disk cache")
+    g = c.add_mutually_exclusive_group()
+    g.add_argument("--info", action="store_true", help="directory, entries, size, cap, times (default)")
+    g.add_argument("--clear", action="store_true", help="delete the cache's entries")
+    c.add_argument("--dir", help="cache directory (default: $MI_SHPROD_CACHE, else "
+                                 "$XDG_CACHE_HOME/mi_shprod, else ~/.cache/mi_shprod)")
     return ap
 
 
@@ -599,6 +622,8 @@ def main(argv=None) -> int:
                          shading=a.shading, spp=a.spp, variant=a.variant, props=parse_props(a.set),
                          params=parse_params(a.param), gif_fps=a.gif_fps, exposure=a.exposure,
                          progress=not a.no_progress, quiet=a.quiet)
+        elif a.cmd == "cache":
+            cache_command(clear=a.clear, directory=a.dir)
         elif a.cmd == "demo":
             demo(spp=a.spp, ref_spp=a.ref_spp, variant=a.variant, out=a.output, ref_seeds=a.ref_seeds,
                  ref_cache=not a.no_ref_cache)

@@ -123,7 +123,7 @@ def build_parser(prog="python -m mi_shprod.bench render"):
     ap.add_argument("--variant", default=None, help="Mitsuba variant (default llvm_ad_rgb, cuda_ad_rgb if present)")
     ap.add_argument("--ref-cache", default=None,
                     help="cache folder of the references (default: mi_shprod.validation.reference's, "
-                         "$MI_SHPROD_CACHE or .cache/mi_shprod; files under refs/)")
+                         "the disk cache directory: $MI_SHPROD_CACHE, else $XDG_CACHE_HOME/mi_shprod or ~/.cache/mi_shprod; files under refs/)")
     ap.add_argument("--keep-vis-cache", action="store_true",
                     help="keep DIR/cache (visibility vectors) from an earlier run: precompute times then "
                          "show cache hits")

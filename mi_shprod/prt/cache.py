@@ -1,7 +1,23 @@
 """On-disk cache of precomputed PRT vectors (``.npz`` files).
 
-Location: the integrator's ``cache_dir`` property, else ``$MI_SHPROD_CACHE``,
-else ``.cache/mi_shprod`` under the current directory. Keys are SHA-256 hashes of
+Location (:func:`cache_dir`): the integrator's ``cache_dir`` property, else
+``$MI_SHPROD_CACHE``, else ``$XDG_CACHE_HOME/mi_shprod`` where ``XDG_CACHE_HOME``
+is set, else ``~/.cache/mi_shprod`` -- a user cache directory, never the
+working directory. Visibility entries are ``<dir>/<key[:2]>/<key>.npz``, the
+validation's path-traced references ``<dir>/refs/<key>.npz`` (``key``: 64 hex
+digits); nothing else under the directory is a cache entry (e.g. the scene
+generator's assets in ``<dir>/scenegen`` are not).
+
+Size cap (:func:`max_bytes`): 2 GiB by default, ``$MI_SHPROD_CACHE_MAX_MB``
+(megabytes, 2**20 bytes; 0 = no cap) overrides it. After every save
+(:func:`enforce_cap`) the least recently *used* entries (file mtime: a
+successful load touches its entry) are deleted until the entries' total size
+is within the cap; the entry just written is never deleted, and an entry that
+another process deleted first is simply skipped. Loads never walk the
+directory; a save lists it (one level of sub-folders). ``python -m mi_shprod
+cache --info`` / ``--clear`` show and empty it (:func:`info`, :func:`clear`).
+
+Keys are SHA-256 hashes of
 everything a precomputed vector depends on: the geometry of *every* shape in the
 scene (visibility at one shape depends on all occluders), the shape itself and
 the side(s) it is shaded from, the SH order, what the entry holds (e.g. probe
@@ -24,6 +40,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import tempfile
 import zipfile
 
@@ -31,14 +48,195 @@ import numpy as np
 
 VERSION = 2
 ENV_VAR = "MI_SHPROD_CACHE"
-DEFAULT_DIR = os.path.join(".cache", "mi_shprod")
+MAX_ENV_VAR = "MI_SHPROD_CACHE_MAX_MB"
+DEFAULT_MAX_BYTES = 2 << 30          # 2 GiB
+MB = 1 << 20
+REFS = "refs"                        # sub-folder of the validation's references
+_ENTRY = re.compile(r"^[0-9a-f]{64}\.npz$")
+_PREFIX = re.compile(r"^[0-9a-f]{2}$")
 log = logging.getLogger("mi_shprod")
 
 
+def default_cache_dir() -> str:
+    """``$MI_SHPROD_CACHE``, else ``$XDG_CACHE_HOME/mi_shprod``, else ``~/.cache/mi_shprod``."""
+    env = os.environ.get(ENV_VAR)
+    if env:
+        return os.path.expanduser(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    if xdg:
+        return os.path.join(os.path.expanduser(xdg), "mi_shprod")
+    return os.path.join(os.path.expanduser("~"), ".cache", "mi_shprod")
+
+
 def cache_dir(user: str | None = None) -> str:
+    """``user`` (the ``cache_dir`` property / argument) if given, else :func:`default_cache_dir`."""
     if user:
         return os.path.expanduser(user)
-    return os.path.expanduser(os.environ.get(ENV_VAR) or DEFAULT_DIR)
+    return default_cache_dir()
+
+
+def max_bytes() -> int | None:
+    """The size cap in bytes: ``$MI_SHPROD_CACHE_MAX_MB`` megabytes (0: None, no cap), else
+    :data:`DEFAULT_MAX_BYTES`. A value that is not a number is ignored with a warning."""
+    text = os.environ.get(MAX_ENV_VAR, "").strip()
+    if not text:
+        return DEFAULT_MAX_BYTES
+    try:
+        mb = float(text)
+        if not mb >= 0 or mb == float("inf"):
+            raise ValueError
+    except ValueError:
+        log.warning("shprt: $%s=%r is not a size in MB >= 0; using the default cap of %d MB",
+                    MAX_ENV_VAR, text, DEFAULT_MAX_BYTES // MB)
+        return DEFAULT_MAX_BYTES
+    return None if mb == 0 else int(mb * MB)
+
+
+def is_entry(directory: str, path: str) -> bool:
+    """Whether ``path`` is named like one of the cache's own entries under ``directory``:
+    ``<dir>/<key[:2]>/<key>.npz`` or ``<dir>/refs/<key>.npz``."""
+    rel = os.path.relpath(os.path.abspath(path), os.path.abspath(directory))
+    parts = rel.split(os.sep)
+    if len(parts) != 2 or not _ENTRY.match(parts[1]):
+        return False
+    return parts[0] == REFS or (_PREFIX.match(parts[0]) is not None and parts[1].startswith(parts[0]))
+
+
+def entries(directory: str) -> list[tuple[str, int, int]]:
+    """The cache entries under ``directory`` (see :func:`is_entry`) as ``(path, bytes,
+    mtime_ns)``, least recently used first; one level of sub-folders is listed, files
+    deleted meanwhile by another process are skipped."""
+    out = []
+    try:
+        subs = [e for e in os.scandir(directory) if e.name == REFS or _PREFIX.match(e.name)]
+    except (FileNotFoundError, NotADirectoryError):
+        return out
+    for sub in subs:
+        try:
+            if not sub.is_dir(follow_symlinks=False):
+                continue
+            files = list(os.scandir(sub.path))
+        except (FileNotFoundError, NotADirectoryError):
+            continue
+        for f in files:
+            if not _ENTRY.match(f.name) or (sub.name != REFS and not f.name.startswith(sub.name)):
+                continue
+            try:
+                if not f.is_file(follow_symlinks=False):
+                    continue
+                st = f.stat(follow_symlinks=False)
+            except FileNotFoundError:
+                continue
+            out.append((f.path, st.st_size, st.st_mtime_ns))
+    out.sort(key=lambda e: (e[2], e[0]))
+    return out
+
+
+def touch(path: str):
+    """Mark an entry as used now (its mtime is the LRU clock); errors are ignored."""
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
+def enforce_cap(directory: str, keep=(), cap: int | None | str = "env") -> list[str]:
+    """Delete least recently used entries of ``directory`` until their total size is at most
+    ``cap`` bytes (default :func:`max_bytes`; None: no cap), never those in ``keep``.
+    Returns the deleted paths. Tolerates entries deleted concurrently."""
+    cap = max_bytes() if cap == "env" else cap
+    if cap is None:
+        return []
+    ents = entries(directory)
+    total = sum(e[1] for e in ents)
+    keep = {os.path.abspath(k) for k in keep if k}
+    removed = []
+    for path, size, _ in ents:
+        if total <= cap:
+            break
+        if os.path.abspath(path) in keep:
+            continue
+        try:
+            os.unlink(path)
+            removed.append(path)
+        except FileNotFoundError:
+            pass                               # another process evicted it first
+        except OSError as ex:
+            log.warning("shprt: cannot evict cache entry %s (%s)", path, ex)
+            continue
+        total -= size
+    if removed:
+        log.info("shprt: cache %s over its cap of %.0f MB: evicted %d least recently used entries",
+                 directory, cap / MB, len(removed))
+    return removed
+
+
+def info(directory: str) -> dict:
+    """``{dir, exists, entries, refs, bytes, cap, oldest, newest}`` (times: mtime in s, or None)."""
+    ents = entries(directory)
+    return {"dir": os.path.abspath(directory), "exists": os.path.isdir(directory), "entries": len(ents),
+            "refs": sum(os.path.basename(os.path.dirname(p)) == REFS for p, _, _ in ents),
+            "bytes": sum(e[1] for e in ents), "cap": max_bytes(),
+            "oldest": ents[0][2] / 1e9 if ents else None, "newest": ents[-1][2] / 1e9 if ents else None}
+
+
+def clear(directory: str) -> tuple[list[str], int, list[str]]:
+    """Delete every cache entry of ``directory`` (only files named like entries, see
+    :func:`is_entry`) and the entry sub-folders left empty. Returns ``(deleted files,
+    their bytes, deleted folders)``."""
+    removed, freed = [], 0
+    for path, size, _ in entries(directory):
+        try:
+            os.unlink(path)
+        except FileNotFoundError:
+            continue
+        removed.append(path)
+        freed += size
+    folders = []
+    try:
+        subs = sorted(e.path for e in os.scandir(directory)
+                      if (e.name == REFS or _PREFIX.match(e.name)) and e.is_dir(follow_symlinks=False))
+    except OSError:
+        subs = []
+    for sub in subs:
+        try:
+            os.rmdir(sub)                      # only succeeds where empty
+            folders.append(sub)
+        except OSError:
+            pass
+    return removed, freed, folders
+
+
+_clear = clear          # :func:`command`'s argument ``clear`` shadows the function
+
+
+def command(clear: bool = False, directory: str | None = None) -> tuple[list[str], dict]:
+    """``python -m mi_shprod cache [--clear] [--dir DIR]``: ``(lines to print, result)``.
+    Without ``clear``: the directory, entry count, total size, cap and the oldest /
+    newest entry's last use (:func:`info`); with it: :func:`clear` and what it deleted.
+    A ``directory`` that is not one raises ValueError (the default one may not exist yet)."""
+    import time
+    d = cache_dir(directory)
+    if os.path.exists(d) and not os.path.isdir(d):
+        raise ValueError(f"cache directory {d} is not a directory")
+    if directory and not os.path.isdir(d):
+        raise ValueError(f"cache directory not found: {d}")
+    mb = lambda n: f"{n / MB:.1f} MB"  # noqa: E731
+    if clear:
+        files, freed, folders = _clear(d)
+        lines = [f"removed {f}" for f in files] + [f"removed empty folder {f}" for f in folders]
+        lines.append(f"cleared {os.path.abspath(d)}: {len(files)} entries, {mb(freed)}")
+        return lines, {"dir": os.path.abspath(d), "removed": files, "bytes": freed, "folders": folders}
+    st = info(d)
+    stamp = lambda t: time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t)) if t else "-"  # noqa: E731
+    src = f"${MAX_ENV_VAR}" if os.environ.get(MAX_ENV_VAR, "").strip() else "default"
+    return [f"cache directory: {st['dir']}{'' if st['exists'] else ' (does not exist yet)'}",
+            f"entries: {st['entries']} ({st['entries'] - st['refs']} visibility, {st['refs']} reference)",
+            f"total size: {mb(st['bytes'])}",
+            f"cap: {'none' if st['cap'] is None else mb(st['cap'])} ({src}); least recently used entries "
+            "are evicted after each save",
+            f"oldest entry (last used): {stamp(st['oldest'])}",
+            f"newest entry (last used): {stamp(st['newest'])}"], st
 
 
 class Hasher:
@@ -161,6 +359,7 @@ class Cache:
             if why:
                 return self._reject(p, why)
         self.hits += 1
+        touch(p)                               # LRU recency
         return arrays, meta
 
     def _reject(self, p, why):
@@ -192,9 +391,14 @@ class Cache:
                 pass
             self._disable(f"cannot write cache entry {p!r} ({ex})")
             return None
+        try:
+            enforce_cap(self.dir, keep=(p,))
+        except OSError as ex:                  # never fail a render over eviction
+            log.warning("shprt: cache size check of %s failed (%s)", self.dir, ex)
         return p
 
 
 def _norm(v):
     """JSON round trip (tuples -> lists, numpy scalars -> Python) for comparing meta."""
     return json.loads(json.dumps(v, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
+

@@ -158,10 +158,13 @@ TABLE = (
     Prop("cache", "|bool|", True, _bool,
          "Cache precomputed visibility vectors on disk, keyed by the scene geometry, "
          "shape, shaded side(s), order, what the entry holds and sample counts; entries "
-         "are validated on load and recomputed when they do not match.", "|true|"),
+         "are validated on load and recomputed when they do not match. The directory is "
+         "capped (2 GiB, ``$MI_SHPROD_CACHE_MAX_MB`` megabytes, 0 = no cap); saves evict "
+         "the least recently used entries.", "|true|"),
     Prop("cache_dir", "|string|", "", _string,
          "Cache directory; an unusable one turns the cache off with a warning.",
-         "``$MI_SHPROD_CACHE``, else ``.cache/mi_shprod``"),
+         "``$MI_SHPROD_CACHE``, else ``$XDG_CACHE_HOME/mi_shprod``, else "
+         "``~/.cache/mi_shprod``"),
     Prop("progress", "|bool|", True, _bool,
          "Show a progress bar for long precomputations.", "|true|"),
     Prop("hide_emitters", "|bool|", False, _bool,

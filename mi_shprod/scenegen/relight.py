@@ -34,7 +34,7 @@ function. Its emitter id is ``env`` (:data:`ENV_ID`); the relighting benchmark
 rotates it about the world z axis through ``mi.traverse(scene)['env.to_world']``.
 
 Assets (PLY meshes, the EXR map and its coefficients) are written once into
-``<cache>/scenegen/`` (``<cache>``: ``$MI_SHPROD_CACHE`` or ``.cache/mi_shprod``;
+``<cache>/scenegen/`` (``<cache>``: the disk cache directory, :func:`mi_shprod.prt.cache.cache_dir`;
 or ``asset_dir``), with file names that carry the generator parameters and
 :data:`GEN_VERSION`, atomically (temporary file + ``os.replace``), so concurrent
 runs and later runs share them. Nothing here touches ``scenes/assets/``.

@@ -21,7 +21,9 @@ How
 mean is the reference image and ``std / √k`` its per-pixel standard error of
 the mean (the noise of the reference itself): an :class:`Estimate`. Results are
 cached on disk in ``<cache_dir>/refs/<key>.npz`` (``cache_dir``: the argument,
-else ``$MI_SHPROD_CACHE``, else ``.cache/mi_shprod``), where the key hashes the
+else :func:`mi_shprod.prt.cache.cache_dir`'s default, e.g. ``~/.cache/mi_shprod``;
+loads mark the entry used and saves apply the cache's size cap and LRU
+eviction, :func:`~mi_shprod.prt.cache.enforce_cap`), where the key hashes the
 scene (:func:`~mi_shprod.validation.scenes.scene_key`: file contents, referenced
 files, load parameters; or a dict's values), ``spp``, the seeds, ``max_depth``,
 ``hide_emitters``, the variant and the Mitsuba version. A loaded ``mi.Scene`` is
@@ -35,7 +37,7 @@ import time
 
 import numpy as np
 
-from ..prt.cache import Hasher, cache_dir as _cache_dir
+from ..prt.cache import Hasher, cache_dir as _cache_dir, enforce_cap, touch
 from .metrics import mask3
 from .scenes import FORMAT_VERSION, load_scene, scene_key
 
@@ -144,8 +146,10 @@ def reference(scene, spp: int = 128, seeds=DEFAULT_SEEDS, *, max_depth: int = 2,
         if cache and os.path.isfile(path):
             try:
                 with np.load(path, allow_pickle=False) as z:
-                    return Reference(z["images"], int(z["spp"]), z["seeds"].tolist(), float(z["seconds"]),
-                                     key, path, cached=True, max_depth=int(z["max_depth"]))
+                    hit = Reference(z["images"], int(z["spp"]), z["seeds"].tolist(), float(z["seconds"]),
+                                    key, path, cached=True, max_depth=int(z["max_depth"]))
+                touch(path)                    # LRU recency
+                return hit
             except Exception:
                 pass
     sc = load_scene(scene, **params)
@@ -166,4 +170,8 @@ def reference(scene, spp: int = 128, seeds=DEFAULT_SEEDS, *, max_depth: int = 2,
         np.savez_compressed(tmp, images=ref.images, spp=ref.spp, seeds=np.array(seeds),
                             seconds=secs, max_depth=max_depth)
         os.replace(tmp, path)
+        try:
+            enforce_cap(_cache_dir(cache_dir), keep=(path,))
+        except OSError:
+            pass
     return ref
