@@ -81,6 +81,8 @@ class ShapeEntry:
         self.vis = None            # this frame's copy (order after caps)
         self.vis_auto = False
         self.brdf_auto = False
+        self.vis_global = False    # order from the global property (capped like auto)
+        self.brdf_global = False
         self.brdf_capped = False
         self.ptr = None
         self.group = None
@@ -215,7 +217,7 @@ class PRTScene:
         for e in self.entries:
             old = prev.entries[e.index] if same_shapes else None
             if old is not None and prev.fps.bsdfs[e.index] == self.fps.bsdfs[e.index]:
-                for f in ("brdf", "kappa", "brdf_auto", "brdf_order_raw", "brdf_reached"):
+                for f in ("brdf", "kappa", "brdf_auto", "brdf_global", "brdf_order_raw", "brdf_reached"):
                     setattr(e, f, getattr(old, f))
                 continue
             e.brdf = _brdf.classify(e.shape.bsdf(), e.name)
@@ -237,7 +239,7 @@ class PRTScene:
         for e in self.entries:
             old = prev.entries[e.index] if same_geometry else None
             if old is not None and old.brdf.two_sided == e.brdf.two_sided:
-                e.vis_raw, e.vis_auto = old.vis_raw, old.vis_auto
+                e.vis_raw, e.vis_auto, e.vis_global = old.vis_raw, old.vis_auto, old.vis_global
             else:
                 self._visibility(scene, e)
             e.vis = _frame_view(e.vis_raw)
@@ -272,23 +274,27 @@ class PRTScene:
 
     # .....................................................................
     def _apply_caps(self):
-        """Cap ``auto`` orders where higher bands cannot change the result.
+        """Cap orders where higher bands cannot change the result.
 
         ∫ L V ρ dΩ = ⟨L·ρ, V⟩ and L·ρ has order n_L + n_ρ - 1, so bands of V at or
-        above it integrate to zero: an auto n_V is capped at n_L + n_ρ - 1 (exact,
-        not an approximation); then an auto n_ρ at n_L + n_V - 1, and an auto n_L at
-        max over shapes of n_V + n_ρ - 1. Explicit orders are kept as given.
+        above it integrate to zero: n_V is capped at n_L + n_ρ - 1 (exact, not an
+        approximation); then n_ρ at n_L + n_V - 1, and an auto n_L at max over shapes
+        of n_V + n_ρ - 1. This applies to ``auto`` orders and to orders given by the
+        *global* properties (``visibility_order``, ``brdf_order``: raising them for
+        one glossy object does not make a diffuse ground pay for bands it cannot
+        use); per-shape overrides (``visibility_orders``, ``brdf_orders``) are kept
+        as given.
         """
         cfg = self.config
         L = self.lighting
         for e in self.entries:
             v = e.vis
-            if e.vis_auto and v.mode != "none":
+            if (e.vis_auto or e.vis_global) and v.mode != "none":
                 cap = L.order + e.brdf_order - 1
                 if v.order > cap:
                     v.order, v.capped = cap, True
         for e in self.entries:
-            if e.brdf_auto:
+            if e.brdf_auto or e.brdf_global:
                 nV = e.vis.order if e.vis.mode != "none" else 1
                 cap = L.order + nV - 1
                 if e.brdf_order > cap:
@@ -306,6 +312,7 @@ class PRTScene:
         if e.brdf.kind == "projected":
             e.kappa = _brdf.kappa_for_width(_brdf.lobe_width(e.shape.bsdf()))
         e.brdf_auto = order is None
+        e.brdf_global = order is not None and e.shape.id() not in cfg.brdf_orders
         if order is None:
             e.brdf_order_raw, _, e.brdf_reached = _brdf.lobe_spectrum_order(
                 e.shape.bsdf(), e.brdf, cfg.tolerance, cfg.max_order, kappa=e.kappa)
@@ -319,6 +326,7 @@ class PRTScene:
         order = cfg.visibility_orders[sid] if sid in cfg.visibility_orders else cfg.visibility_order
         auto = order is None
         e.vis_auto = auto
+        e.vis_global = not auto and sid not in cfg.visibility_orders
         n_pre = cfg.max_order if auto else order
         pixel = (not _vis.uses_vertices(e.shape)) or cfg.pixel_visibility is True \
             or (sid and sid in cfg.pixel_visibility)

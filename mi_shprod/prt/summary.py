@@ -78,7 +78,7 @@ def summary(self) -> str:
                          "shading point; slower than per-vertex precomputation)")
         caps = [w for w, c in (("n_V", getattr(e.vis, "capped", False)), ("n_rho", e.brdf_capped)) if c]
         if caps:
-            notes.append(f"note: shape '{e.name}': auto {' and '.join(caps)} capped where higher bands "
+            notes.append(f"note: shape '{e.name}': {' and '.join(caps)} capped where higher bands "
                          "integrate to zero against the other factors (exact)")
     if getattr(cfg, "shading", "pixel") == "vertex":
         vx = [e for e in self.entries if e.site == "vertex"]

@@ -472,3 +472,21 @@ def test_unknown_shape_id_says_how_to_keep_ids(prop):
         render(scene, shprt(cache=False, **{prop: value}))
     msg = str(ex.value) + str(ex.value.__cause__)
     assert prop in msg and "teapot" in msg and "mi.load_dict(scene_dict, optimize=False)" in msg
+
+
+def test_global_orders_only_raise_what_a_shape_can_use_and_overrides_are_kept():
+    """brdf_order / visibility_order given globally are capped exactly like auto
+    orders (n_rho <= n_L + n_V - 1, n_V <= n_L + n_rho - 1: higher bands integrate
+    to zero), so raising them for a glossy object does not make a diffuse ground pay;
+    per-shape overrides stay as given. The image is unchanged (the cap is exact)."""
+    scene = mi.load_dict(scene_dict("mesh", ball_bsdf={"type": "roughconductor", "alpha": 0.1}))
+    base = dict(cache=False, light_order=3, visibility_order=4)
+    capped = shprt(brdf_order=12, **base)
+    img = render(scene, capped)
+    ent = {e.name: e for e in capped.state.entries}
+    assert ent["floor"].brdf_order == 3 + 4 - 1 and ent["floor"].brdf_capped     # n_L + n_V - 1
+    assert ent["ball"].brdf_order == 6
+    kept = shprt(brdf_order=12, brdf_orders="floor:12", **base)
+    img_kept = render(scene, kept)
+    assert {e.name: e for e in kept.state.entries}["floor"].brdf_order == 12     # override as given
+    np.testing.assert_allclose(img, img_kept, rtol=2e-4, atol=2e-5 * img_kept.max())

@@ -50,10 +50,10 @@ def test_grid_t_far_below_the_exact_bound_warns():
     scene = mi.load_dict({"type": "scene", "env": {"type": "constant"},
                           "ball": {"type": "sphere", "bsdf": {"type": "roughconductor"}},
                           "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8}}})
-    integ = mi.load_dict({"type": "shprt", "grid_t": 1, "brdf_order": 6, "cache": False})
+    integ = mi.load_dict({"type": "shprt", "grid_t": 1, "brdf_orders": "ball:6", "cache": False})
     integ.prepare_scene(scene)
     assert "WARNING: grid_t=1 is far below the exact bound" in integ.last_summary
-    near = mi.load_dict({"type": "shprt", "grid_t": 5, "brdf_order": 6, "cache": False})
+    near = mi.load_dict({"type": "shprt", "grid_t": 5, "brdf_orders": "ball:6", "cache": False})
     near.prepare_scene(scene)                               # exact t = 6: close, no warning
     assert "WARNING" not in near.last_summary
 

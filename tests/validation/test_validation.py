@@ -113,7 +113,8 @@ def test_constant_environment_on_convex_diffuse_is_albedo_times_radiance():
     inside, bg = sm.interior, sm.background
     assert inside.sum() > 300 and bg.sum() > 300
     for method in ("sphgrid", "gaunt"):
-        integ = prt(brdf_order=6, visibility_order=5, method=method, cache=False)
+        # a per-shape override is kept as given (global orders would be capped at 1 here)
+        integ = prt(brdf_orders="blob:6", visibility_order=5, method=method, cache=False)
         img, _ = V.render_prt(scene, integ, spp=4)
         e = integ.state.entries[0]
         assert e.vis.mode == "none" and integ.state.lighting.order == 1 and e.brdf_order == 6
