@@ -193,6 +193,20 @@ def _stage_lines(integ, seconds):
     return lines
 
 
+def _start(variant, out_stream=None, quiet=False):
+    """A command's printer and the variant it set: ``(say, variant)``."""
+    import mitsuba as mi
+    stream = out_stream or sys.stdout
+
+    def say(*a):
+        if not quiet:
+            print(*a, file=stream, flush=True)
+
+    v = pick_variant(variant)
+    mi.set_variant(v)
+    return say, v
+
+
 def render_file(scene_path, out: str | None = None, spp: int | None = None,
                 variant: str | None = None, reference: bool = False, ref_spp: int = 1024,
                 ref_seeds: int = 4, ref_cache: bool = True, props: dict | None = None,
@@ -204,14 +218,7 @@ def render_file(scene_path, out: str | None = None, spp: int | None = None,
     import drjit as dr
     if out:
         check_image_path(out)          # before any rendering
-    out_stream = out_stream or sys.stdout
-
-    def say(*a):
-        if not quiet:
-            print(*a, file=out_stream, flush=True)
-
-    v = pick_variant(variant)
-    mi.set_variant(v)
+    say, v = _start(variant, out_stream, quiet)
     is_file = isinstance(scene_path, (str, os.PathLike))
     if is_file and not os.path.isfile(scene_path):
         raise UsageError(f"mi_shprod: scene file not found: {scene_path}")
@@ -405,14 +412,7 @@ def relight_file(scene_path, out: str | None = None, frames: int = 72, rotate: f
     ``frame_s``, ``lighting_s``, ``shading_s``, ``image_s``, ``relit`` frames)."""
     import mitsuba as mi
     import drjit as dr
-    out_stream = out_stream or sys.stdout
-
-    def say(*a):
-        if not quiet:
-            print(*a, file=out_stream, flush=True)
-
-    v = pick_variant(variant)
-    mi.set_variant(v)
+    say, v = _start(variant, out_stream, quiet)
     if not os.path.isfile(scene_path):
         raise UsageError(f"mi_shprod: scene file not found: {scene_path}")
     if int(frames) < 1:

@@ -282,3 +282,15 @@ def tee(file=None):
 
     f = _Tee()
     return buf, (lambda *a: print(*a, file=f)), f
+
+
+def add_output_options(ap, quick: dict):
+    """The options the scene benchmarks (``render``, ``relight``) share: ``--quick``
+    (the settings in ``quick``), ``-o/--out``, ``--docs`` and ``--threads``."""
+    import os
+    ap.add_argument("--quick", action="store_true",
+                    help=f"small run: {', '.join(f'{k}={v}' for k, v in quick.items())}")
+    ap.add_argument("-o", "--out", default=os.path.join("out", "bench"), help="output folder (default out/bench)")
+    ap.add_argument("--docs", default=None,
+                    help="copy CSV/PNG/TXT here (default docs/bench, with --quick: no copy; '' = no copy)")
+    ap.add_argument("--threads", type=int, default=None, help="Dr.Jit threads (default: all cores)")

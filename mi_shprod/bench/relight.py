@@ -417,8 +417,7 @@ def _num(v):
 def build_parser(prog="python -m mi_shprod.bench relight"):
     ap = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    ap.add_argument("--quick", action="store_true",
-                    help=f"seconds-long smoke run: {', '.join(f'{k}={v}' for k, v in QUICK.items())}")
+    common.add_output_options(ap, QUICK)
     ap.add_argument("--frames", type=int, help=f"relit frames over 360 deg (default {DEFAULTS['frames']})")
     ap.add_argument("--warm", type=int, help=f"unchanged warm frames (default {DEFAULTS['warm']})")
     ap.add_argument("--modes", help=f"subset of pixel,vertex (default {DEFAULTS['modes']})")
@@ -434,14 +433,10 @@ def build_parser(prog="python -m mi_shprod.bench relight"):
                          f"its order (default {DEFAULTS['max_frame_s']:g}); a first frame slower than this "
                          "gets one warm frame")
     ap.add_argument("--axis", default="0,0,1", help="rotation axis in world space (default 0,0,1: z up)")
-    ap.add_argument("-o", "--out", default=os.path.join("out", "bench"), help="output folder (default out/bench)")
-    ap.add_argument("--docs", default=None,
-                    help="copy CSV/PNG/TXT here (default docs/bench; with --quick: no copy; '' = no copy)")
     ap.add_argument("--asset-dir", default=None,
                     help="where the scene assets are written (default <cache>/scenegen)")
     ap.add_argument("--keep-vis-cache", action="store_true",
                     help="keep DIR/cache (visibility) from an earlier run: precompute times then show cache hits")
-    ap.add_argument("--threads", type=int, default=None, help="Dr.Jit threads (default: all cores)")
     ap.add_argument("--variant", default=None, help="Mitsuba variant (default llvm_ad_rgb, cuda_ad_rgb if present)")
     ap.add_argument("--no-plot", action="store_true")
     return ap

@@ -96,11 +96,7 @@ def build_parser(prog="python -m mi_shprod.bench render"):
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--scenes", nargs="*", help="scene stems (e.g. scene_a_diffuse or a_diffuse); "
                                                 "default: every scenes/*.xml")
-    ap.add_argument("--quick", action="store_true",
-                    help=f"small run: {', '.join(f'{k}={v}' for k, v in QUICK.items())}")
-    ap.add_argument("--out", default=os.path.join("out", "bench"), help="output folder (default out/bench)")
-    ap.add_argument("--docs", default=None,
-                    help="copy CSV/PNG/TXT here (default docs/bench, with --quick: no copy; '' = no copy)")
+    common.add_output_options(ap, QUICK)
     ap.add_argument("--res", help=f"sweep resolution WxH (default {DEFAULTS['res']})")
     ap.add_argument("--spp", type=int, help=f"PRT samples per pixel (default {DEFAULTS['spp']})")
     ap.add_argument("--ref-spp", type=int, help=f"reference spp (default {DEFAULTS['ref_spp']})")
@@ -119,7 +115,6 @@ def build_parser(prog="python -m mi_shprod.bench render"):
     ap.add_argument("--fps-repeat", type=int, help=f"FPS steady renders (default {DEFAULTS['fps_repeat']})")
     ap.add_argument("--no-fps", action="store_true", help="skip the FPS table")
     ap.add_argument("--no-sweep", action="store_true", help="only the FPS table")
-    ap.add_argument("--threads", type=int, default=None, help="Dr.Jit threads (default: all cores)")
     ap.add_argument("--variant", default=None, help="Mitsuba variant (default llvm_ad_rgb, cuda_ad_rgb if present)")
     ap.add_argument("--ref-cache", default=None,
                     help="cache folder of the references (default: mi_shprod.validation.reference's, "

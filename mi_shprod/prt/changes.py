@@ -108,11 +108,12 @@ def fingerprint(obj, exclude_nested: bool = False) -> Fingerprint:
                 if dr.grad_enabled(v):
                     grads.append(k)
     ptr = mi.ShapePtr(obj) if isinstance(obj, mi.Shape) else None
-    ident = (obj.class_name(), id(obj)) if ptr is None else (obj.class_name(), id(obj), _ptr_id(ptr))
+    ident = (obj.class_name(), id(obj)) if ptr is None else (obj.class_name(), id(obj), shape_ptr_id(ptr))
     return Fingerprint((ident, tuple(items)), tuple(refs), tuple(grads))
 
 
-def _ptr_id(ptr) -> int:
+def shape_ptr_id(ptr) -> int:
+    """The registry id of a ``mi.ShapePtr`` (distinguishes shapes that reuse an address)."""
     import numpy as np
     import drjit as dr
     import mitsuba as mi

@@ -29,11 +29,11 @@ class SceneFingerprints:
     and the emitters."""
 
     def __init__(self, scene):
-        import mitsuba as mi
         shapes = list(scene.shapes())
         self.scene = scene                      # kept alive: id() stays unique
-        self.shape_ptrs = tuple(_ptr_id(mi.ShapePtr(s)) for s in shapes)
         self.geometry = tuple(fingerprint(s, exclude_nested=True) for s in shapes)
+        # the shapes' identities (class, object, registry id) are part of their fingerprints
+        self.shape_ptrs = tuple(fp.key[0] for fp in self.geometry)
         self.bsdfs = tuple(fingerprint(s.bsdf()) for s in shapes)
         self.emitters = tuple(fingerprint(e) for e in scene.emitters())
 
@@ -391,12 +391,6 @@ class PRTScene:
     def shade(self, scene, ray, active=True):
         """Radiance of camera rays and the hit mask (:func:`shading.shade`)."""
         return _shading.shade(self, scene, ray, active)
-
-
-def _ptr_id(ptr) -> int:
-    import mitsuba as mi
-    import drjit as dr
-    return int(np.asarray(dr.reinterpret_array(mi.UInt32, ptr)).reshape(-1)[0])
 
 
 def _frame_view(raw):
