@@ -392,8 +392,8 @@ def extreme_lanes(lane, results, Float):
       all 0 (e.g. zero visibility) is not flagged by it.
 
     It runs as a small kernel after the product's (reading the result and four
-    columns per input: evaluating it *with* the product kernel slowed that by ~18 %
-    at n = 16). Flagged lanes are computed again scaled (``product._checked``)."""
+    columns per input; a separate kernel measured faster than one fused into the
+    product's). Flagged lanes are computed again scaled (``product._checked``)."""
     import drjit as dr
     UInt, Int, mant, bias, S = _exp_bits(Float)
     Int32 = dr.int32_array_t(Float)

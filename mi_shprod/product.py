@@ -38,13 +38,10 @@ are computed this way directly) with every lane input scaled per lane by
 ``2^Σe`` in at most three exact steps (:func:`mi_shprod.forms.scale_lanes`,
 :func:`~mi_shprod.forms.restore_scale`). Powers of two are exact, so neither
 path changes rounding, and the scale is a detached (piecewise constant) factor,
-so gradients are those of the unscaled maths. Cost at 2^18 lanes, k = 2-3,
-float32, LLVM, 1-2 threads, against the unscaled code: SoA inputs with the
-check -9 to +3 % at n = 10 and -2 to +5 % at n = 16 (run-to-run noise is about
-±5 %), +5 to +16 % at n = 5 (about 1 ms per call for the check kernel and its
-synchronization); scaling SoA inputs always measured +22-33 % instead (it must
-read every coefficient before the row loop); the always-scaled tensor path
-0-14 %. The rerun happens only for inputs of extreme range. The scaled products stay in
+so gradients are those of the unscaled maths. Checking and rerunning (rather than
+always scaling SoA inputs, which must read every coefficient before the row loop)
+was chosen by measurement (figures in the closing note of the issue that added it).
+The rerun happens only for inputs of extreme range. The scaled products stay in
 range while ``k · log2(4 n² / 3.5) < 128`` in float32 (up to k = 10 inputs at
 n = 64, broadcast ones included); beyond that an overflow can still give NaN.
 
@@ -224,8 +221,8 @@ def _checked(P, build, dc):
     call runs again scaled (inputs of extreme dynamic range only). Inside symbolic
     or frozen scopes (no evaluation allowed), and for tensor inputs, the scaled
     variant runs directly and stays lazy: a tensor's rows are interleaved, so the
-    check's read of four coefficients per lane touches most of its memory again
-    (+31 % at n = 5, 2^18 lanes), while scaling its gathered columns costs 0-14 %.
+    check's read of four coefficients per lane would touch most of its memory again,
+    while scaling its gathered columns is cheap (measured when this was chosen).
     """
     import drjit as dr
     if P.kind == "tensor" or not can_synchronize():
