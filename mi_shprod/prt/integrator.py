@@ -47,7 +47,13 @@ Changing the scene between frames the Mitsuba way (``params = mi.traverse(scene)
 ``params[...] = ...``, ``params.update()``) is noticed at O(1) cost per frame (see
 ``mi_shprod.changes``) and redoes only what depends on the change: the lighting
 for emitter parameters, one shape's BRDF for its BSDF parameters, visibility for
-geometry. Gradients: the SH lighting and the visibility are precomputed on the
+geometry. Moving shapes: name them in ``dynamic`` (shadow fields, ``mi_shprod.prt.dynamic``).
+Each gets an occlusion field around its rest pose; the other shapes' visibility is
+precomputed against the static shapes only, and each frame the fields of the
+dynamic shapes in range join the product at their own orders (``oof_orders``):
+moving a dynamic shape (``vertex_positions``, ``to_world``) recovers its rigid
+motion and re-casts no receiver ray. A shape not named ``dynamic`` that moves
+has its scene's visibility recomputed. Gradients: the SH lighting and the visibility are precomputed on the
 host, so a render whose emitter or shape-geometry parameters have gradients
 enabled raises an error instead of returning zero gradients; BSDF parameters
 (e.g. a diffuse reflectance) do receive gradients.
@@ -172,6 +178,8 @@ def _define_class():
             passes = _passes(scene, sensor, spp, self.config.max_wavefront) if develop else [int(spp)]
             self._in_render = True
             self._frame = state
+            if state.dynamic is not None:
+                state.dynamic.lanes_by_k = {}
             try:
                 # shading='vertex': the vertex colours once for the whole call (all passes)
                 vf = self._vertex.prepare(state, scene, sensor, self._fps) \
@@ -198,6 +206,12 @@ def _define_class():
             t2 = time.perf_counter()
             self.timings = {"prepare": t1 - t0, "shading": t2 - t1, "total": t2 - t0,
                             "passes": len(passes), "precomputed": state is not before}
+            if state.dynamic is not None:
+                # shading lanes per number of product inputs k (vertex-site lanes only
+                # when the vertex colours were recomputed this call)
+                self.timings["lanes_by_k"] = dict(sorted(state.dynamic.lanes_by_k.items()))
+                self.timings["moved"] = [d.name for d in state.dynamic.shapes.values() if d.moved] \
+                    if state is not before else []
             if vf is not None:
                 self.timings.update({"vertex": vf.seconds, "vertex_lanes": 0 if vf.reused else vf.lanes,
                                      "vertex_reused": vf.reused})

@@ -15,8 +15,9 @@ import numpy as np
 from . import brdf as _brdf
 from . import lighting as _lighting
 from . import orders as _orders
+from . import rigid as _rigid
 from . import visibility as _vis
-from .cache import Cache, Hasher, geometry_hashes
+from .cache import Cache, Hasher, geometry_hashes, shape_geometry_hash
 from .changes import fingerprint
 from .orders import PropertyError
 from .properties import Config
@@ -87,6 +88,7 @@ class ShapeEntry:
         self.ptr = None
         self.group = None
         self.site = "pixel"        # where it is shaded: 'pixel' (camera hits) or 'vertex'
+        self.dynamic = False       # named by the 'dynamic' property (moves rigidly; has an OOF)
 
 
 class Group:
@@ -96,9 +98,11 @@ class Group:
     the members' mesh vertices, shaded once per frame: :mod:`.vertex_shading`)."""
 
     def __init__(self, key, n_L, n_V, n_rho, vmode, kind, gray, kappa, grid_t, two_sided=False,
-                 site="pixel"):
+                 site="pixel", dynamic=False, cast_scene=None):
         self.key = key
         self.site = site
+        self.dynamic = dynamic          # the group of one dynamic shape (its own group)
+        self.cast_scene = cast_scene    # scene the render-time visibility rays are cast in
         self.n_L, self.n_V, self.n_rho = n_L, n_V, n_rho
         self.vmode, self.kind, self.gray, self.kappa = vmode, kind, gray, kappa
         self.two_sided = two_sided
@@ -143,7 +147,9 @@ class PRTScene:
         self.fps = fps if fps is not None else SceneFingerprints(scene)
         self.timings = {}
         self.warnings = []
+        self.warnings_extra = []
         self.reused = []
+        self.dynamic = None
         t0 = time.perf_counter()
         cfg = config
         self.cache = previous.cache if previous is not None else Cache(cfg.cache_dir, cfg.cache)
@@ -203,6 +209,8 @@ class PRTScene:
                  for sid in table]
         if cfg.pixel_visibility is not True:
             named += [("pixel_visibility", sid) for sid in sorted(cfg.pixel_visibility)]
+        named += [("dynamic", sid) for sid in sorted(cfg.dynamic)]
+        named += [("oof_orders", sid) for sid in sorted(cfg.oof_orders)]
         for prop, sid in named:
             if sid not in seen:
                 raise PropertyError(
@@ -210,6 +218,13 @@ class PRTScene:
                     f"(shape ids: {', '.join(ids) if ids else 'none'}). Note that Mitsuba merges meshes "
                     "sharing a BSDF when it loads a scene: keep ids with mi.load_file(path, "
                     "optimize=False) or mi.load_dict(scene_dict, optimize=False).")
+        for sid in cfg.oof_orders:
+            if sid not in cfg.dynamic:
+                raise PropertyError(f"shprt: property 'oof_orders' names shape '{sid}', which is not "
+                                    f"dynamic (dynamic: {', '.join(sorted(cfg.dynamic)) or 'none'}); only "
+                                    "dynamic shapes have occlusion fields")
+        for e in self.entries:
+            e.dynamic = bool(e.shape.id()) and e.shape.id() in cfg.dynamic
         same_shapes = prev is not None and prev.fps.shape_ptrs == self.fps.shape_ptrs
 
         # -- BRDFs (classification errors first: they are cheap); redone per changed BSDF
@@ -228,20 +243,44 @@ class PRTScene:
             e.brdf_order = e.brdf_order_raw
         self.timings["brdf"] = time.perf_counter() - t1
 
-        # -- visibility (recomputed when any geometry changed)
+        # -- visibility (recomputed when any geometry changed; with dynamic shapes,
+        # when a static shape's did, and per dynamic shape when it moved non-rigidly)
         t2 = time.perf_counter()
         same_geometry = same_shapes and prev.fps.geometry == self.fps.geometry
+        recompute = set()
+        if cfg.dynamic:
+            static_same, recompute = _dynamic.setup(self, scene, prev, same_shapes)
+            same_geometry = static_same
         if same_geometry:
             self.geometry_hash, self.shape_hashes, self.eps = prev.geometry_hash, prev.shape_hashes, prev.eps
         else:
             self.geometry_hash, self.shape_hashes = geometry_hashes(scene)
             self.eps = cfg.ray_offset if cfg.ray_offset > 0 else _vis.default_eps(scene)
+        if cfg.dynamic:
+            # keys of the static shapes' entries: the static geometry only (a moved
+            # dynamic shape does not invalidate them); of a dynamic one: its own
+            static_hash = Hasher("static", *sorted(self.shape_hashes[e.index] for e in self.entries
+                                                   if not e.dynamic)).hexdigest()
+            progress = _progress_bar() if cfg.progress else None
         for e in self.entries:
-            old = prev.entries[e.index] if same_geometry else None
+            old = prev.entries[e.index] if same_geometry and e.index not in recompute else None
+            if cfg.dynamic and e.dynamic and e.index not in recompute:
+                old = prev.entries[e.index]     # carried by its motion (setup() checked it)
             if old is not None and old.brdf.two_sided == e.brdf.two_sided:
                 e.vis_raw, e.vis_auto, e.vis_global = old.vis_raw, old.vis_auto, old.vis_global
-            else:
+            elif not cfg.dynamic:
                 self._visibility(scene, e)
+            elif not e.dynamic:
+                self._visibility(self.dynamic.static_scene, e, scope=static_hash)
+            else:                               # a dynamic shape's rest pose: its geometry now
+                d = self.dynamic.shapes[e.index]
+                d.kind, d.rest = _rigid.rest_geometry(e.shape)
+                d.pose, d.moved = _rigid.Pose(), True
+                d.rest_hash = shape_geometry_hash(e.shape)
+                self.shape_hashes = [d.rest_hash if i == e.index else h
+                                     for i, h in enumerate(self.shape_hashes)]
+                self._visibility(_vis.sub_scene([e.shape]), e, scope=Hasher("self", d.rest_hash).hexdigest())
+                _dynamic.build_field(self, d, progress)
             e.vis = _frame_view(e.vis_raw)
         if same_geometry:
             self.reused.append("visibility")
@@ -260,16 +299,25 @@ class PRTScene:
             two = bool(e.brdf.two_sided) if vmode == "pixel" else False
             e.site = _vertex_shading.site(cfg, e)
             key = (vmode, nV, e.brdf_order, e.brdf.kind, e.brdf.gray, kappa, two, e.site)
+            cast_scene = scene
+            if cfg.dynamic:     # a dynamic shape is its own group (its pose, its fields)
+                key += (("dynamic", e.index) if e.dynamic else ("static",),)
+                cast_scene = _vis.sub_scene([e.shape]) if e.dynamic and vmode == "pixel" \
+                    else self.dynamic.static_scene
             g = self.groups.get(key)
             if g is None:
                 g = Group(key, self.lighting.order, nV, e.brdf_order, vmode, e.brdf.kind,
-                          e.brdf.gray, kappa, cfg.grid_t, two, site=e.site)
+                          e.brdf.gray, kappa, cfg.grid_t, two, site=e.site, dynamic=e.dynamic,
+                          cast_scene=cast_scene)
                 if vmode == "pixel":
                     g.rule = _vis.SphereRule(nV, cfg.pixel_visibility_samples)
                 self.groups[key] = g
             g.members.append(e)
             e.group = g
-        self.warnings = _summary.warnings(self)
+        if cfg.dynamic:
+            _dynamic.frame_fields(self, same_geometry)
+            self.timings["fields"] = self.dynamic.time
+        self.warnings = _summary.warnings(self) + self.warnings_extra
         self.timings["precompute"] = time.perf_counter() - t0
 
     # .....................................................................
@@ -287,20 +335,24 @@ class PRTScene:
         """
         cfg = self.config
         L = self.lighting
+        # with dynamic shapes, the other factors also include the fields (and the
+        # static-shadow term) that may multiply in: their orders raise each cap
+        extra = {e.index: _dynamic.extra_orders(self, e) for e in self.entries}
         for e in self.entries:
             v = e.vis
             if (e.vis_auto or e.vis_global) and v.mode != "none":
-                cap = L.order + e.brdf_order - 1
+                cap = L.order + e.brdf_order - 1 + extra[e.index]
                 if v.order > cap:
                     v.order, v.capped = cap, True
         for e in self.entries:
             if e.brdf_auto or e.brdf_global:
                 nV = e.vis.order if e.vis.mode != "none" else 1
-                cap = L.order + nV - 1
+                cap = L.order + nV - 1 + extra[e.index]
                 if e.brdf_order > cap:
                     e.brdf_order, e.brdf_capped = cap, True
         if cfg.light_order is None and L.kind != "constant":
-            cap = max((e.vis.order if e.vis.mode != "none" else 1) + e.brdf_order - 1 for e in self.entries)
+            cap = max((e.vis.order if e.vis.mode != "none" else 1) + e.brdf_order - 1 + extra[e.index]
+                      for e in self.entries)
             if L.order > cap:
                 L.order, L.capped = cap, True
 
@@ -319,8 +371,11 @@ class PRTScene:
         else:
             e.brdf_order_raw, e.brdf_reached = order, True
 
-    def _visibility(self, scene, e: ShapeEntry):
-        """Compute (or load from the disk cache) the shape's visibility: ``e.vis_raw``."""
+    def _visibility(self, scene, e: ShapeEntry, scope=None):
+        """Compute (or load from the disk cache) the shape's visibility: ``e.vis_raw``.
+
+        ``scene``: the scene its rays are cast in; ``scope``: the hash of that
+        scene's geometry in the cache key (default: the whole scene's)."""
         cfg = self.config
         sid = e.shape.id()
         order = cfg.visibility_orders[sid] if sid in cfg.visibility_orders else cfg.visibility_order
@@ -345,7 +400,7 @@ class PRTScene:
         needs_coeffs = holds != "probe"
         # keyed by the shape's own geometry, not its index: mi.load_dict does not keep
         # the order of scene.shapes() from one load to the next
-        key = Hasher("visibility", self.geometry_hash, self.shape_hashes[e.index], sid, e.cls, mode, holds, two,
+        key = Hasher("visibility", scope or self.geometry_hash, self.shape_hashes[e.index], sid, e.cls, mode, holds, two,
                      n_pre, rule.n_theta, rule.n_phi, float(self.eps)).hexdigest()
         expect = {"kind": "visibility", "shape": e.name, "mode": mode, "holds": holds,
                   "two_sided": two, "order": n_pre, "rule": [rule.n_theta, rule.n_phi],
@@ -446,3 +501,4 @@ def _progress_bar():
 from . import shading as _shading  # noqa: E402  (they use the classes above)
 from . import summary as _summary  # noqa: E402
 from . import vertex_shading as _vertex_shading  # noqa: E402
+from . import dynamic as _dynamic  # noqa: E402

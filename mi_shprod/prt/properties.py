@@ -74,6 +74,16 @@ def _int(lo, hi):
 METHODS = ("sphgrid", "gaunt", "recursive")
 WINDOWS = ("none", "hann", "lanczos")
 SHADINGS = ("pixel", "vertex")
+STATIC_SHADOWS = ("lattice", "none")
+NONRIGID = ("recompute", "error")
+
+
+def _dynamic_ids(value, name):
+    ids = _o.parse_id_list(value, name)
+    if ids is True:
+        raise PropertyError(f"shprt: property '{name}' must name shape ids (comma separated); "
+                            "'all' is not accepted (a static receiver needs no occlusion field)")
+    return ids
 
 TABLE = (
     Prop("light_order", "|int| or |string|", "auto", _order,
@@ -122,6 +132,42 @@ TABLE = (
          "from the camera shade to 0 for one-sided BSDFs, darkening silhouette "
          "triangles). Analytic shapes and render-time-visibility shapes stay per pixel.",
          "``pixel``"),
+    Prop("dynamic", "|string|", "", _dynamic_ids,
+         "Shape ids (comma separated) that may move rigidly between frames (shadow fields, "
+         "Zhou et al. 2005; see ``mi_shprod.prt.dynamic``). Each gets an object occlusion "
+         "field (OOF) precomputed once around its rest pose; every other shape's visibility "
+         "is precomputed against the static shapes only, and at render time the OOFs of "
+         "the dynamic shapes in range multiply in: ∫ L ρ V_self Π_j V_j dω, a product of "
+         "3 + J inputs at their own orders. Move them the Mitsuba way (``vertex_positions`` "
+         "of meshes, ``to_world`` of analytic shapes, then ``params.update()``): the rigid "
+         "motion is recovered from the geometry and nothing is re-cast.", "none"),
+    Prop("oof_orders", "|string|", "", _overrides,
+         "Per-shape SH order of the occlusion fields of dynamic shapes, e.g. "
+         "``\"blob:9, ball:3\"`` (integers or ``auto``: from the field's transfer "
+         "spectrum). Unlisted dynamic shapes use ``visibility_order``.", "``visibility_order``"),
+    Prop("oof_shells", "|int|", 16, _int(2, 256),
+         "Concentric spheres of an occlusion field (radii geometric between "
+         "``oof_inner`` and ``oof_extent`` bounding radii).", "16"),
+    Prop("oof_directions", "|int|", 32, _int(2, 512),
+         "Latitudes N_θ of an occlusion field's direction grid per sphere (N_φ = 2 N_θ).", "32"),
+    Prop("oof_inner", "|float|", 0.2, _float_in(0.0, 1.0, open_lo=True),
+         "Radius of an occlusion field's innermost sphere, in bounding radii.", "0.2"),
+    Prop("oof_extent", "|float|", 8.0, _float_in(1.0, 1e4, open_lo=True),
+         "Radius beyond which a dynamic shape casts no shadow, in bounding radii (the "
+         "solid angle it could block there is at most 2π(1 − √(1 − 1/b²)): 0.4 % of the "
+         "sphere at 8).", "8"),
+    Prop("static_shadows", "|string|", "lattice", _choice(*STATIC_SHADOWS),
+         "How static shapes shadow dynamic ones. ``lattice``: on each frame where a "
+         "dynamic shape moved, the static shapes' visibility is cast at the 3×3×3 cell "
+         "centres of its moved bounding cube (27 points, ``visibility_samples`` rays each) "
+         "and interpolated trilinearly at its shading points (exact for distant or large "
+         "occluders such as a ground plane, parallax error for close ones). ``none``: they "
+         "do not (the model of Zhou et al. 2005; no ray after the precomputation).",
+         "``lattice``"),
+    Prop("nonrigid", "|string|", "recompute", _choice(*NONRIGID),
+         "What a dynamic shape that changed non-rigidly (scaled, deformed) gets: "
+         "``recompute`` (a logged warning; its field and visibility are recomputed from "
+         "its new geometry, which becomes its rest pose) or ``error``.", "``recompute``"),
     Prop("visibility_samples", "|int|", 2048, _int(1, 1 << 20),
          "Number of ray directions per vertex (or shading point) over the sphere for "
          "the visibility projection: a Gauss-Legendre × uniform grid N_θ × 2N_θ with "

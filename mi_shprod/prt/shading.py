@@ -68,7 +68,8 @@ def _visibility_lanes(self, g, scene, si, uv):
     if g.vmode == "none":
         return None
     if g.vmode == "pixel":
-        return _vis.shading_point_visibility(scene, si, g.n_V, g.rule, two_sided=g.two_sided)
+        cast_in = g.cast_scene if g.cast_scene is not None else scene
+        return _vis.shading_point_visibility(cast_in, si, g.n_V, g.rule, two_sided=g.two_sided)
     V = None
     for e in g.members:
         bufs = e.vis.buffers_for_render()
@@ -80,13 +81,24 @@ def _visibility_lanes(self, g, scene, si, uv):
     return V
 
 def _shade_group(self, g, scene, si, uv):
-    return _shade_lanes(self, g, si, _visibility_lanes(self, g, scene, si, uv))
+    return shade_points(self, g, si, _visibility_lanes(self, g, scene, si, uv))
 
 
-def _shade_lanes(self, g, si, V):
+def shade_points(self, g, si, V):
+    """Exitant radiance of group ``g`` at ``si`` with its visibility ``V``, the one
+    entry point of both sites: with dynamic shapes in the scene, their fields join
+    the product (:func:`mi_shprod.prt.dynamic.shade`)."""
+    if self.dynamic is not None:
+        from . import dynamic as _dynamic
+        return _dynamic.shade(self, g, si, V, _shade_lanes)
+    return _shade_lanes(self, g, si, V)
+
+
+def _shade_lanes(self, g, si, V, extra=()):
     """Exitant radiance (Spectrum, not clamped) of group ``g`` at the points ``si``
     (``si.wi`` toward the viewer, in the shading frame; ``si.shape`` set) with
-    visibility ``V`` (n_V² Floats, or None for V ≡ 1): ∫ L V ρ dΩ per channel."""
+    visibility ``V`` (n_V² Floats, or None for V ≡ 1) and further visibility factors
+    ``extra`` (lists of SH Floats, any orders): ∫ L V Π extra ρ dΩ per channel."""
     import mitsuba as mi
     import drjit as dr
     C = self.channels
@@ -108,42 +120,48 @@ def _shade_lanes(self, g, si, V):
             lit = front
         lobe = _brdf.diffuse_lobe(g.n_rho, nrm)
         albedo = si.bsdf().eval_diffuse_reflectance(si, lit)
-        I = _integrals(self, g, V, [lobe], shared=True)
+        I = _integrals(self, g, V, [lobe], shared=True, extra=extra)
         out = mi.Spectrum(*[albedo[c] * I[c] for c in range(C)])
         return dr.select(lit, out, 0.0)
     rho = _brdf.project_lobe(si, g.n_rho, samples=self.config.brdf_samples, kappa=g.kappa)
     if g.gray:
-        I = _integrals(self, g, V, [rho[0]], shared=True)
+        I = _integrals(self, g, V, [rho[0]], shared=True, extra=extra)
     else:
-        I = _integrals(self, g, V, rho, shared=False)
+        I = _integrals(self, g, V, rho, shared=False, extra=extra)
     return mi.Spectrum(*I)
 
-def _integrals(self, g, V, lobes, shared):
-    """∫ L_c V ρ dΩ per channel c. ``lobes``: [ρ] (shared by channels) or [ρ_c]."""
+def _integrals(self, g, V, lobes, shared, extra=()):
+    """∫ L_c V Π extra ρ dΩ per channel c. ``lobes``: [ρ] (shared by channels) or [ρ_c].
+
+    ``sphgrid``: one generalized product integral of all inputs on the exact grid of
+    their orders (or ``grid_t``); ``gaunt``: the Gaunt triple product for three
+    inputs, and for more the traditional pairwise Gaunt products truncated to the
+    largest input order (as ``recursive``)."""
     import drjit as dr
     from ..product import product_integral, product_integral_channels
     method = self.config.method
     L = self.light
     C = L.shape[0]
+    lane = ([V] if V is not None else []) + list(extra)
     if method == "sphgrid":
-        lane = [V] if V is not None else []
+        # the group's grid is that of (n_L, n_V, n_rho); with more inputs the core
+        # picks the exact grid of all their orders (or the approximate grid_t)
+        t = g.t_arg if not extra else self.config.grid_t
         if shared:
-            res = product_integral_channels(L, *lane, lobes[0], t=g.t_arg)
+            res = product_integral_channels(L, *lane, lobes[0], t=t)
         else:
-            res = [product_integral(L[c], *lane, lobes[c], t=g.t_arg) for c in range(C)]
+            res = [product_integral(L[c], *lane, lobes[c], t=t) for c in range(C)]
         dr.eval(res)
         return res
     from .. import baselines as _bl
-    Vin = V if V is not None else np.array([SQRT4PI])
+    Vin = lane if lane else [np.array([SQRT4PI])]
     res = []
     for c in range(C):
         rho = lobes[0] if shared else lobes[c]
-        if method == "gaunt":
-            res.append(_bl.gaunt_triple_integral(L[c], Vin, rho))
+        if method == "gaunt" and len(Vin) == 1:
+            res.append(_bl.gaunt_triple_integral(L[c], Vin[0], rho))
         else:
-            r = _bl.recursive_product(L[c], Vin, rho, p=1)
+            r = _bl.recursive_product(L[c], *Vin, rho, p=1)
             res.append(r[0] * SQRT4PI)
     dr.eval(res)
     return res
-
-

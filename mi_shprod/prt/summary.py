@@ -90,6 +90,7 @@ def summary(self) -> str:
                      + (f"; per pixel (no per-vertex visibility): {', '.join(px)}" if px else ""))
     if self.reused:
         notes.append("reused from the previous frame: " + ", ".join(self.reused))
+    lines += _dynamic_lines(self)
     lines.append(f"  groups: {len(self.groups)} (orders / BSDF path); "
                  f"precompute total {self.timings.get('precompute', 0):.2f} s "
                  f"(lighting {self.timings.get('lighting', 0):.2f}, BRDF {self.timings.get('brdf', 0):.2f}, "
@@ -97,6 +98,27 @@ def summary(self) -> str:
     lines += ["  WARNING: " + w for w in self.warnings]
     lines += ["  " + n for n in notes]
     return "\n".join(lines)
+
+def _dynamic_lines(self) -> list:
+    """Rows of the dynamic shapes (shadow fields): field order, grid, memory, pose."""
+    import math
+    dyn = getattr(self, "dynamic", None)
+    if dyn is None:
+        return []
+    cfg = self.config
+    out = [f"  dynamic shapes (shadow fields; static_shadows={cfg.static_shadows}; visibility of the "
+           "other shapes precomputed against the static shapes only):"]
+    for d in dyn.shapes.values():
+        f = d.field
+        ang = math.degrees(math.acos(max(-1.0, min(1.0, (float(d.pose.R.trace()) - 1) / 2))))
+        pose = "rest pose" if d.pose.is_identity else \
+            f"moved: rotation {ang:.1f} deg, translation {float((d.pose.t ** 2).sum()) ** 0.5:.3g}"
+        st = "" if d.static_term is None else f"; static shadows n={d.static_order} (27-point lattice)"
+        out.append(f"    {d.name[:24]:<24} OOF order {f.order}{' (auto)' if d.oof_auto else ''}, "
+                   f"{f.grid.describe()}, {_fmt_bytes(f.memory_bytes)}, {f.time:.2f} s"
+                   f"{' [cache]' if f.cached else ''}; {pose}{st}")
+    return out
+
 
 # .....................................................................
 # shading

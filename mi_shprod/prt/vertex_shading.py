@@ -326,7 +326,7 @@ def _shade_vertices(state, g, geo, V, cam):
         si.t = mi.Float(1.0)
         si.wi = si.sh_frame.to_local(cam.toward(si.p))
         Vc = None if V is None else (V if m == M else [dr.gather(mi.Float, v, idx) for v in V])
-        col = _shading._shade_lanes(state, g, si, Vc)
+        col = _shading.shade_points(state, g, si, Vc)
         if state.config.clamp_negative:
             col = dr.maximum(col, 0.0)
         if m == M:

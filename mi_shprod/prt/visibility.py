@@ -104,6 +104,19 @@ class SphereRule:
         return (eval_sh(n, self.dirs) * self.weights[:, None]).astype(np.float32)
 
 
+def sub_scene(shapes):
+    """A Mitsuba scene holding only ``shapes`` (the same objects), for casting rays."""
+    import mitsuba as mi
+    d = {"type": "scene"}
+    ids = [s.id() for s in shapes]
+    for i, s in enumerate(shapes):
+        d[f"mi_shprod_occluder_{i}"] = s
+    scene = mi.load_dict(d, optimize=False)
+    for s, sid in zip(shapes, ids):     # load_dict names objects after their keys: undo it
+        s.set_id(sid)
+    return scene
+
+
 def default_eps(scene) -> float:
     bb = scene.bbox()
     ext = np.asarray(bb.max, dtype=np.float64) - np.asarray(bb.min, dtype=np.float64)

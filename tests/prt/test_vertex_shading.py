@@ -138,10 +138,10 @@ class LaneRecorder:
         self.calls = []
         orig = SH._integrals
 
-        def rec(state, g, V, lobes, shared):
+        def rec(state, g, V, lobes, shared, extra=()):
             arrays = list(V or []) + [x for lobe in lobes for x in lobe]
             self.calls.append((g.site, tuple(e.name for e in g.members), max(dr.width(x) for x in arrays)))
-            return orig(state, g, V, lobes, shared)
+            return orig(state, g, V, lobes, shared, extra)
         monkeypatch.setattr(SH, "_integrals", rec)
 
     def take(self):
