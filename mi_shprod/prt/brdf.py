@@ -34,8 +34,8 @@ Two paths, chosen per shape from its BSDF:
 BSDFs made only of Dirac lobes (``dielectric``, ``conductor``,
 ``thindielectric``, ...) are not low-frequency and raise :class:`BSDFError`
 naming the shape and the BSDF. ``plastic`` (a Dirac coating over a diffuse base)
-is accepted: its diffuse base is projected and its coating reflection of the
-environment is not represented (the summary notes it).
+is accepted: its diffuse base is projected, and its coating's mirror reflection
+of the environment is shaded exactly at each hit (:mod:`mi_shprod.prt.direct`).
 """
 from __future__ import annotations
 
@@ -61,12 +61,13 @@ class BRDFInfo:
     """How one shape's BSDF is shaded: ``kind`` 'diffuse' | 'projected', ``gray``,
     ``two_sided``, ``note`` (text for the summary)."""
 
-    def __init__(self, kind, cls, gray, two_sided, note=""):
+    def __init__(self, kind, cls, gray, two_sided, note="", dirac=False):
         self.kind = kind
         self.cls = cls
         self.gray = gray
         self.two_sided = two_sided
         self.note = note
+        self.dirac = dirac      # has a Dirac reflection lobe, shaded exactly (prt/direct.py)
 
     def __repr__(self):
         return f"BRDFInfo({self.kind}, {self.cls}, gray={self.gray}, two_sided={self.two_sided})"
@@ -95,9 +96,13 @@ def classify(bsdf, shape_name: str) -> BRDFInfo:
         return BRDFInfo("diffuse", "TwoSided(SmoothDiffuse)" if cls == "TwoSidedBRDF" else cls, True,
                         two_sided)
     note = ""
-    if delta:
-        note = f"'{cls}' has a Dirac lobe that is not represented (only its smooth lobes are)"
-    return BRDFInfo("projected", cls, _is_gray(bsdf), two_sided, note)
+    dirac = bool(mi.has_flag(flags, F.DeltaReflection))
+    if dirac:
+        note = (f"'{cls}' has a Dirac reflection lobe (e.g. plastic's smooth coating): shaded exactly, "
+                "a mirror ray and the environment's radiance per shading point; its smooth lobes through SH")
+    elif delta:
+        note = f"'{cls}' has a Dirac transmission lobe that is not represented (only its smooth lobes are)"
+    return BRDFInfo("projected", cls, _is_gray(bsdf), two_sided, note, dirac)
 
 
 def _canonical_si(wi_local: np.ndarray, uv: np.ndarray | None = None):

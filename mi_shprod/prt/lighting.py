@@ -16,107 +16,27 @@ Supported emitters
   world space with ``to_world``, and the SH basis is evaluated in world space.
 * ``constant``: order 1, ``L_00 = 2√π · radiance``.
 
-Anything else (``point``, ``spot``, ``directional``, area lights on shapes, ...)
-is not distant lighting that a PRT lighting vector can represent: a
-:class:`LightingError` names it. A scene without an emitter is an error too.
+* ``sunsky``: its sky projected from ``eval`` (:func:`project_sky`), its sun split
+  off and shaded exactly (:mod:`.direct`); ``directional`` lights are shaded exactly
+  too, and with ``sun_threshold`` an envmap's sun (:attr:`Lighting.direct`).
+
+Anything else (``point``, ``spot``, area lights on shapes, ...) is not distant
+lighting: a :class:`LightingError` names it (:mod:`.emitters`). A scene without an
+emitter is an error too.
 """
 from __future__ import annotations
 
 import math
-import re
 import time
 
 import numpy as np
 
+# emitter access lives in .emitters; these names stay importable from here
+from .emitters import (_SUPPORTED, LightingError, _eval_env, _frame_map, _local_dirs, _scale_of,  # noqa: F401
+                       _to_world_matrix, emitter_class, emitter_label, environment_emitter, scene_emitters)
 from .orders import order_from_spectrum, band_energy
-from ..quadrature import gauss_legendre_01, product_directions, sphere_rule
+from ..quadrature import gauss_legendre_01, sphere_rule
 from ..sh import SQRT4PI, eval_sh
-
-
-class LightingError(ValueError):
-    """The scene's emitters cannot be represented as SH distant lighting."""
-
-
-def emitter_class(emitter) -> str:
-    """The emitter's plugin class (Mitsuba's ``class_name()``, e.g. 'EnvironmentMapEmitter')."""
-    return emitter.class_name()
-
-
-def emitter_label(emitter) -> str:
-    """'envmap 'env' (file sky.exr)'-style description for error messages."""
-    kind = _SUPPORTED.get(emitter_class(emitter), emitter_class(emitter))
-    txt = f"{kind} '{emitter.id()}'" if emitter.id() else kind
-    m = re.search(r'filename\s*=\s*"([^"]*)"', str(emitter))   # only for the message
-    return txt + (f" (file {m.group(1)})" if m else "")
-
-
-_SUPPORTED = {"EnvironmentMapEmitter": "envmap", "ConstantBackgroundEmitter": "constant"}
-
-
-def environment_emitter(scene):
-    """The scene's single ``envmap``/``constant`` emitter (else :class:`LightingError`)."""
-    ems = list(scene.emitters())
-    if not ems:
-        raise LightingError(
-            "shprt: the scene has no emitter. The PRT integrator shades with distant "
-            "lighting: add an <emitter type=\"envmap\"> (or \"constant\").")
-    bad = []
-    for e in ems:
-        cls = emitter_class(e)
-        if cls not in _SUPPORTED:
-            what = cls
-            shape = e.get_shape() if hasattr(e, "get_shape") else None
-            if shape is not None:
-                what = f"area light '{cls}' on shape '{shape.id()}'"
-            elif e.id():
-                what = f"'{cls}' (id '{e.id()}')"
-            else:
-                what = f"'{cls}'"
-            bad.append(what)
-    if bad:
-        raise LightingError(
-            "shprt: unsupported emitter(s): " + ", ".join(bad) + ". Only distant lighting "
-            "(an 'envmap' or 'constant' emitter) can be projected onto SH; point, spot, "
-            "directional and area lights are not supported by this integrator.")
-    if len(ems) > 1:
-        raise LightingError(f"shprt: the scene has {len(ems)} environment emitters; "
-                            "only one is supported.")
-    return ems[0]
-
-
-def _spectrum_np(v) -> np.ndarray:
-    """Mitsuba Spectrum/Color value -> numpy [C, N] float64."""
-    import drjit as dr
-    a = np.asarray(dr.detach(v), dtype=np.float64)
-    if a.ndim == 1:
-        a = a[None, :]
-    return a
-
-
-def _eval_env(emitter, d_world: np.ndarray) -> np.ndarray:
-    """Emitter radiance toward world directions d (arriving from d): [C, N]."""
-    import mitsuba as mi
-    import drjit as dr
-    si = dr.zeros(mi.SurfaceInteraction3f, d_world.shape[0])
-    si.wi = mi.Vector3f(-d_world[:, 0], -d_world[:, 1], -d_world[:, 2])
-    return _spectrum_np(emitter.eval(si))
-
-
-def _to_world_matrix(emitter) -> np.ndarray:
-    """The 3x3 linear part of the emitter's ``to_world`` (raises, never guesses)."""
-    import mitsuba as mi
-    params = mi.traverse(emitter)
-    if "to_world" not in params:
-        raise LightingError(f"shprt: cannot read the 'to_world' transform of {emitter_label(emitter)} "
-                            f"(its parameters: {', '.join(params.keys())}); the lighting's orientation "
-                            "would be unknown")
-    M = np.array(params["to_world"].matrix, dtype=np.float64)
-    M = M.reshape(4, 4) if M.size == 16 else M[..., 0]
-    R = M[:3, :3]
-    if not (np.all(np.isfinite(R)) and abs(np.linalg.det(R)) > 1e-12):
-        raise LightingError(f"shprt: the 'to_world' transform of {emitter_label(emitter)} is singular "
-                            f"or not finite:\n{R}")
-    return R
 
 
 def envmap_quadrature(H: int, W: int, q: int = 3):
@@ -161,6 +81,8 @@ class Lighting:
         self.quadrature = quadrature
         self.time = seconds
         self.capped = False
+        self.direct = []        # DirectLight list (mi_shprod.prt.direct): shaded exactly
+        self.split_note = ""    # how an envmap's sun was (or was not) split off
 
     @property
     def channels(self) -> int:
@@ -254,17 +176,6 @@ def _project_any(emitter, n, th, wth, ph, wph, R, chunk):
     if S.min() > 0 and S.max() / S.min() < 1 + 1e-5:
         return _project(emitter, n, th, wth, ph, wph, U @ Vt, chunk)
     return _project_general(emitter, n, th, wth, ph, wph, R, chunk)
-
-
-def _local_dirs(th, ph):
-    """Mitsuba envmap local frame (Y up): d = (sinφ sinθ, cosθ, -cosφ sinθ), [Nθ, Nφ, 3]."""
-    return product_directions(np.cos(th), np.sin(th), ph, frame=_frame_map())
-
-
-def _frame_map():
-    """A: standard SH-frame coordinates s = (sinθcosφ, sinθsinφ, cosθ) -> envmap local d."""
-    # d_local = (sinφ sinθ, cosθ, -cosφ sinθ) = (s_y, s_z, -s_x)
-    return np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
 
 
 def band_rotations(G: np.ndarray, n: int):
@@ -362,19 +273,48 @@ def _rotate_band(c_loc, D):
     return c_loc @ D.T
 
 
-def project_lighting(scene, order=None, tolerance: float = 0.01, max_order: int = 12) -> Lighting:
-    """Lighting of ``scene``: the projection and its order (``order=None``: auto)."""
+def project_lighting(scene, order=None, tolerance: float = 0.01, max_order: int = 12,
+                     sun_threshold: float = 0.0) -> Lighting:
+    """Lighting of ``scene``: the SH projection of its environment and its order
+    (``order=None``: auto), and in ``.direct`` the lights shaded exactly: its
+    ``directional`` emitters, the sun of a ``sunsky``, and with ``sun_threshold > 0``
+    the brightest compact lobe of an ``envmap`` (:mod:`.direct`), each removed from
+    what SH projects."""
+    import mitsuba as mi
+    import drjit as dr
+    from . import direct as _direct
     t0 = time.perf_counter()
-    em = environment_emitter(scene)
+    em, dirs = scene_emitters(scene)
+    C = max(1, dr.size_v(mi.Spectrum))
+    lights = [_direct.directional_light(e, C) for e in dirs]
+    if em is None:
+        L = Lighting("none", None, np.zeros((C, 1)), 0.0, 1, 1.0, True,
+                     "no environment (directional lights only)", time.perf_counter() - t0)
+        L.direct = lights
+        return L
     kind = _SUPPORTED[emitter_class(em)]
     if kind == "constant":
         L = _eval_env(em, np.array([[0.0, 0.0, 1.0]]))[:, 0]
         coeffs = (SQRT4PI * L)[:, None]
         energy = float(np.sum(4 * math.pi * L * L))
-        return Lighting(kind, em, coeffs, energy, 1, 1.0, True, "constant (exact)",
-                        time.perf_counter() - t0)
+        out = Lighting(kind, em, coeffs, energy, 1, 1.0, True, "constant (exact)",
+                       time.perf_counter() - t0)
+        out.direct = lights
+        return out
     n_pre = order if order is not None else max_order
-    coeffs, energy, desc = project_envmap(em, n_pre)
+    note = ""
+    if kind == "sunsky":
+        sky, sun = _direct.sunsky_split(em, C)
+        lights += [sun] if sun is not None else []
+        coeffs, energy, desc = project_sky(sky, n_pre)
+    else:
+        proj = em
+        if sun_threshold > 0:
+            sub, sun, note = _direct.envmap_sun(em, sun_threshold, C)
+            if sub is not None:
+                proj = sub
+                lights.append(sun)
+        coeffs, energy, desc = project_envmap(proj, n_pre)
     total = float(np.sum(energy))
     bands = band_energy(coeffs)
     if order is None:
@@ -385,13 +325,26 @@ def project_lighting(scene, order=None, tolerance: float = 0.01, max_order: int 
         reached = True
     L = Lighting(kind, em, coeffs, total, n, captured, reached, desc, time.perf_counter() - t0)
     L.to_world, L.scale = _to_world_matrix(em), _scale_of(em)
+    L.direct, L.split_note = lights, note
     return L
 
 
-def _scale_of(emitter) -> float:
-    import mitsuba as mi
-    params = mi.traverse(emitter)
-    return float(np.asarray(params["scale"]).reshape(-1)[0]) if "scale" in params else 1.0
+def project_sky(emitter, n: int, n_theta: int = 256):
+    """Order-n projection of any environment emitter by its ``eval`` (e.g. the sky of
+    a ``sunsky``): Gauss–Legendre in cos θ × uniform φ over the world sphere,
+    ``n_theta`` × 2·``n_theta`` nodes (the sky's horizon is a kink, so many nodes)."""
+    nt = max(int(n_theta), 2 * n)
+    dirs, w = sphere_rule(nt, 2 * nt, phi_offset=0.5)
+    coeffs, energy = None, None
+    for s0 in range(0, dirs.shape[0], 1 << 15):
+        d = dirs[s0:s0 + (1 << 15)]
+        Lv = _eval_env(emitter, d)
+        ww = w[s0:s0 + (1 << 15)]
+        c = np.einsum("cn,n,ni->ci", Lv, ww, eval_sh(n, d))
+        e = np.einsum("cn,n->c", Lv * Lv, ww)
+        coeffs = c if coeffs is None else coeffs + c
+        energy = e if energy is None else energy + e
+    return coeffs, energy, f"GL {nt}x{2 * nt} nodes over the sphere (emitter eval)"
 
 
 def _rotation_part(M):
@@ -434,6 +387,9 @@ def relight(prev: Lighting, emitter, changed) -> Lighting | None:
                  prev.reached, prev.quadrature.split(" (relit")[0] + " (relit: rotated/scaled, not re-projected)",
                  time.perf_counter() - t0)
     L.to_world, L.scale = new_T, new_s
+    # the sun split off the map turns and scales with it
+    L.direct = [dl.transformed(R_rel, new_s / old_s) for dl in getattr(prev, "direct", [])]
+    L.split_note = getattr(prev, "split_note", "")
     return L
 
 

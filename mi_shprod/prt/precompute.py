@@ -172,7 +172,8 @@ class PRTScene:
             if self.lighting is not None:
                 self.reused.append("lighting (rotated/scaled)")
         if self.lighting is None:
-            self.lighting = _lighting.project_lighting(scene, cfg.light_order, cfg.tolerance, cfg.max_order)
+            self.lighting = _lighting.project_lighting(scene, cfg.light_order, cfg.tolerance, cfg.max_order,
+                                                       cfg.sun_threshold)
         else:
             self.lighting.order, self.lighting.capped = prev.light_order_raw, False
         self.timings["lighting"] = self.lighting.time if "lighting" not in self.reused else 0.0
@@ -350,7 +351,7 @@ class PRTScene:
                 cap = L.order + nV - 1 + extra[e.index]
                 if e.brdf_order > cap:
                     e.brdf_order, e.brdf_capped = cap, True
-        if cfg.light_order is None and L.kind != "constant":
+        if cfg.light_order is None and L.kind not in ("constant", "none"):
             cap = max((e.vis.order if e.vis.mode != "none" else 1) + e.brdf_order - 1 + extra[e.index]
                       for e in self.entries)
             if L.order > cap:

@@ -192,6 +192,13 @@ TABLE = (
          "``hann`` or ``lanczos`` (per-band factors σ_l that taper bands toward n_L, "
          "trading sharpness for less overshoot around compact bright sources; see "
          "``mi_shprod.prt.lighting.band_window``).", "``none``"),
+    Prop("sun_threshold", "|float|", 0.0, _float_in(0.0, float("inf")),
+         "Pull the brightest compact lobe (a sun) out of an ``envmap`` and shade it exactly "
+         "(a shadow ray and ``bsdf.eval`` per shading point) instead of through SH, where it "
+         "would ring: pixels brighter than ``sun_threshold`` × the map's median luminance, "
+         "connected to the brightest one and within 10° of their centre "
+         "(``mi_shprod.prt.direct``); 0 keeps the whole map in SH. ``directional`` lights and "
+         "``sunsky``'s sun are always shaded exactly.", "0 (off)"),
     Prop("clamp_negative", "|bool|", True, _bool,
          "Clamp the exitant radiance at zero. A truncated SH product can be negative "
          "where the truncated lighting rings (a sharp sun at a low n_L); radiance "

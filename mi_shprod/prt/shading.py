@@ -33,7 +33,7 @@ def shade(self, scene, ray, active=True, vertex=None):
     si = pi.compute_surface_interaction(ray, mi.RayFlags.All, active)
     valid = active & si.is_valid()
     result = dr.zeros(mi.Spectrum, dr.width(valid))
-    if not self.config.hide_emitters:
+    if not self.config.hide_emitters and self.env is not None:
         miss = active & ~valid
         result = dr.select(miss, self.env.eval(si, miss), result)
     prim_uv = mi.Point2f(pi.prim_uv)
@@ -61,6 +61,11 @@ def shade(self, scene, ray, active=True, vertex=None):
                 col = dr.maximum(col, 0.0)
             dr.scatter(result, col, sub)
             dr.eval(result)
+    if self.lighting.direct or any(e.brdf.dirac for e in self.entries):
+        # what SH does not carry (a sun, directional lights, Dirac coatings): exact, per hit
+        from . import direct as _direct
+        result = result + _direct.shade(self, scene, si, valid)
+        dr.eval(result)
     return result, valid
 
 def _visibility_lanes(self, g, scene, si, uv):

@@ -14,6 +14,8 @@ def warnings(self) -> list:
                  f"energy, less than the {100 * (1 - cfg.tolerance):.1f}% that tolerance={cfg.tolerance} "
                  "asks (a compact bright source such as a sun?): expect ringing"
                  + ("" if cfg.light_window != "none" else "; light_window='hann' reduces it")
+                 + ("; sun_threshold (e.g. 50) shades a sun exactly instead" if L.kind == "envmap"
+                    and cfg.sun_threshold == 0 else "")
                  + ("" if cfg.clamp_negative else ", and negative radiance since clamp_negative is off"))
     for e in self.entries:
         lim = [x for x, hit in (("n_rho", e.brdf_auto and not e.brdf_reached and not e.brdf_capped),
@@ -43,6 +45,11 @@ def summary(self) -> str:
         f"{'' if cfg.light_window == 'none' else f'; {cfg.light_window} window'}); "
         f"{L.quadrature}; {L.time:.2f} s",
     ]
+    if L.direct:
+        lines.append("  exact direct terms (a shadow ray and bsdf.eval per shading point, not SH): "
+                     + "; ".join(dl.describe() for dl in L.direct))
+    if getattr(L, "split_note", ""):
+        lines.append(f"  sun_threshold: {L.split_note}")
     hdr = f"  {'shape':<24} {'type':<10} {'BSDF':<20} {'n_L':>3} {'n_V':>3} {'n_rho':>5}  " \
           f"{'visibility':<26} {'grid':<16} {'precompute':>10} {'memory':>9}"
     lines.append(hdr)

@@ -69,7 +69,6 @@ def test_constant_emitter_is_order_one():
 
 
 @pytest.mark.parametrize("emitter,word", [({"type": "point"}, "PointLight"),
-                                          ({"type": "directional"}, "DirectionalEmitter"),
                                           ({"type": "spot"}, "SpotLight")])
 def test_unsupported_emitters_are_named(emitter, word):
     sc = mi.load_dict({"type": "scene", "light": emitter, "s": {"type": "sphere"}})

@@ -68,11 +68,18 @@ def _scene(kind):
 @pytest.mark.parametrize("kind", EMITTERS)
 def test_emitter_kinds(kind):
     scene = _scene(kind)
-    if kind in ("constant", "envmap"):
+    if kind in ("constant", "envmap", "sunsky"):
         em = LG.environment_emitter(scene)
         assert LG.emitter_class(em) == em.class_name()
         L = LG.project_lighting(scene, order=2)
         assert L.kind == kind and np.all(np.isfinite(L.coeffs))
+        # sunsky's sun is split off and shaded exactly
+        assert len(L.direct) == (1 if kind == "sunsky" else 0)
+        return
+    if kind == "directional":           # shaded exactly, beside no SH environment
+        assert LG.environment_emitter(scene) is None
+        L = LG.project_lighting(scene, order=2)
+        assert L.kind == "none" and len(L.direct) == 1 and not np.any(L.coeffs)
         return
     with pytest.raises(LG.LightingError) as ex:
         LG.environment_emitter(scene)

@@ -1,0 +1,287 @@
+r"""Exact direct terms beside the SH product: what is not low-frequency.
+
+A real sky is a soft dome plus a sun a fraction of a degree wide; projected to SH
+the sun needs orders far beyond any ``max_order`` (it rings instead). As in PRT
+practice the two are split (:func:`mi_shprod.prt.lighting.project_lighting`):
+
+* ``directional`` emitters: a direct light each (direction and irradiance from
+  ``emitter.sample_direction``).
+* Mitsuba's ``sunsky``: its sky goes through SH (projected from a copy of the
+  emitter with ``sun_scale = 0``), its sun is a direct light: the direction of the
+  disk's centre (``sun_direction``) and the irradiance ``∫_disk (L_sunsky − L_sky) dω``
+  (the disk's edge found by bisection along the radius, then Gauss–Legendre in the
+  radius × uniform azimuth over the disk).
+* ``envmap`` with ``sun_threshold = s > 0``: the **brightest compact lobe** is pulled
+  out. Detection: pixel luminance Y (Rec. 709 weights); if ``max Y > s · median Y``,
+  the lobe is the set of pixels with ``Y > s · median Y`` connected (8-neighbours,
+  periodic in azimuth) to the brightest one, provided it spans at most
+  ``SUN_MAX_RADIUS`` degrees around its centroid (else it is not compact and stays in
+  SH, with a note). Its pixels are replaced by the median of the pixels bordering
+  it (the sky behind the sun) in the map that SH projects; the direct light gets
+  the direction of the lobe's luminance-weighted centroid and the irradiance
+  ``Σ (L_p − L_fill) w_p`` (``w_p``: the pixel's solid-angle weight under Mitsuba's
+  bilinear lookup, rows at θ = jπ/(H−1)).
+
+At every camera hit (both shading sites), a direct light adds
+``V(x, ω_s) · f(x, ω_o, ω_s) cos θ_s · E`` with a shadow ray toward ω_s and
+``bsdf.eval`` (which includes the cosine), as Mitsuba's own direct-lighting
+integrators do: hard shadows of a point-like sun (a real 0.5° sun gives a
+penumbra ~1 % of the occluder distance wide).
+
+Dirac lobes: a BSDF with a smooth (Dirac) reflection beside its other lobes, e.g.
+``plastic``'s coating, adds the mirror term ``w · L_env(ω_r) · V(x, ω_r)`` at
+every hit (``bsdf.sample`` restricted to ``DeltaReflection``: ω_r and the weight w,
+the coating's Fresnel reflectance times its specular reflectance), with
+``L_env`` the original environment emitter (sun included) and light arriving
+through other surfaces not included, like the rest of ``shprt``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+SUN_MAX_RADIUS = 10.0      # degrees: a lobe wider than this is not a 'sun'
+_LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+class DirectLight:
+    """A light shaded exactly: unit world ``direction`` toward it, ``irradiance``
+    (numpy [C]), where it came from (``source``) and its angular radius."""
+
+    def __init__(self, direction, irradiance, source, radius_deg=0.0, detail=""):
+        d = np.asarray(direction, dtype=np.float64).reshape(3)
+        self.direction = d / np.linalg.norm(d)
+        self.irradiance = np.asarray(irradiance, dtype=np.float64).reshape(-1)
+        self.source, self.radius_deg, self.detail = source, float(radius_deg), detail
+
+    def transformed(self, R, scale=1.0):
+        """The light after the environment it came from was rotated by R and rescaled."""
+        return DirectLight(np.asarray(R) @ self.direction, self.irradiance * scale, self.source,
+                           self.radius_deg, self.detail)
+
+    def describe(self) -> str:
+        e = ", ".join(f"{x:.4g}" for x in self.irradiance)
+        d = ", ".join(f"{x:+.3f}" for x in self.direction)
+        r = f", radius {self.radius_deg:.2f} deg" if self.radius_deg > 0 else ""
+        return f"{self.source}: direction ({d}), irradiance ({e}){r}{self.detail}"
+
+
+# ---------------------------------------------------------------------------- sources
+
+def directional_light(emitter, channels: int) -> DirectLight:
+    import mitsuba as mi
+    import drjit as dr
+    it = dr.zeros(mi.Interaction3f, 1)
+    ds, w = emitter.sample_direction(it, mi.Point2f(0.5, 0.5))
+    d = np.array([float(np.asarray(ds.d[j]).ravel()[0]) for j in range(3)])
+    E = _spectrum(w, channels)
+    name = f"directional '{emitter.id()}'" if emitter.id() else "directional"
+    return DirectLight(d, E, name)
+
+
+def _spectrum(v, channels):
+    import drjit as dr
+    a = np.asarray(dr.detach(v), dtype=np.float64).reshape(-1)
+    return np.resize(a, channels) if a.size != channels else a
+
+
+def _eval(emitter, dirs):
+    """Radiance [C, N] arriving from world directions ``dirs`` [N, 3]."""
+    from .emitters import _eval_env
+    return _eval_env(emitter, np.asarray(dirs, dtype=np.float64))
+
+
+def _frame(d):
+    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(d, a)
+    u /= np.linalg.norm(u)
+    return u, np.cross(d, u)
+
+
+def sunsky_split(emitter, channels: int):
+    """(sky-only copy of a ``sunsky`` emitter, the sun as a DirectLight)."""
+    import mitsuba as mi
+    p = mi.traverse(emitter)
+
+    def f(k):
+        return float(np.asarray(p[k]).ravel()[0])
+    M = np.asarray(p["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+    sd = np.asarray(p["sun_direction"], dtype=np.float64).reshape(-1)[:3]
+    props = {"type": "sunsky", "sun_direction": [float(x) for x in sd], "turbidity": f("turbidity"),
+             "sun_scale": 0.0, "sky_scale": f("sky_scale"), "to_world": _transform(M)}
+    if "albedo.value" in p:
+        props["albedo"] = f("albedo.value")
+    sky = mi.load_dict(props)
+    d = M[:3, :3] @ sd
+    d /= np.linalg.norm(d)
+    u, v = _frame(d)
+
+    def sun_only(a):          # radial profile (all channels) at angle a [rad] along u
+        dirs = np.cos(a)[:, None] * d + np.sin(a)[:, None] * u
+        return (_eval(emitter, dirs) - _eval(sky, dirs)).sum(0)
+    lo, hi = 0.0, math.radians(SUN_MAX_RADIUS)
+    peak = sun_only(np.array([0.0]))[0]
+    if peak <= 0:
+        return sky, None
+    for _ in range(60):          # the disk's edge: where the sun's radiance falls below 1e-4 of its peak
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if sun_only(np.array([mid]))[0] > 1e-4 * peak else (lo, mid)
+    radius = hi
+    x, w = np.polynomial.legendre.leggauss(48)
+    r = 0.5 * radius * (x + 1)
+    wr = 0.5 * radius * w * np.sin(r)
+    ph = (np.arange(96) + 0.5) * (2 * math.pi / 96)
+    R, PH = np.meshgrid(r, ph, indexing="ij")
+    dirs = (np.cos(R)[..., None] * d + np.sin(R)[..., None] * (np.cos(PH)[..., None] * u
+                                                               + np.sin(PH)[..., None] * v)).reshape(-1, 3)
+    L = _eval(emitter, dirs) - _eval(sky, dirs)
+    wts = (wr[:, None] * np.full(96, 2 * math.pi / 96)[None, :]).reshape(-1)
+    E = _spectrum(L @ wts, channels)
+    name = f"sun of sunsky '{emitter.id()}'" if emitter.id() else "sun of sunsky"
+    return sky, DirectLight(d, E, name, math.degrees(radius))
+
+
+def _pixel_weights(H, W):
+    """Solid-angle weights [H] of an envmap row under Mitsuba's bilinear lookup
+    (row j at θ_j = jπ/(H−1), hat functions in θ), per pixel (× 2π/W)."""
+    th = np.arange(H) * math.pi / (H - 1)
+    x, w = np.polynomial.legendre.leggauss(8)
+    out = np.zeros(H)
+    for j in range(H):
+        for a, b in ((j - 1, j), (j, j + 1)):
+            if a < 0 or b > H - 1:
+                continue
+            t = th[a] + (th[b] - th[a]) * 0.5 * (x + 1)
+            hat = (t - th[a]) / (th[b] - th[a]) if b == j else (th[b] - t) / (th[b] - th[a])
+            out[j] += np.sum(0.5 * (th[b] - th[a]) * w * hat * np.sin(t))
+    return out * (2 * math.pi / W), th
+
+
+def _region(Y, seed, thresh):
+    """Pixels with Y > thresh connected (8-neighbours, periodic in φ) to ``seed``."""
+    H, W = Y.shape
+    mask = np.zeros_like(Y, dtype=bool)
+    stack = [seed]
+    mask[seed] = True
+    while stack:
+        i, j = stack.pop()
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                a, b = i + di, (j + dj) % W
+                if 0 <= a < H and not mask[a, b] and Y[a, b] > thresh:
+                    mask[a, b] = True
+                    stack.append((a, b))
+                    if mask.sum() > 0.02 * H * W:       # not compact: give up early
+                        return None
+    return mask
+
+
+def envmap_sun(emitter, threshold: float, channels: int):
+    """(envmap with its sun filled in, the sun as a DirectLight, note) or
+    (None, None, note) when no compact lobe brighter than ``threshold`` × median."""
+    import mitsuba as mi
+    from .emitters import _local_dirs, _scale_of, _to_world_matrix
+    p = mi.traverse(emitter)
+    data = np.array(p["data"], dtype=np.float64)
+    img = data[:, 1:-1, :]                               # Mitsuba 3.9 adds a wrap column each side
+    H, W = img.shape[:2]
+    C = min(3, img.shape[2])
+    Y = img[..., :3] @ _LUMA if C == 3 else img[..., 0]
+    med = float(np.median(Y))
+    seed = np.unravel_index(int(np.argmax(Y)), Y.shape)
+    if not (Y[seed] > threshold * max(med, 1e-30)):
+        return None, None, f"no pixel brighter than sun_threshold × median ({threshold:g} × {med:.3g})"
+    reg = _region(Y, seed, threshold * med)
+    if reg is None:
+        return None, None, ("the pixels brighter than sun_threshold × median cover over 2% of the map: "
+                            "not compact, left in SH")
+    wrow, th = _pixel_weights(H, W)
+    ph = (np.arange(W) + 0.5) * (2 * math.pi / W)
+    R = _rotation(_to_world_matrix(emitter))
+    dirs = _local_dirs(th, ph).reshape(H, W, 3) @ R.T
+    ring = np.zeros_like(reg)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            ring |= np.roll(np.roll(reg, di, 0), dj, 1)
+    ring &= ~reg
+    fill = np.median(img[ring], axis=0) if ring.any() else np.zeros(img.shape[2])
+    excess = np.maximum(img[reg] - fill, 0.0)
+    wp = wrow[np.nonzero(reg)[0]]
+    ex_y = excess[:, :3] @ _LUMA if C == 3 else excess[:, 0]
+    cen = (dirs[reg] * (ex_y * wp)[:, None]).sum(0)
+    if np.linalg.norm(cen) <= 0:
+        return None, None, "the brightest lobe has no excess over its surroundings"
+    cen /= np.linalg.norm(cen)
+    radius = math.degrees(float(np.max(np.arccos(np.clip(dirs[reg] @ cen, -1, 1)))))
+    if radius > SUN_MAX_RADIUS:
+        return None, None, (f"the brightest lobe spans {radius:.1f} deg (> {SUN_MAX_RADIUS:g}): not compact, "
+                            "left in SH")
+    scale = _scale_of(emitter)
+    E = scale * (excess * wp[:, None]).sum(0)
+    total = scale * (img * wrow[:, None, None]).sum((0, 1))
+    filled = img.copy()
+    filled[reg] = fill
+    sub = mi.load_dict({"type": "envmap", "bitmap": mi.Bitmap(np.ascontiguousarray(filled, dtype=np.float32)),
+                        "to_world": _transform(np.asarray(p["to_world"].matrix, dtype=np.float64)),
+                        "scale": float(scale)})
+    frac = float(np.sum(E[:C]) / max(np.sum(total[:C]), 1e-30))
+    name = f"sun of envmap '{emitter.id()}'" if emitter.id() else "sun of envmap"
+    light = DirectLight(cen, _spectrum(E[:channels] if E.size >= channels else E, channels), name, radius,
+                        f", {int(reg.sum())} pixels, {100 * frac:.1f}% of the map's power")
+    return sub, light, ""
+
+
+def _transform(M):
+    import mitsuba as mi
+    return mi.ScalarTransform4f(np.ascontiguousarray(np.asarray(M).reshape(4, 4), dtype=np.float32))
+
+
+def _rotation(M):
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=np.float64)[:3, :3])
+    return U @ Vt
+
+
+# ---------------------------------------------------------------------------- render time
+
+def has_dirac_reflection(bsdf) -> bool:
+    import mitsuba as mi
+    flags = bsdf.flags()
+    return mi.has_flag(flags, mi.BSDFFlags.DeltaReflection)
+
+
+def shade(state, scene, si, active):
+    """The exact direct terms (Spectrum) at camera hits ``si``: the direct lights and
+    the mirror terms of BSDFs with a Dirac reflection (module docstring)."""
+    import mitsuba as mi
+    import drjit as dr
+    lights = state.lighting.direct
+    mirror = [e for e in state.entries if e.brdf.dirac]
+    out = dr.zeros(mi.Spectrum, dr.width(active))
+    if not lights and not mirror:
+        return out
+    ctx = mi.BSDFContext()
+    bsdf = si.bsdf()
+    for dl in lights:
+        d = mi.Vector3f(*(dr.opaque(mi.Float, float(x)) for x in dl.direction))
+        wo = si.to_local(d)
+        lit = active & ~scene.ray_test(si.spawn_ray(d), active)
+        f = bsdf.eval(ctx, si, wo, lit)
+        E = mi.Spectrum(*(dr.opaque(mi.Float, float(x)) for x in dl.irradiance[:state.channels]))
+        out += dr.select(lit, f * E, 0.0)
+    if mirror and state.env is not None:
+        on = mi.Bool(False)
+        for e in mirror:
+            on |= si.shape == e.ptr
+        on &= active
+        dctx = mi.BSDFContext()
+        dctx.type_mask = mi.BSDFFlags.DeltaReflection
+        bs, w = bsdf.sample(dctx, si, 0.5, mi.Point2f(0.5, 0.5), on)
+        on &= bs.pdf > 0
+        d = si.to_world(bs.wo)
+        on &= ~scene.ray_test(si.spawn_ray(d), on)
+        env_si = dr.zeros(mi.SurfaceInteraction3f, dr.width(on))
+        env_si.wi = -d
+        Le = state.env.eval(env_si, on)
+        out += dr.select(on, w * Le, 0.0)
+    return out
