@@ -257,7 +257,7 @@ def shade(state, g, si, V, shade_lanes):
     own = dyn.shapes.get(g.members[0].index) if g.dynamic else None
     base = []
     if own is not None:
-        if V is not None and g.vmode == "vertex":
+        if V is not None and g.vmode in ("vertex", "uvgrid"):
             V = _oof.rotate_lanes(V, own.pose)
         if own.static_term is not None:
             base.append(_lattice_lanes(own.static_term, si.p))

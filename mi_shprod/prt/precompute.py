@@ -387,16 +387,26 @@ class PRTScene:
         pixel = (not _vis.uses_vertices(e.shape)) or cfg.pixel_visibility is True \
             or (sid and sid in cfg.pixel_visibility)
         two = bool(e.brdf.two_sided)
-        mode = "pixel" if pixel else "vertex"
+        # analytic receivers: tabulated on their (u, v) grid unless named for render time
+        named = cfg.pixel_visibility is True or (sid and sid in cfg.pixel_visibility)
+        grid = cfg.analytic_grid if (pixel and not named and cfg.analytic_grid > 0
+                                     and e.cls in _vis.UV_GRID_CLASSES) else 0
+        mode = "uvgrid" if grid else ("pixel" if pixel else "vertex")
         # what the entry holds: render-time shapes store the occlusion probe, plus
         # its coefficients only when they choose an auto order
-        holds = ("probe+coeffs" if auto else "probe") if pixel else "vertex coeffs"
+        holds = f"uvgrid {grid} coeffs" if grid else \
+            (("probe+coeffs" if auto else "probe") if pixel else "vertex coeffs")
         t0 = time.perf_counter()
         rule = _vis.SphereRule(n_pre, cfg.visibility_samples)
-        if pixel:
+        P, F = None, None
+        if grid:
+            P, Nn = _vis.uv_grid_points(e.shape, grid)
+            if P is None:                       # no usable (u, v) grid: render time
+                grid, mode = 0, "pixel"
+                holds = "probe+coeffs" if auto else "probe"
+        if P is None and pixel:
             P, Nn = _vis.sample_shape_points(e.shape, PROBE_POINTS)
-            F = None
-        else:
+        elif P is None:
             P, Nn, F = _vis.mesh_vertex_data(e.shape)
         needs_coeffs = holds != "probe"
         # keyed by the shape's own geometry, not its index: mi.load_dict does not keep
@@ -415,7 +425,7 @@ class PRTScene:
             coeffs = np.zeros((0, n_pre * n_pre), np.float32)
             if occluded and needs_coeffs:
                 coeffs, _ = _vis.project_points(scene, P, Nn, n_pre, rule, self.eps,
-                                                progress=None if pixel else progress,
+                                                progress=None if mode == "pixel" else progress,
                                                 desc=f"visibility {e.name}", two_sided=two)
             self.cache.save(key, {"coeffs": np.ascontiguousarray(coeffs, dtype=np.float32)},
                             dict(expect, occluded=bool(occluded)))
@@ -426,6 +436,11 @@ class PRTScene:
             return
         n, cap, reached = (_orders.visibility_order(coeffs, cfg.tolerance, cfg.max_order)
                            if auto else (order, 1.0, True))
+        if grid:
+            e.vis_raw = _vis.ShapeVisibility("uvgrid", n, coeffs=coeffs, rule=rule, seconds=secs, cached=cached,
+                                             captured=cap, reached=reached, grid=grid,
+                                             occluded_fraction=_vis.occluded_fraction(coeffs))
+            return
         if pixel:
             e.vis_raw = _vis.ShapeVisibility(
                 "pixel", n, seconds=secs, cached=cached, captured=cap, reached=reached,
@@ -458,8 +473,8 @@ def _frame_view(raw):
 
 
 def _attach_buffers(v, raw):
-    """Per-vertex buffers at the frame's order, uploaded once per (shape, order)."""
-    if v.mode != "vertex":
+    """Per-vertex (or uv-grid) buffers at the frame's order, uploaded once per (shape, order)."""
+    if v.mode not in ("vertex", "uvgrid"):
         return
     store = raw.__dict__.setdefault("_buffers_by_order", {})
     if v.order not in store:

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from . import aovs as _aovs
 from . import orders as _o
 from .orders import PropertyError
 
@@ -184,6 +185,13 @@ TABLE = (
          "shading points at render time instead of per vertex. Mitsuba's analytic and "
          "few-vertex built-in shapes (``sphere``, ``cylinder``, ``disk``, "
          "``rectangle``, ``cube``) always are.", "none"),
+    Prop("analytic_grid", "|int|", 64, _int(0, 1024),
+         "Analytic shapes (``rectangle``, ``sphere``, ``disk``, ``cylinder``) get their "
+         "visibility precomputed once at the (N+1)² nodes of an N × N grid over their own "
+         "(u, v) parametrization and interpolated bilinearly at each hit's ``si.uv`` (like a "
+         "mesh's vertices), instead of casting ``pixel_visibility_samples`` rays per camera "
+         "sample every frame; 0 casts at render time as shapes named by "
+         "``pixel_visibility`` do.", "64"),
     Prop("ray_offset", "|float|", 0.0, _float_in(0.0, float("inf")),
          "Offset of the visibility rays' origins along the vertex normal; 0 picks "
          "1e-4 of the scene's bounding-box diagonal.", "0"),
@@ -222,6 +230,23 @@ TABLE = (
          "Show a progress bar for long precomputations.", "|true|"),
     Prop("hide_emitters", "|bool|", False, _bool,
          "Hide directly visible emitters (the background envmap).", "|false|"),
+    Prop("aovs", "|string|", "", _aovs.parse,
+         "Optional per-pixel outputs (AOVs), comma separated, added to the film after "
+         "the R, G, B (, A) channels in the order given: ``visibility`` (channel "
+         "``visibility``: V's DC term as the unoccluded fraction v_00/(2√π) of the "
+         "sphere, 1 where V ≡ 1; directions below a one-sided surface's horizon count "
+         "as unoccluded, so it reads >= 0.5 there), ``transfer`` (channel ``transfer``: "
+         "the diffuse transfer ∫ V max(0, n·ω) dω/π = Σ v_i ρ_i over V's n_V² "
+         "coefficients and the clamped-cosine lobe ρ, 1 for an unoccluded point; not "
+         "clamped, so values outside [0, 1] show truncation ringing of a too-low n_V), "
+         "``orders`` (channels ``orders.nL``, ``orders.nV``, ``orders.nrho``: the orders "
+         "of the hit's group, as the summary reports them). All are 0 on misses and "
+         "filtered like the image (pixels straddling shapes average). They reuse the "
+         "shading's visibility (per-vertex V interpolated at the hit, also with "
+         "``shading = 'vertex'``; render-time V at the hit; no extra ray). With "
+         "``dynamic`` shapes they report V_self only: the occlusion fields of dynamic "
+         "shapes and the ``static_shadows`` lattice are not included. Example: "
+         "``\"visibility, transfer, orders\"`` (see ``mi_shprod.prt.aovs``).", "none"),
 )
 BY_NAME = {p.name: p for p in TABLE}
 DEFAULTS = {p.name: p.default for p in TABLE}

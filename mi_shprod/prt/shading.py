@@ -20,12 +20,17 @@ from . import visibility as _vis
 from ..sh import SQRT4PI
 
 
-def shade(self, scene, ray, active=True, vertex=None):
+def shade(self, scene, ray, active=True, vertex=None, aovs=None):
     """Radiance of camera rays (Spectrum) and the hit mask.
 
     ``vertex``: the frame's per-vertex colours (a ``VertexFrame``), or None: every
     group is then shaded at the hits (also the vertex-site groups, e.g. when
-    ``sample()`` is called outside ``render()``)."""
+    ``sample()`` is called outside ``render()``).
+
+    ``aovs``: None, or an :class:`~mi_shprod.prt.aovs.AOVSink` that receives every
+    group's shading points and their visibility lanes (also those of the
+    vertex-site groups, whose colours are interpolated: their V is interpolated
+    at the hits for it); see :func:`shade_with_aovs`. The radiance is the same."""
     import mitsuba as mi
     import drjit as dr
     active = mi.Bool(active)
@@ -42,7 +47,8 @@ def shade(self, scene, ray, active=True, vertex=None):
         result = vertex.interpolate(si, prim_uv, valid, result)
         dr.eval(result)
     for g in self.groups.values():
-        if vertex is not None and g.site == "vertex":
+        interpolated = vertex is not None and g.site == "vertex"   # colours done above
+        if interpolated and aovs is None:
             continue
         mask = mi.Bool(False)
         for e in g.members:
@@ -56,7 +62,14 @@ def shade(self, scene, ray, active=True, vertex=None):
             sub = idx if M <= chunk else dr.gather(mi.UInt32, idx, dr.opaque(mi.UInt32, s0) + dr.arange(mi.UInt32, min(M, s0 + chunk) - s0))
             sig = dr.gather(mi.SurfaceInteraction3f, si, sub)
             uvg = dr.gather(mi.Point2f, prim_uv, sub)
-            col = _shade_group(self, g, scene, sig, uvg)
+            if aovs is None:
+                col = _shade_group(self, g, scene, sig, uvg)
+            else:   # the same visibility lanes feed the AOVs and the shading
+                V = _visibility_lanes(self, g, scene, sig, uvg)
+                aovs.add(self, g, sig, V, sub)
+                if interpolated:
+                    continue
+                col = shade_points(self, g, sig, V)
             if self.config.clamp_negative:
                 col = dr.maximum(col, 0.0)
             dr.scatter(result, col, sub)
@@ -79,9 +92,12 @@ def _visibility_lanes(self, g, scene, si, uv):
     for e in g.members:
         bufs = e.vis.buffers_for_render()
         if len(g.members) == 1:
+            if g.vmode == "uvgrid":
+                return _vis.interpolate_uv(bufs, e.vis.grid, si.uv)
             return _vis.interpolate(bufs, e.vis.faces, si.prim_index, uv)
         m = si.shape == e.ptr
-        vals = _vis.interpolate(bufs, e.vis.faces, si.prim_index, uv, m)
+        vals = _vis.interpolate_uv(bufs, e.vis.grid, si.uv, m) if g.vmode == "uvgrid" else \
+            _vis.interpolate(bufs, e.vis.faces, si.prim_index, uv, m)
         V = vals if V is None else [dr.select(m, a, b) for a, b in zip(vals, V)]
     return V
 
@@ -170,3 +186,19 @@ def _integrals(self, g, V, lobes, shared, extra=()):
             res.append(r[0] * SQRT4PI)
     dr.eval(res)
     return res
+
+
+def shade_with_aovs(self, scene, ray, active=True, vertex=None, names=()):
+    """:func:`shade` plus the AOVs ``names`` (see :mod:`mi_shprod.prt.aovs`):
+    ``(radiance, hit mask, [Float per channel])``, the channels in the order of
+    :func:`mi_shprod.prt.aovs.channel_names`. The AOVs reuse each group's
+    visibility lanes of the shading (no extra ray); with no names, the result is
+    :func:`shade`'s and an empty list."""
+    import drjit as dr
+    from . import aovs as _aovs
+    if not names:
+        L, valid = shade(self, scene, ray, active, vertex=vertex)
+        return L, valid, []
+    sink = _aovs.AOVSink(names, dr.width(ray))
+    L, valid = shade(self, scene, ray, active, vertex=vertex, aovs=sink)
+    return L, valid, sink.outputs()

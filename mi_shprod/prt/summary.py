@@ -60,6 +60,8 @@ def summary(self) -> str:
             vdesc = "unoccluded (V=1)"
         elif v.mode == "vertex":
             vdesc = f"per vertex ({e.shape.vertex_count()})"
+        elif v.mode == "uvgrid":
+            vdesc = f"uv grid ({v.grid + 1}x{v.grid + 1})"
         else:
             vdesc = "render time"
         if e.brdf.two_sided and v.mode != "none":

@@ -117,6 +117,69 @@ def sub_scene(shapes):
     return scene
 
 
+# analytic shapes whose render-time visibility can be tabulated on their own (u, v)
+# parametrization (``analytic_grid``): Mitsuba's si.uv of a hit is that parametrization
+UV_GRID_CLASSES = {"Rectangle", "Sphere", "Disk", "Cylinder"}
+
+
+def uv_grid_points(shape, N: int):
+    """Positions and shading normals [(N+1)², 3] of an analytic shape at the nodes
+    ``(i/N, j/N)`` of its (u, v) parametrization (``shape.eval_parameterization``), row
+    ``i·(N+1) + j``. The normals are those camera hits shade with: checked against a
+    ray hit at the centre node (``eval_parameterization`` ignores ``flip_normals``).
+    ``(None, None)`` where the parametrization cannot be evaluated at every node (the
+    shape then casts at render time)."""
+    import mitsuba as mi
+    import drjit as dr
+    # nodes evaluated a hair inside the domain: Mitsuba 3.9's cylinder fails on its rim
+    t = np.clip(np.arange(N + 1, dtype=np.float64) / N, 1e-4, 1 - 1e-4)
+    U, Vv = np.meshgrid(t, t, indexing="ij")
+    uv = mi.Point2f(np.ascontiguousarray(U.ravel(), np.float32), np.ascontiguousarray(Vv.ravel(), np.float32))
+    si = shape.eval_parameterization(uv, mi.RayFlags.All)
+    M = (N + 1) ** 2
+
+    def col(x):              # literal (width-1) components broadcast to the node count
+        return np.broadcast_to(np.asarray(x, dtype=np.float64).reshape(-1), (M,))
+    P = np.stack([col(si.p[j]) for j in range(3)], -1)
+    Nn = np.stack([col(si.sh_frame.n[j]) for j in range(3)], -1)
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(Nn))):
+        return None, None                  # the shape's parametrization fails somewhere
+    Nn = Nn / np.maximum(np.linalg.norm(Nn, axis=1, keepdims=True), 1e-30)
+    c = ((N // 2) * (N + 1) + N // 2)
+    probe = sub_scene([shape])
+    ext = float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0
+    o = P[c] + Nn[c] * 1e-2 * ext
+    hit = probe.ray_intersect(mi.Ray3f(mi.Point3f(*(float(x) for x in o)),
+                                       mi.Vector3f(*(float(-x) for x in Nn[c]))))
+    if bool(np.asarray(hit.is_valid())[0]):
+        n_hit = np.array([float(np.asarray(hit.sh_frame.n[j])[0]) for j in range(3)])
+        if float(n_hit @ Nn[c]) < 0:
+            Nn = -Nn
+    dr.eval()
+    return P, Nn
+
+
+def interpolate_uv(buffers, N: int, uv, active=True):
+    """Bilinear interpolation of (u, v)-grid coefficient buffers at hits' ``si.uv``."""
+    import mitsuba as mi
+    import drjit as dr
+    x = dr.clip(mi.Float(uv.x), 0.0, 1.0) * N
+    y = dr.clip(mi.Float(uv.y), 0.0, 1.0) * N
+    i0 = dr.minimum(mi.UInt32(dr.floor(x)), N - 1)
+    j0 = dr.minimum(mi.UInt32(dr.floor(y)), N - 1)
+    wx, wy = x - mi.Float(i0), y - mi.Float(j0)
+    r00 = i0 * (N + 1) + j0
+    idx = (r00, r00 + 1, r00 + (N + 1), r00 + (N + 2))
+    w = ((1 - wx) * (1 - wy), (1 - wx) * wy, wx * (1 - wy), wx * wy)
+    out = []
+    for buf in buffers:
+        acc = w[0] * dr.gather(mi.Float, buf, idx[0], active)
+        for k in range(1, 4):
+            acc = dr.fma(w[k], dr.gather(mi.Float, buf, idx[k], active), acc)
+        out.append(acc)
+    return out
+
+
 def default_eps(scene) -> float:
     bb = scene.bbox()
     ext = np.asarray(bb.max, dtype=np.float64) - np.asarray(bb.min, dtype=np.float64)
@@ -322,12 +385,15 @@ class ShapeVisibility:
     """Visibility data of one shape.
 
     ``mode``: 'none' (unoccluded: V ≡ 1, nothing stored), 'vertex' (per-vertex
-    buffers), 'pixel' (render-time). ``order``: SH order used at render time.
+    buffers), 'uvgrid' (buffers at the nodes of an analytic shape's (u, v) grid,
+    interpolated at ``si.uv``), 'pixel' (render-time). ``order``: SH order used at
+    render time.
     """
 
     def __init__(self, mode, order, coeffs=None, faces=None, rule=None, seconds=0.0,
-                 cached=False, captured=1.0, reached=True, occluded_fraction=0.0):
+                 cached=False, captured=1.0, reached=True, occluded_fraction=0.0, grid=0):
         self.mode = mode
+        self.grid = grid                # 'uvgrid': N (the (N+1)² nodes of the (u, v) grid)
         self.order = order
         self.coeffs = coeffs            # numpy [V, n_pre²] (vertex mode) or None
         self.faces = faces              # Dr.Jit UInt32 faces buffer (vertex mode)
@@ -342,13 +408,13 @@ class ShapeVisibility:
 
     def buffers_for_render(self):
         """Per-vertex coefficient buffers truncated to ``order`` (cached)."""
-        if self.buffers is None and self.mode == "vertex":
+        if self.buffers is None and self.mode in ("vertex", "uvgrid"):
             self.buffers = to_buffers(self.coeffs[:, :self.order * self.order])
         return self.buffers
 
     @property
     def memory_bytes(self) -> int:
-        if self.mode != "vertex" or self.coeffs is None:
+        if self.mode not in ("vertex", "uvgrid") or self.coeffs is None:
             return 0
         return int(self.coeffs.shape[0] * self.order * self.order * 4)
 

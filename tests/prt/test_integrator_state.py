@@ -82,19 +82,21 @@ def path_reference(scene, spp=256):
 
 # ------------------------------------------------------------------------- the disk cache
 
+@pytest.mark.parametrize("grid", [0, 64])         # render-time rays / the floor's (u, v) grid
 @pytest.mark.parametrize("explicit", [12, 4])     # 12 = max_order: the order an auto run projects at
-def test_explicit_then_auto_on_a_shared_cache_matches_a_cold_cache(tmp_path, explicit):
+def test_explicit_then_auto_on_a_shared_cache_matches_a_cold_cache(tmp_path, explicit, grid):
     """An explicit visibility_order run must not leave entries that a later 'auto'
     run of the same scene reads (they hold no probe coefficients): the auto orders and
     the image must be those of a cold cache."""
     scene = mi.load_dict(scene_dict("rectangle"))
-    cold = shprt(cache_dir=str(tmp_path / "cold"))
+    cold = shprt(cache_dir=str(tmp_path / "cold"), analytic_grid=grid)
     img_cold = render(scene, cold)
     want = vis_orders(cold)
-    assert want["floor"][0] == "pixel" and want["floor"][1] > 1       # the ball shadows the floor
+    # the ball shadows the floor
+    assert want["floor"][0] == ("uvgrid" if grid else "pixel") and want["floor"][1] > 1
     shared = str(tmp_path / "shared")
-    render(scene, shprt(cache_dir=shared, visibility_order=explicit))
-    warm = shprt(cache_dir=shared)
+    render(scene, shprt(cache_dir=shared, visibility_order=explicit, analytic_grid=grid))
+    warm = shprt(cache_dir=shared, analytic_grid=grid)
     img = render(scene, warm)
     assert vis_orders(warm) == want
     np.testing.assert_allclose(img, img_cold, rtol=1e-6, atol=1e-7)
@@ -407,8 +409,9 @@ def test_flip_normals_mesh_renders_like_the_rewound_mesh_and_keys_its_own_cache(
     np.testing.assert_allclose(img, ref, rtol=2e-3, atol=2e-4 * ref.max())
 
 
+@pytest.mark.parametrize("grid", [0, 64])         # render-time rays / the floor's (u, v) grid
 @pytest.mark.parametrize("case", ["floor facing down", "seen from below"])
-def test_two_sided_receivers_are_shadowed_on_the_side_that_is_shaded(case):
+def test_two_sided_receivers_are_shadowed_on_the_side_that_is_shaded(case, grid):
     two = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6] * 3}}}
     if case == "floor facing down":     # geometric normal -z, camera and ball above
         floor = {"type": "rectangle", "to_world": T().rotate([1, 0, 0], 180).scale(3), "bsdf": two}
@@ -418,10 +421,11 @@ def test_two_sided_receivers_are_shadowed_on_the_side_that_is_shaded(case):
         d = scene_dict(None, floor=floor, sensor=sensor(origin=(0, -4, -2.0), target=(0, 0, -0.5)))
         d["ball"]["to_world"] = T().translate([0, 0, -0.8]).scale(0.5)
     scene = mi.load_dict(d)
-    integ = shprt(cache=False, light_order=5, visibility_order=8, pixel_visibility_samples=1024)
+    integ = shprt(cache=False, light_order=5, visibility_order=8, pixel_visibility_samples=1024,
+                  analytic_grid=grid)
     img = render(scene, integ, spp=8)
     st = {e.name: e for e in integ.state.entries}
-    assert st["floor"].vis.mode == "pixel"                          # not "unoccluded (V=1)"
+    assert st["floor"].vis.mode == ("uvgrid" if grid else "pixel")     # not "unoccluded (V=1)"
     ref = path_reference(scene, spp=512)
     from mi_shprod.validation import shape_map
     m = shape_map(scene).shape("floor")
