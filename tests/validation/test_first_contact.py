@@ -1,0 +1,66 @@
+"""A day-one scene: a scanned-like mesh (irregular, noisy, faces wound inward, outward
+vertex normals as scanners write them) on an analytic floor under an HDR sky with a
+sharp sun, rendered with default settings plus ``sun_threshold``: shprt must match
+Mitsuba's path tracer (max_depth 2) within a few times the noise."""
+import math
+import os
+
+import numpy as np
+import pytest
+
+import mi_shprod  # noqa: F401
+import mitsuba as mi
+
+from mi_shprod import validation as V
+from mi_shprod.scenegen import meshes as M
+
+pytestmark = [pytest.mark.usefixtures("mi_variant"), pytest.mark.slow]
+
+
+def scanned_like(tmp_path, level=4, seed=0):
+    """An icosphere with noisy radius and shuffled, inward-wound faces, its vertex
+    normals estimated outward (area-weighted, as a scan's post-processing does)."""
+    v, f, _ = M.icosphere(level)
+    rng = np.random.default_rng(seed)
+    v = v * (1.0 + 0.06 * rng.standard_normal((len(v), 1)) + 0.12 * np.sin(3 * v[:, :1]) * np.cos(2 * v[:, 1:2]))
+    n_out = M.vertex_normals(v, f)
+    f = f[rng.permutation(len(f))][:, ::-1]                 # shuffled, wound inward
+    assert M.signed_volume(v, f) < 0
+    path = str(tmp_path / "scan.ply")
+    M.write_ply(path, v, f, normals=n_out)
+    return path
+
+
+def sharp_sky(H=128, W=256):
+    th = np.arange(H) * math.pi / (H - 1)
+    ph = (np.arange(W) + 0.5) * 2 * math.pi / W
+    T, P = np.meshgrid(th, ph, indexing="ij")
+    d = np.stack([np.sin(P) * np.sin(T), np.cos(T), -np.cos(P) * np.sin(T)], -1)
+    up = np.clip(d[..., 1], 0, 1)
+    img = np.stack([0.2 + 0.4 * up, 0.3 + 0.5 * up, 0.5 + 0.8 * up], -1)
+    img[d[..., 1] < 0] = [0.1, 0.09, 0.08]
+    s = np.array([0.5, 0.6, -0.62])
+    s /= np.linalg.norm(s)
+    img[(d @ s) > math.cos(math.radians(1.5))] = [2500.0, 2300.0, 2000.0]
+    return img.astype(np.float32)
+
+
+def test_scanned_like_mesh_under_a_sharp_sun_matches_path(tmp_path):
+    T = mi.ScalarTransform4f
+    scene = mi.load_dict({
+        "type": "scene",
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0, -4.2, 2.6], target=[0, 0, 0.5], up=[0, 0, 1]),
+                   "film": {"type": "hdrfilm", "width": 48, "height": 36, "rfilter": {"type": "box"}}},
+        "env": {"type": "envmap", "bitmap": mi.Bitmap(sharp_sky()), "to_world": T().rotate([1, 0, 0], 90)},
+        "scan": {"type": "ply", "filename": scanned_like(tmp_path), "to_world": T().translate([0, 0, 0.75]).scale(0.6),
+                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.6, 0.5]}}},
+        "floor": {"type": "rectangle", "to_world": T().scale(3)}}, optimize=False)
+    integ = mi.load_dict({"type": "shprt", "cache": False, "progress": False, "sun_threshold": 50.0})
+    mask = V.shape_map(scene).interior
+    ref = V.reference(scene, spp=256, seeds=4, cache=False)
+    m = V.compare(V.prt_estimate(scene, integ, spp=4, seeds=range(2)), ref, mask)
+    modes = {e.name: e.vis.mode for e in integ.state.entries}
+    assert modes == {"scan": "vertex", "floor": "uvgrid"}, modes
+    assert len(integ.state.lighting.direct) == 1
+    assert m["excess"] < 3.0 and abs(m["mean_err"]) < 0.01 + 3 * m["mean_se"], m
