@@ -27,18 +27,21 @@ Spherical-harmonics PRT (:monosp:`shprt`)
 
 {PROPERTIES}
 Shades every camera ray's first hit x with the direct environment lighting
-L_o = ∫ L(ω) V(x, ω) ρ(x, ω_o, ω) dω, where L is the scene's ``envmap``
-(or ``constant``) emitter projected onto SH per RGB channel, V the binary
-visibility of the environment (precomputed per mesh vertex and interpolated, or
-at the shading point for analytic shapes) and ρ the shape's BSDF slice; each at
+L_o = ∫ L(ω) V(x, ω) ρ(x, ω_o, ω) dω, where L is the scene's environment
+emitter projected onto SH per RGB channel, V the binary visibility of the
+environment (precomputed per mesh vertex, or on an analytic shape's (u, v) grid,
+and interpolated) and ρ the shape's BSDF slice; each at
 its own order, multiplied and integrated by ``mi_shprod.product_integral``.
 Shading points are grouped by their orders and each group runs on its own exact
 grid. Light that arrives through other surfaces (interreflection) is not
 included: compare against ``path`` with ``max_depth = 2``.
 
-Only distant lighting (``envmap``, ``constant``) and BSDFs with non-Dirac lobes
-are supported; other emitters and perfectly specular BSDFs raise an error naming
-them. Requires a JIT variant (``llvm_*`` or ``cuda_*``) in RGB or monochrome mode.
+Distant lighting only: an ``envmap``, ``constant`` or ``sunsky`` environment
+through SH, and what SH cannot carry shaded exactly at each hit with a shadow ray
+and ``bsdf.eval`` (``mi_shprod.prt.direct``): ``directional`` lights, ``sunsky``'s
+sun, an envmap's compact sun with ``sun_threshold``, and the mirror term of Dirac
+coatings such as ``plastic``'s. Point, spot and area lights and perfectly specular
+BSDFs raise an error naming them. Requires a JIT variant (``llvm_*`` or ``cuda_*``) in RGB or monochrome mode.
 
 Load scenes with ``mi.load_file(path, optimize=False)`` to keep shape ids
 (Mitsuba merges meshes sharing a BSDF by default); merged meshes still render.
@@ -222,6 +225,9 @@ def _define_class():
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
             state = self._frame if self._frame is not None else self.prepare_scene(scene)
+            if self.config.aovs:   # the AOV channels of aov_names(), in that order
+                return _shading.shade_with_aovs(state, scene, ray, active, vertex=self._vframe,
+                                                names=self.config.aovs)
             if self._vframe is not None:
                 L, valid = _shading.shade(state, scene, ray, active, vertex=self._vframe)
             else:   # shading='pixel', or sample() called outside render(): per hit
@@ -229,7 +235,11 @@ def _define_class():
             return L, valid, []
 
         def aov_names(self):
-            return []
+            """The film channels of the ``aovs`` property (:mod:`mi_shprod.prt.aovs`):
+            e.g. ``['visibility', 'transfer', 'orders.nL', 'orders.nV', 'orders.nrho']``;
+            ``mi.render`` returns them after the R, G, B (, A) channels."""
+            from . import aovs as _aovs
+            return _aovs.channel_names(self.config.aovs)
 
         def to_string(self):
             return f"SHPRTIntegrator[{self.config!r}]"
