@@ -111,8 +111,9 @@ def _write_atomic(bitmap, path: str):
             os.unlink(tmp)
 
 
-def write_images(img, path: str) -> tuple[str, str]:
-    """Write ``img`` (an array or an estimate) as linear EXR and as a tonemapped sRGB
+def write_images(img, path: str, aovs=()) -> tuple[str, str]:
+    """Write ``img`` (an array or an estimate) as linear EXR (with the AOV channels
+    ``aovs`` after R, G, B [, A] when the image has them) and as a tonemapped sRGB
     8-bit PNG, chosen by ``path``'s extension (``.exr`` or ``.png``), with the other
     format next to it; both atomically. Returns ``(exr, png)`` paths."""
     import mitsuba as mi
@@ -120,8 +121,11 @@ def write_images(img, path: str) -> tuple[str, str]:
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     stem = os.path.splitext(path)[0]
     exr, png = stem + ".exr", stem + ".png"
-    arr = np.ascontiguousarray(V.as_image(img).astype(np.float32)[..., :3])
-    _write_atomic(mi.Bitmap(arr), exr)
+    full = np.ascontiguousarray(V.as_image(img).astype(np.float32))
+    arr = np.ascontiguousarray(full[..., :3])
+    names = ["R", "G", "B"] + (["A"] if full.shape[-1] == 4 + len(aovs) else []) + list(aovs)
+    _write_atomic(mi.Bitmap(full, mi.Bitmap.PixelFormat.MultiChannel, channel_names=names)
+                  if aovs and len(names) == full.shape[-1] else mi.Bitmap(arr), exr)
     disp = np.ascontiguousarray((srgb(arr) * 255.0 + 0.5).astype(np.uint8))
     _write_atomic(mi.Bitmap(disp, pixel_format=mi.Bitmap.PixelFormat.RGB), png)
     return exr, png
@@ -244,7 +248,7 @@ def render_file(scene_path, out: str | None = None, spp: int | None = None,
         say(line)
     stem = os.path.splitext(name)[0]
     out = out or os.path.join("out", stem + ".exr")
-    exr, png = write_images(img, out)
+    exr, png = write_images(img, out, aovs=integ.aov_names())
     say(f"wrote {exr} and {png}")
     report = {"scene": scene_path if is_file else name, "variant": v, "spp": spp_eff,
               "timings": dict(integ.timings), "seconds": secs, "out": [exr, png],

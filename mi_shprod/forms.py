@@ -107,7 +107,8 @@ def numpy_inputs(coeffs, names):
                             f"got dtype {a.dtype}")
         if a.ndim == 0:
             raise ValueError(f"{name}: expected an array shaped [..., n²] (n² = 1, 4, 9, ...), got a scalar")
-        if not np.all(np.isfinite(a)):
+        # min and max are finite iff every entry is (NaN propagates): two passes, no temporary
+        if a.size and not (np.isfinite(a.min()) and np.isfinite(a.max())):
             raise ValueError(f"{name}: contains NaN or Inf; SH coefficients must be finite")
         arrs.append(a)
     orders = [check_max_order(order_of(a.shape[-1], name), name) for a, name in zip(arrs, names)]
@@ -192,8 +193,15 @@ def prepare(coeffs, names=None) -> Prepared:
             if a.shape[:-1] == () or a.size == n * n:
                 P.bcast.append((i, a.reshape(-1).astype(np.float64)))
             else:
+                # one contiguous upload of the row-major [N, n²] block, columns gathered in
+                # the kernel (as for tensors): n² strided host copies cost ~10x the kernel
                 full = np.broadcast_to(a, bshape + (n * n,)).reshape(N, n * n)
-                P.lane.append((i, [P.Float(_aligned(full[:, k], dt)) for k in range(n * n)]))
+                if N == 0:
+                    P.lane.append((i, [dr.zeros(P.Float, 0) for _ in range(n * n)]))
+                    continue
+                flat = P.Float(_aligned(full, dt))
+                idx = dr.arange(dr.uint32_array_t(P.Float), N) * (n * n)
+                P.lane.append((i, [dr.gather(P.Float, flat, idx + k) for k in range(n * n)]))
         return P
 
     # Dr.Jit inputs
@@ -274,10 +282,13 @@ def prepare(coeffs, names=None) -> Prepared:
 
 
 def _aligned(a, dtype):
-    """A 64-byte aligned contiguous copy. Dr.Jit wraps numpy memory without a copy
-    and its generated code records the input's alignment, so unaligned arrays would
-    change the kernel hash and recompile at random."""
+    """A 64-byte aligned contiguous array of ``dtype`` (the input itself when it already
+    is one, else a copy). Dr.Jit wraps numpy memory without a copy and its generated
+    code records the input's alignment, so unaligned arrays would change the kernel
+    hash and recompile at random."""
     a = np.asarray(a)
+    if a.dtype == np.dtype(dtype) and a.flags.c_contiguous and a.ctypes.data % 64 == 0:
+        return a.reshape(-1)                  # already what Dr.Jit should see: no copy
     nbytes = a.size * np.dtype(dtype).itemsize
     buf = np.empty(nbytes + 64, dtype=np.uint8)
     off = (-buf.ctypes.data) % 64

@@ -242,7 +242,7 @@ TABLE = (
          "``orders`` (channels ``orders.nL``, ``orders.nV``, ``orders.nrho``: the orders "
          "of the hit's group, as the summary reports them). All are 0 on misses and "
          "filtered like the image (pixels straddling shapes average). They reuse the "
-         "shading's visibility (per-vertex V interpolated at the hit, also with "
+         "shading's visibility (V per vertex interpolated at the hit, also with "
          "``shading = 'vertex'``; render-time V at the hit; no extra ray). With "
          "``dynamic`` shapes they report V_self only: the occlusion fields of dynamic "
          "shapes and the ``static_shadows`` lattice are not included. Example: "

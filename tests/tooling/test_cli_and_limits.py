@@ -105,3 +105,23 @@ def test_integrator_summary_is_a_documented_method():
     mi.render(scene, integrator=integ)
     assert integ.summary() == integ.last_summary and "n_L=" in integ.summary()
     assert integ.summary.__doc__ and "timings" in integ.summary.__doc__
+
+
+def test_render_writes_the_aov_channels_into_the_exr(tmp_path):
+    from mi_shprod import cli
+    scene = {"type": "scene", "env": {"type": "constant"}, "ball": {"type": "sphere"},
+             "floor": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, -1]).scale(3)},
+             "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 12, "height": 8},
+                        "to_world": mi.ScalarTransform4f().look_at(origin=[0, -4, 1], target=[0, 0, 0],
+                                                                   up=[0, 0, 1])}}
+    rep = cli.render_file(scene, out=str(tmp_path / "img.exr"), spp=1, variant="llvm_ad_rgb", name="s", quiet=True,
+                          props={"cache": False, "progress": False, "aovs": "visibility,orders"})
+    bmp = mi.Bitmap(rep["out"][0])
+    st = bmp.struct_()
+    names = [st[i].name for i in range(len(st))]
+    assert {"visibility", "orders.nL", "orders.nV", "orders.nrho"} <= set(names), names
+    a = np.array(bmp)
+    vis, nV = a[..., names.index("visibility")], a[..., names.index("orders.nV")]
+    assert vis.shape == (8, 12) and 0.0 <= vis.min() and vis.max() <= 1.0 + 1e-4 and vis.max() > 0.5
+    # orders (0 on misses; the film's filter blends them at silhouettes)
+    assert nV.max() >= 1 and abs(nV.max() - round(float(nV.max()))) < 1e-3
