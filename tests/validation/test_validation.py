@@ -407,8 +407,6 @@ EXTRA_LIGHTS = {
     "point": ('<emitter type="point"><point name="position" x="1" y="-1" z="3"/></emitter>', "PointLight"),
     "spot": ('<emitter type="spot"><transform name="to_world"><lookat origin="0, -2, 3" '
              'target="0, 0, 0"/></transform></emitter>', "SpotLight"),
-    "directional": ('<emitter type="directional"><vector name="direction" x="0" y="0" z="-1"/></emitter>',
-                    "DirectionalEmitter"),
 }
 
 
@@ -427,6 +425,22 @@ def test_envmap_plus_unsupported_light_fails_instead_of_dropping_it(tmp_path, li
     say(f"[6] {light}: {type(cause).__name__}: {msg[:200]}")
     assert isinstance(cause, ValueError)
     assert cls in msg and "distant lighting" in msg
+
+
+def test_envmap_plus_directional_light_matches_path(tmp_path):
+    # a directional light beside the envmap is no longer refused: it is shaded exactly
+    # (shadow ray + bsdf.eval per hit) and the envmap through SH; both must show in path
+    xml = ('<emitter type="directional"><vector name="direction" x="0.3" y="0.4" z="-1"/>'
+           '<rgb name="irradiance" value="2.0, 1.8, 1.5"/></emitter>')
+    p = _xml_copy(tmp_path, "a", lambda t: t.replace("</scene>", xml + "\n</scene>"))
+    scene = mi.load_file(p, optimize=False, resx=48, resy=36)
+    integ = prt()
+    est = V.prt_estimate(scene, integ, spp=4, seeds=range(2))
+    ref = V.reference(scene, spp=128, seeds=4, cache=False)
+    m = V.compare(est, ref, V.shape_map(scene).interior)
+    say(f"[6] envmap + directional vs path: rel MSE {m['rel_mse']:.2e}, excess {m['excess']:.2f}")
+    assert len(integ.state.lighting.direct) == 1
+    assert m["excess"] < 3.0 and abs(m["mean_err"]) < 0.01 + 3 * m["mean_se"], m
 
 
 def test_area_light_on_a_shape_fails(tmp_path):
