@@ -262,12 +262,14 @@ def shade(state, scene, si, active):
         return out
     ctx = mi.BSDFContext()
     bsdf = si.bsdf()
+    from .oof import kernel_scalars
     for dl in lights:
-        d = mi.Vector3f(*(dr.opaque(mi.Float, float(x)) for x in dl.direction))
+        g = kernel_scalars(np.concatenate([dl.direction, dl.irradiance[:state.channels]]))
+        d = mi.Vector3f(*g[:3])
         wo = si.to_local(d)
         lit = active & ~scene.ray_test(si.spawn_ray(d), active)
         f = bsdf.eval(ctx, si, wo, lit)
-        E = mi.Spectrum(*(dr.opaque(mi.Float, float(x)) for x in dl.irradiance[:state.channels]))
+        E = mi.Spectrum(*g[3:])
         out += dr.select(lit, f * E, 0.0)
     if mirror and state.env is not None:
         on = mi.Bool(False)

@@ -192,7 +192,9 @@ def static_lattice(state, d):
         return
     n = explicit if explicit is not None else _orders.visibility_order(coeffs, cfg.tolerance, cfg.max_order)[0]
     d.static_order = n
-    d.static_term = (n, _vis.to_buffers(coeffs[:, :n * n]), c, 2.0 / 3.0 * half)
+    step = 2.0 / 3.0 * half
+    d.static_term = (n, _vis.to_buffers(coeffs[:, :n * n]), c, step,
+                     _oof.kernel_scalars(np.concatenate([c, [1.0 / step]])))
 
 
 def frame_fields(state, static_same):
@@ -223,10 +225,10 @@ def _lattice_lanes(term, p):
     """Trilinear interpolation of the 27 lattice nodes at world points ``p``."""
     import mitsuba as mi
     import drjit as dr
-    n, bufs, c, step = term
+    n, bufs, c, step = term[:4]
     # the lattice's place and size as kernel variables: a new pose compiles nothing
-    c0 = mi.Vector3f(*(dr.opaque(mi.Float, float(v)) for v in c))
-    x = (mi.Vector3f(p) - c0) * dr.opaque(mi.Float, 1.0 / step) + 1.0
+    g = term[4]
+    x = (mi.Vector3f(p) - mi.Vector3f(*g[:3])) * g[3] + 1.0
     x = dr.clip(x, 0.0, 2.0)
     i0 = [dr.minimum(mi.UInt32(dr.floor(x[j])), 1) for j in range(3)]
     w = [x[j] - mi.Float(i0[j]) for j in range(3)]

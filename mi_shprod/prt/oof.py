@@ -185,22 +185,35 @@ def build(shape, name, order, grid: FieldGrid, rule, eps, cache, key_parts, prog
 
 # ---------------------------------------------------------------------------- render time
 
-def _pose_vars(pose):
-    """R (Matrix3f) and t (Vector3f) as opaque kernel variables: a new pose reuses the kernels."""
+def kernel_scalars(values):
+    """Host scalars as kernel *variables* from ONE upload: a Float array of the values
+    and a literal-index gather per value, so new values compile nothing (unlike
+    literals) and cost one transfer, not one tiny kernel per ``dr.opaque`` scalar."""
     import mitsuba as mi
     import drjit as dr
-    R = mi.Matrix3f([[dr.opaque(mi.Float, float(pose.R[i, j])) for j in range(3)] for i in range(3)])
-    t = mi.Vector3f(*(dr.opaque(mi.Float, float(x)) for x in pose.t))
-    return R, t
+    buf = mi.Float(np.ascontiguousarray(np.asarray(values, dtype=np.float64).reshape(-1), dtype=np.float32))
+    return [dr.gather(mi.Float, buf, mi.UInt32(i)) for i in range(dr.width(buf))]
+
+
+def _pose_vars(pose):
+    """R, Rᵀ (Matrix3f) and t (Vector3f) of a pose as kernel variables (cached on it)."""
+    import mitsuba as mi
+    cached = pose.cache.get("vars")
+    if cached is None:
+        g = kernel_scalars(np.concatenate([pose.R.reshape(-1), pose.R.T.reshape(-1), pose.t]))
+        R = mi.Matrix3f([[g[3 * i + j] for j in range(3)] for i in range(3)])
+        Rt = mi.Matrix3f([[g[9 + 3 * i + j] for j in range(3)] for i in range(3)])
+        cached = pose.cache["vars"] = (R, Rt, mi.Vector3f(*g[18:21]))
+    return cached
 
 
 def local_offset(field: OcclusionField, pose, p):
     """``q = Rᵀ(p − t) − c`` (Vector3f) for world points ``p`` (Point3f)."""
     import mitsuba as mi
-    import drjit as dr
-    _, t = _pose_vars(pose)
-    Rt = mi.Matrix3f([[dr.opaque(mi.Float, float(pose.R[j, i])) for j in range(3)] for i in range(3)])
-    c = mi.Vector3f(*(dr.opaque(mi.Float, float(x)) for x in field.grid.center))
+    _, Rt, t = _pose_vars(pose)
+    c = field.__dict__.get("_center_var")
+    if c is None:
+        c = field._center_var = mi.Vector3f(*kernel_scalars(field.grid.center))
     return Rt @ mi.Vector3f(p - t) - c
 
 
@@ -264,5 +277,5 @@ def rotate_lanes(coeffs, pose):
     from ..rotation import sh_rotate
     if len(coeffs) == 1:
         return coeffs
-    R, _ = _pose_vars(pose)
+    R, _, _ = _pose_vars(pose)
     return sh_rotate(list(coeffs), R)

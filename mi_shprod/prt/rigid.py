@@ -31,11 +31,12 @@ class NonRigidError(ValueError):
 class Pose:
     """A rigid motion ``x ↦ R x + t`` (float64 numpy R [3, 3], t [3])."""
 
-    __slots__ = ("R", "t")
+    __slots__ = ("R", "t", "cache")
 
     def __init__(self, R=None, t=None):
         self.R = np.eye(3) if R is None else np.asarray(R, dtype=np.float64).reshape(3, 3)
         self.t = np.zeros(3) if t is None else np.asarray(t, dtype=np.float64).reshape(3)
+        self.cache = {}         # render-time forms of the pose (kernel variables)
 
     @property
     def is_identity(self) -> bool:
