@@ -23,6 +23,9 @@ COMMANDS = {
     "relight": ("mi_shprod.bench.relight",
                 "FPS while the envmap rotates (paper Table 2a: ~45k vertices at n = 10, ~99k at n = 15; "
                 "diffuse/glossy, pixel/vertex shading, sphgrid/gaunt), relit vs warm frame"),
+    "dynamic": ("mi_shprod.bench.dynamic",
+                "FPS while shadow-field objects move (paper Table 2b/c: k = 4..6 inputs, n = 9..15; exact / "
+                "approximate (t = 3n-2) sphgrid, recursive), moved vs reshaded frame, error vs exact"),
     "stability": ("mi_shprod.bench.stability",
                   "float32 vs float64 error of round trips and products up to n = 64 (where float32 breaks down)"),
     "cuda-check": ("mi_shprod.bench.cuda_check",
