@@ -47,6 +47,7 @@ import numpy as np
 
 from . import oof as _oof
 from . import rigid as _rigid
+from .visibility import aligned as _vis_aligned
 from .visibility import sub_scene  # noqa: F401  (re-exported)
 from .logs import warn
 
@@ -283,7 +284,7 @@ def shade(state, g, si, V, shade_lanes):
     out = dr.zeros(mi.Spectrum, M)
     for c in present.tolist():
         sel = np.flatnonzero(codes == c).astype(np.uint32)
-        idx = mi.UInt32(sel)
+        idx = mi.UInt32(_vis_aligned(sel, np.uint32))
         sig = dr.gather(type(si), si, idx)
         Vg = None if V is None else [dr.gather(mi.Float, v, idx) for v in V]
         bg = [[dr.gather(mi.Float, v, idx) for v in b] for b in base]

@@ -129,7 +129,8 @@ class OcclusionField:
         b = self._buffers.get(n)
         if b is None:
             self._buffers.clear()
-            b = self._buffers[n] = mi.Float(np.ascontiguousarray(self.table[:, :n * n]).reshape(-1))
+            from .visibility import aligned
+            b = self._buffers[n] = mi.Float(aligned(self.table[:, :n * n]))
             dr.eval(b)
         return b
 
@@ -191,7 +192,8 @@ def kernel_scalars(values):
     literals) and cost one transfer, not one tiny kernel per ``dr.opaque`` scalar."""
     import mitsuba as mi
     import drjit as dr
-    buf = mi.Float(np.ascontiguousarray(np.asarray(values, dtype=np.float64).reshape(-1), dtype=np.float32))
+    from .visibility import aligned
+    buf = mi.Float(aligned(np.asarray(values, dtype=np.float64).reshape(-1)))
     return [dr.gather(mi.Float, buf, mi.UInt32(i)) for i in range(dr.width(buf))]
 
 

@@ -448,7 +448,7 @@ class PRTScene:
             return
         import mitsuba as mi
         e.vis_raw = _vis.ShapeVisibility("vertex", n, coeffs=coeffs,
-                                         faces=mi.UInt32(np.ascontiguousarray(F.reshape(-1), dtype=np.uint32)),
+                                         faces=mi.UInt32(_vis.aligned(F.reshape(-1), np.uint32)),
                                          rule=rule, seconds=secs, cached=cached,
                                          captured=cap, reached=reached,
                                          occluded_fraction=_vis.occluded_fraction(coeffs))

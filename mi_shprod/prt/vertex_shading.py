@@ -97,10 +97,10 @@ class Camera:
         """Unit world directions from the points ``p`` (Point3f) toward the camera."""
         import mitsuba as mi
         import drjit as dr
+        from .oof import kernel_scalars       # variables, not literals: a moved camera compiles nothing
         if self.orthographic:
-            d = self.direction
-            return dr.zeros(mi.Vector3f, dr.width(p)) + mi.Vector3f(*(float(x) for x in d))
-        return dr.normalize(mi.Point3f(*(float(x) for x in self.position)) - p)
+            return dr.zeros(mi.Vector3f, dr.width(p)) + mi.Vector3f(*kernel_scalars(self.direction))
+        return dr.normalize(mi.Point3f(*kernel_scalars(self.position)) - p)
 
 
 def sensor_of(scene, sensor):
@@ -135,7 +135,7 @@ class _Geometry:
         P, Nn, S, UV = (np.concatenate(a) for a in (Ps, Ns, Ss, UVs))
 
         def f32(a, j):
-            return np.ascontiguousarray(a[:, j], dtype=np.float32)
+            return _vis.aligned(a[:, j])
         self.p = mi.Point3f(*(f32(P, j) for j in range(3)))
         self.n = mi.Vector3f(*(f32(Nn, j) for j in range(3)))
         self.s = mi.Vector3f(*(f32(S, j) for j in range(3)))

@@ -104,6 +104,14 @@ class SphereRule:
         return (eval_sh(n, self.dirs) * self.weights[:, None]).astype(np.float32)
 
 
+def aligned(a, dtype=np.float32):
+    """A 64-byte aligned contiguous numpy array for a Dr.Jit upload: Dr.Jit records the
+    alignment of wrapped host memory in the kernels it generates, so arrays that land
+    at random alignments would compile the same kernel again and again."""
+    from ..forms import _aligned
+    return _aligned(np.asarray(a), dtype)
+
+
 def sub_scene(shapes):
     """A Mitsuba scene holding only ``shapes`` (the same objects), for casting rays."""
     import mitsuba as mi
@@ -134,7 +142,7 @@ def uv_grid_points(shape, N: int):
     # nodes evaluated a hair inside the domain: Mitsuba 3.9's cylinder fails on its rim
     t = np.clip(np.arange(N + 1, dtype=np.float64) / N, 1e-4, 1 - 1e-4)
     U, Vv = np.meshgrid(t, t, indexing="ij")
-    uv = mi.Point2f(np.ascontiguousarray(U.ravel(), np.float32), np.ascontiguousarray(Vv.ravel(), np.float32))
+    uv = mi.Point2f(aligned(U.ravel()), aligned(Vv.ravel()))
     si = shape.eval_parameterization(uv, mi.RayFlags.All)
     M = (N + 1) ** 2
 
@@ -229,9 +237,9 @@ def cast(scene, P, Nn, dirs, eps, two_sided=False):
     import mitsuba as mi
     import drjit as dr
     B, S = P.shape[0], dirs.shape[0]
-    Pf = mi.Point3f(*(np.ascontiguousarray(P[:, j], dtype=np.float32) for j in range(3)))
-    Nf = mi.Vector3f(*(np.ascontiguousarray(Nn[:, j], dtype=np.float32) for j in range(3)))
-    Df = mi.Vector3f(*(np.ascontiguousarray(dirs[:, j], dtype=np.float32) for j in range(3)))
+    Pf = mi.Point3f(*(aligned(P[:, j]) for j in range(3)))
+    Nf = mi.Vector3f(*(aligned(Nn[:, j]) for j in range(3)))
+    Df = mi.Vector3f(*(aligned(dirs[:, j]) for j in range(3)))
     idx = dr.arange(mi.UInt32, B * S)
     vi = idx // S
     di = idx - vi * S
@@ -314,7 +322,7 @@ def to_buffers(coeffs: np.ndarray):
     """numpy [V, n²] -> list of n² Dr.Jit Floats of length V (evaluated)."""
     import mitsuba as mi
     import drjit as dr
-    bufs = [mi.Float(np.ascontiguousarray(coeffs[:, i], dtype=np.float32)) for i in range(coeffs.shape[1])]
+    bufs = [mi.Float(aligned(coeffs[:, i])) for i in range(coeffs.shape[1])]
     dr.eval(bufs)
     return bufs
 
@@ -358,7 +366,7 @@ def shading_point_visibility(scene, si, n: int, rule: SphereRule, active=True, t
     Float, UInt32 = mi.Float, mi.UInt32
     n2 = n * n
     K = rule.size
-    tx, ty, tz, tw = (Float(np.ascontiguousarray(a, dtype=np.float32))
+    tx, ty, tz, tw = (Float(aligned(a))
                       for a in (rule.dirs[:, 0], rule.dirs[:, 1], rule.dirs[:, 2], rule.weights))
     N = dr.width(si)
     nrm = mi.Vector3f(si.sh_frame.n)
