@@ -376,12 +376,36 @@ def _integral_result(P, res):
     return res[..., 0]
 
 
-def product_integral(*coeffs, t=None):
+def product_integral(*coeffs, t=None, method="sphgrid"):
     """``∫ F_1 ⋯ F_k dΩ`` per lane (the generalized product with p = 1, times 2√π).
 
     Same inputs as :func:`product`; returns numpy ``[...]``, a tensor ``[N]`` (lazy)
     or a single Float for SoA input (evaluated; lazy inside symbolic scopes).
+
+    ``method``: ``sphgrid`` (default), ``gaunt`` (the exact Gaunt triple product; three
+    inputs, ``t`` not given) or ``auto``: Gaunt where the measured crossover table says
+    it is faster (small orders, three inputs: :mod:`mi_shprod.crossover`), else SphGrid.
+    Both are exact; their results agree to rounding.
     """
+    if method not in _METHODS:
+        raise ValueError(f"method: must be one of {', '.join(_METHODS)}, got {method!r}")
+    if method != "sphgrid":
+        if method == "gaunt" and (len(coeffs) != 3 or t is not None):
+            raise ValueError(f"method: 'gaunt' is the triple product integral (3 inputs, exact, no t); got "
+                             f"{len(coeffs)} inputs{'' if t is None else f' and t={t}'}: use 'sphgrid' or 'auto'")
+        P0 = None
+        if len(coeffs) == 3 and t is None:
+            _check_forms(coeffs, [f"coeffs[{i}]" for i in range(len(coeffs))])
+            P0 = prepare(coeffs)
+        if method == "auto" and P0 is not None:
+            import drjit as dr
+            backend = "cuda" if dr.backend_v(P0.Float) == dr.JitBackend.CUDA else "llvm"
+            method = _auto_method(P0.orders, backend)
+        if method == "gaunt":
+            from .baselines.recursive import gaunt_triple_integral
+            out = gaunt_triple_integral(*coeffs)
+            # the same result dtype as SphGrid's (float32 unless an input is float64)
+            return _cast(out, _np_dtype(P0)) if isinstance(out, np.ndarray) else out
     _check_forms(coeffs, [f"coeffs[{i}]" for i in range(len(coeffs))])
     if _is_numpy_call(coeffs):
         r = _chunked(product_integral, coeffs, dict(t=t))
@@ -402,6 +426,9 @@ def product_integral(*coeffs, t=None):
 
     res = _checked(P, build, lambda r: [r[0]] if P.kind == "numpy" else [r])
     return _integral_result(P, finish(P, res, 1)) if P.kind == "numpy" else res
+
+
+from .crossover import METHODS as _METHODS, auto_method as _auto_method  # noqa: E402
 
 
 def _check_channels(channels):

@@ -71,6 +71,20 @@ def summary_rows(rows):
     return out
 
 
+def measured_crossover(rows):
+    """The largest n up to which the Gaunt triple product integral (TPI) beat SphGrid
+    at every measured order (None without both methods' TPI rows)."""
+    t = {(r["n"], r["method"]): r["us_per_product_core"] for r in rows if r["task"] == "TPI"}
+    ns = sorted({n for n, m in t if m == "sphgrid" and (n, "gaunt") in t})
+    best = 0
+    for n in ns:
+        if t[(n, "gaunt")] < t[(n, "sphgrid")]:
+            best = n
+        else:
+            break
+    return best if ns else None
+
+
 def _sum_cols(rows):
     if not any(r["method"] == "gaunt_unrolled" for r in rows):
         return SUM_COLS
@@ -113,6 +127,11 @@ def report(header, rows, out_dir, plot=True, file=None):
       "SHFFT / Gaunt C++ anchors: the issue's single-core numbers for the truncated triple product; "
       "(cpu) columns use process CPU time per product instead (robust when other jobs share the cores)")
     common.print_table(summary_rows(rows), _sum_cols(rows), file=file)
+    cross = measured_crossover(rows)
+    if cross is not None:
+        from ..crossover import GAUNT_MAX_ORDER
+        p(f"# method='auto' crossover (TPI): Gaunt faster than SphGrid up to n = {cross} in this run; "
+          f"the table in mi_shprod/crossover.py says {GAUNT_MAX_ORDER['llvm']} (LLVM)")
     os.makedirs(out_dir, exist_ok=True)
     csv_path = os.path.join(out_dir, "products.csv")
     common.write_csv(csv_path, rows, FIELDS)

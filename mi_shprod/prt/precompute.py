@@ -116,6 +116,7 @@ class Group:
         from ..product import kernel_grid
         self.shape_grid = kernel_grid(orders, 1, self.t_arg)
         self.rule = None
+        self.method = None          # set by PRTScene: the method its products use
 
     def chunk_lanes(self, channels: int, budget_floats: int = 1 << 26) -> int:
         """Lanes shaded at once: bounds the per-lane state (SH vectors, grid rows)."""
@@ -124,6 +125,8 @@ class Group:
         return int(max(1 << 14, min(1 << 24, budget_floats // per_lane)))
 
     def describe_grid(self):
+        if self.method == "gaunt":
+            return "Gaunt (exact)"
         nt, nph = self.shape_grid
         return f"t={self.t}: {nt}x{nph}" + ("" if self.t == self.t_exact else f" (exact t={self.t_exact})")
 
@@ -312,6 +315,7 @@ class PRTScene:
                           cast_scene=cast_scene)
                 if vmode == "pixel":
                     g.rule = _vis.SphereRule(nV, cfg.pixel_visibility_samples)
+                g.method = _resolve_method(cfg, [g.n_L, g.n_rho] + ([nV] if vmode != "none" else [1]))
                 self.groups[key] = g
             g.members.append(e)
             e.group = g
@@ -462,6 +466,15 @@ class PRTScene:
     def shade(self, scene, ray, active=True):
         """Radiance of camera rays and the hit mask (:func:`shading.shade`)."""
         return _shading.shade(self, scene, ray, active)
+
+
+def _resolve_method(cfg, orders):
+    """The group's method: ``auto`` reads the crossover table (:mod:`mi_shprod.crossover`)."""
+    if cfg.method != "auto":
+        return cfg.method
+    import mitsuba as mi
+    from ..crossover import auto_method
+    return auto_method(orders, "cuda" if mi.variant().startswith("cuda") else "llvm", cfg.grid_t)
 
 
 def _frame_view(raw):

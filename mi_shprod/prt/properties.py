@@ -72,7 +72,7 @@ def _int(lo, hi):
     return lambda value, name: _o.parse_positive_int(value, name, lo, hi)
 
 
-METHODS = ("sphgrid", "gaunt", "recursive")
+METHODS = ("sphgrid", "gaunt", "recursive", "auto")
 WINDOWS = ("none", "hann", "lanczos")
 SHADINGS = ("pixel", "vertex")
 STATIC_SHADOWS = ("lattice", "none")
@@ -118,7 +118,10 @@ TABLE = (
     Prop("method", "|string|", "sphgrid", _choice(*METHODS),
          "``sphgrid`` (the spherical-grid generalized product), ``gaunt`` (exact "
          "Gaunt-tensor triple product) or ``recursive`` (recursive pairwise Gaunt "
-         "products, truncated to max order; an approximation).", "``sphgrid``"),
+         "products, truncated to max order; an approximation), or ``auto``: per group of "
+         "shading points, Gaunt where the measured crossover table says it is faster "
+         "(three inputs up to order 5 on the LLVM backend, ``mi_shprod.crossover``), else "
+         "SphGrid; both exact.", "``sphgrid``"),
     Prop("shading", "|string|", "pixel", _choice(*SHADINGS),
          "Where the exitant radiance is computed. ``pixel``: at every camera sample's hit "
          "point. ``vertex``: once per frame (per ``render()`` call, shared by all its "
@@ -279,7 +282,7 @@ class Config:
         for p in TABLE:
             setattr(self, p.name, p.parse(v[p.name], p.name))
         self.cache_dir = self.cache_dir or None
-        if self.grid_t is not None and self.method != "sphgrid":
+        if self.grid_t is not None and self.method not in ("sphgrid", "auto"):
             raise PropertyError(f"shprt: property 'grid_t' = {self.grid_t} selects the approximate "
                                 f"spherical grid, which only method 'sphgrid' uses (method is "
                                 f"'{self.method}'); use grid_t = 'exact'")

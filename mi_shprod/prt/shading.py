@@ -160,7 +160,9 @@ def _integrals(self, g, V, lobes, shared, extra=()):
     largest input order (as ``recursive``)."""
     import drjit as dr
     from ..product import product_integral, product_integral_channels
-    method = self.config.method
+    method = g.method or self.config.method
+    if extra and self.config.method == "auto":
+        method = "sphgrid"                 # more than three inputs: no Gaunt counterpart
     L = self.light
     C = L.shape[0]
     lane = ([V] if V is not None else []) + list(extra)
