@@ -107,8 +107,7 @@ def numpy_inputs(coeffs, names):
                             f"got dtype {a.dtype}")
         if a.ndim == 0:
             raise ValueError(f"{name}: expected an array shaped [..., n²] (n² = 1, 4, 9, ...), got a scalar")
-        # min and max are finite iff every entry is (NaN propagates): two passes, no temporary
-        if a.size and not (np.isfinite(a.min()) and np.isfinite(a.max())):
+        if a.size and not _all_finite(a):
             raise ValueError(f"{name}: contains NaN or Inf; SH coefficients must be finite")
         arrs.append(a)
     orders = [check_max_order(order_of(a.shape[-1], name), name) for a, name in zip(arrs, names)]
@@ -118,6 +117,16 @@ def numpy_inputs(coeffs, names):
         raise ValueError("coeffs: batch shapes " + ", ".join(f"{n}: {a.shape[:-1]}" for a, n in zip(arrs, names))
                          + " neither match nor broadcast (numpy rules on the leading dimensions)") from None
     return arrs, orders, bshape
+
+
+def _all_finite(a) -> bool:
+    """Every entry finite, without a boolean temporary of ``a``'s size: the sum is finite
+    when every entry is (NaN and ±Inf propagate), one pass; only a non-finite sum (which
+    finite entries near the float maximum can also give) takes the exact min/max test."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        if np.isfinite(np.add.reduce(a.reshape(-1))):
+            return True
+    return bool(np.isfinite(a.min()) and np.isfinite(a.max()))
 
 
 def _is_drjit(x):
