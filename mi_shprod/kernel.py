@@ -74,7 +74,7 @@ def _fma(a, b, c):
     return dr.fma(a, b, c)
 
 
-def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=False):
+def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=False, per_channel=None):
     """SH coefficients of the product of the ``inputs`` on an ``n_theta × n_phi`` grid.
 
     Parameters
@@ -91,6 +91,9 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=F
              Σ w H·B = ∫ H B dΩ on this grid, for any grid, because B's grid
              values equal Σ b_k y_k exactly (used for lighting: no per-row table).
     unroll : Python loop over rows with literal constants (for reverse AD).
+    per_channel : None or a list of C lane inputs (with ``dot``): channel c integrates
+             the shared inputs' product times its own input (e.g. RGB BRDF lobes
+             against one visibility): the shared inputs' θ and φ work is done once.
 
     Returns a list over channels C of lists of output Floats (p²; one for p = 1
     or with ``dot``).
@@ -126,40 +129,52 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=F
             return float(T[r, c])
 
     zero = Float(0.0)
-    nchan_acc = 1 if (bcast is None) else C   # accumulators are per channel only with bcast
+    if per_channel is not None:
+        if dot is None or len(per_channel) != C:
+            raise ValueError("per_channel: needs dot with one row per channel input")
+        nc = max([nc] + [int(round(math.sqrt(len(f)))) for f in per_channel])
+    # accumulators are per channel only with bcast or per-channel inputs
+    nchan_acc = C if (bcast is not None or per_channel is not None) else 1
+
+    def theta_stage(f, Cl):
+        """s_m at rows a and b of one input (even/odd l+m split)."""
+        n = int(round(math.sqrt(len(f))))
+        sa, sb = {}, {}
+        for m in range(-(n - 1), n):
+            am = abs(m)
+            e = _fma_sum([(Cl[(l, am)], f[l * l + l + m]) for l in range(am, n, 2)], zero)
+            od = [(Cl[(l, am)], f[l * l + l + m]) for l in range(am + 1, n, 2)]
+            if od:
+                o = _fma_sum(od, zero)
+                sa[m], sb[m] = e + o, e - o
+            else:
+                sa[m] = sb[m] = e
+        return n, sa, sb
+
+    def multiply_in(G, S, j, orb):
+        for n, sa, sb in S:
+            for row, sv in ((0, sa), (1, sb)):
+                for q, v in _synth_orbit(sv, n, n_phi, j, orb, zero).items():
+                    G[row][q] = v if q not in G[row] else G[row][q] * v
+        return G
 
     def row_body(r, acc):
         x, sn, wa, wb = const(r, 0), const(r, 1), const(r, 2), const(r, 3)
         Cl = legendre_q(nc, x, sn)   # C_l^m(θ_r) by the recurrence of mi_shprod.sh
         # 1. θ stage: s_m at rows a and b for every input (even/odd l+m split)
-        S_in = []
-        for f in inputs:
-            n = int(round(math.sqrt(len(f))))
-            sa, sb = {}, {}
-            for m in range(-(n - 1), n):
-                am = abs(m)
-                e = _fma_sum([(Cl[(l, am)], f[l * l + l + m]) for l in range(am, n, 2)], zero)
-                od = [(Cl[(l, am)], f[l * l + l + m]) for l in range(am + 1, n, 2)]
-                if od:
-                    o = _fma_sum(od, zero)
-                    sa[m], sb[m] = e + o, e - o
-                else:
-                    sa[m] = sb[m] = e
-            S_in.append((n, sa, sb))
+        S_in = [theta_stage(f, Cl) for f in inputs]
+        S_ch = [theta_stage(f, Cl) for f in per_channel] if per_channel is not None else None
 
         # 2. φ stage, one symmetry orbit at a time: synthesize every input at the
         #    orbit's points, multiply, and fold straight into the analysis sums.
         row_sum = [[None, None] for _ in range(nchan_acc)]
         Sacc = [[{}, {}] for _ in range(nchan_acc)]
         for j, orb in orbits:
-            G = [{}, {}]
-            for n, sa, sb in S_in:
-                for row, sv in ((0, sa), (1, sb)):
-                    for q, v in _synth_orbit(sv, n, n_phi, j, orb, zero).items():
-                        G[row][q] = v if q not in G[row] else G[row][q] * v
+            G = multiply_in([{}, {}], S_in, j, orb)
             for c in range(nchan_acc):
+                Gc = G if S_ch is None else multiply_in([dict(G[0]), dict(G[1])], [S_ch[c]], j, orb)
                 for row in (0, 1):
-                    g = G[row] or {q: Float(1.0) for q, *_ in orb}
+                    g = Gc[row] or {q: Float(1.0) for q, *_ in orb}
                     if bcast is not None:
                         off = 4 + (c * 2 + row) * n_phi
                         g = {q: v * const(r, off + q) for q, v in g.items()}
@@ -211,9 +226,10 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=F
         acc = [list(flat[c * nout:(c + 1) * nout]) for c in range(nchan_acc)]
     if dot is None:
         return acc
-    h = acc[0] if not integral else [acc[0][0] * Y00]
     out = []
     for c in range(C):
+        a = acc[c if per_channel is not None else 0]
+        h = a if not integral else [a[0] * Y00]
         coeffs = dot[c]
         if unroll:
             terms = [(float(coeffs[k]), h[k]) for k in range(len(h))]

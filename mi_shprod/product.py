@@ -476,14 +476,21 @@ def _channels_host(P, channels, t):
     return res
 
 
-def product_integral_channels(channels, *lane_coeffs, t=None):
+def product_integral_channels(channels, *lane_coeffs, t=None, per_channel=None):
     """``∫ L_c F_1 ⋯ F_k dΩ`` for every row ``c`` of ``channels`` (numpy [C, n_L²],
     e.g. RGB lighting shared by all lanes). The lanes' grid values are computed
     once and shared by all channels. Returns a list of C results in the form of
     ``lane_coeffs`` (Floats for SoA input, evaluated as in :func:`product_integral`).
     With only broadcast lane inputs
     (numpy vectors) the C integrals are computed on the host (numpy 0-d arrays).
+
+    ``per_channel``: a list of C more inputs, channel c integrating
+    ``L_c F_1 ⋯ F_k G_c`` (e.g. per-channel BRDF lobes against one visibility): the
+    shared inputs' grid values are still computed once, in one kernel. The grid is
+    exact for the largest ``G_c`` order.
     """
+    if per_channel is not None:
+        return _channels_split(channels, lane_coeffs, list(per_channel), t)
     channels = _check_channels(channels)
     if not lane_coeffs:
         raise ValueError("lane_coeffs: need at least one per-lane input")
@@ -503,3 +510,47 @@ def product_integral_channels(channels, *lane_coeffs, t=None):
 
     res = _checked(P, build, lambda r: [o[0] for o in r] if P.kind == "numpy" else list(r))
     return [_integral_result(P, finish(P, o, 1)) for o in res] if P.kind == "numpy" else res
+
+
+def _channels_split(channels, lane_coeffs, per_channel, t):
+    """:func:`product_integral_channels` with per-channel inputs (its docstring)."""
+    import drjit as dr
+    channels = _check_channels(channels)
+    C, k = channels.shape[0], len(lane_coeffs)
+    if len(per_channel) != C:
+        raise ValueError(f"per_channel: needs one input per row of channels ({C}), got {len(per_channel)}")
+    names = [f"lane_coeffs[{i}]" for i in range(k)] + [f"per_channel[{c}]" for c in range(C)]
+    coeffs = list(lane_coeffs) + per_channel
+    _check_forms(coeffs, names)
+    P = prepare(coeffs, names=names)
+    if P.kind != "numpy":
+        _jit_broadcasts(P)
+    lane_idx = {i for i, _ in P.lane}
+    if P.kind != "soa" or P.bcast or P.width == 0 or not all(k + c in lane_idx for c in range(C)):
+        # not the one-kernel case (numpy or tensor inputs, broadcast or empty): per channel
+        return [product_integral_channels(channels[c:c + 1], *lane_coeffs, per_channel[c], t=t)[0]
+                for c in range(C)]
+    n_L = int(round(math.sqrt(channels.shape[1])))
+    orders = P.orders[:k] + [max(P.orders[k:])] + [n_L]
+    check_p(1, orders)
+    n_theta, n_phi = kernel_grid(orders, 1, t)
+    ch, e_ch = _normalize_rows(channels)
+    shared = [cols for i, cols in P.lane if i < k]
+    own = [cols for i, cols in P.lane if i >= k]
+
+    def build(scaled):
+        unroll = any(dr.grad_enabled(v) for _, cols in P.lane for v in cols)
+        sh, pc, E_sh, E_c = shared, own, None, [None] * C
+        if scaled:
+            sh, E_sh = scale_lanes(shared, P.Float) if shared else (shared, None)
+            scaled_own = [scale_lanes([cols], P.Float) for cols in own]
+            pc = [s_[0][0] for s_ in scaled_own]
+            E_c = [s_[1] for s_ in scaled_own]
+        outs = kernel.sphgrid_soa(sh, n_L, n_theta, n_phi, P.Float, dot=ch, unroll=unroll, per_channel=pc)
+        res = []
+        for c in range(C):
+            E = E_c[c] if E_sh is None else (E_sh if E_c[c] is None else E_sh + E_c[c])
+            o = restore_scale(outs[c], E, e_ch[c], P.Float)
+            res.append(o[0] if dr.width(o[0]) == P.width else o[0] + dr.zeros(P.Float, P.width))
+        return res
+    return _checked(P, build, lambda r: list(r))

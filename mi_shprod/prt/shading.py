@@ -159,7 +159,7 @@ def _integrals(self, g, V, lobes, shared, extra=()):
     inputs, and for more the traditional pairwise Gaunt products truncated to the
     largest input order (as ``recursive``)."""
     import drjit as dr
-    from ..product import product_integral, product_integral_channels
+    from ..product import product_integral_channels
     method = g.method or self.config.method
     if extra and self.config.method == "auto":
         method = "sphgrid"                 # more than three inputs: no Gaunt counterpart
@@ -172,8 +172,8 @@ def _integrals(self, g, V, lobes, shared, extra=()):
         t = g.t_arg if not extra else self.config.grid_t
         if shared:
             res = product_integral_channels(L, *lane, lobes[0], t=t)
-        else:
-            res = [product_integral(L[c], *lane, lobes[c], t=t) for c in range(C)]
+        else:   # per-channel lobes: the visibility's grid work once for all channels
+            res = product_integral_channels(L, *lane, t=t, per_channel=lobes[:C])
         dr.eval(res)
         return res
     from .. import baselines as _bl

@@ -48,3 +48,32 @@ def test_the_benchmark_reads_the_crossover_from_its_rows():
                              (6, "sphgrid", 0.17), (6, "gaunt", 0.24), (8, "sphgrid", 0.45), (8, "gaunt", 0.2)]]
     assert measured_crossover(rows) == 5        # stops at the first order SphGrid wins
     assert measured_crossover([r for r in rows if r["method"] == "sphgrid"]) is None
+
+
+def test_per_channel_inputs_share_one_kernel_and_match_an_independent_reference():
+    """product_integral_channels(L, V, per_channel=[ρ_c]) = ∫ L_c V ρ_c per channel:
+    checked against the dense Gaunt tensor (float64), with channel inputs of
+    different orders, and its numpy fallback."""
+    import drjit as dr
+    import drjit.llvm as J
+    from mi_shprod import product_integral_channels
+    from mi_shprod.baselines.gaunt import gaunt_tensor
+    rng = np.random.default_rng(3)
+    N, nV, nL = 256, 4, 3
+    V = rng.standard_normal((N, nV * nV))
+    rho = [rng.standard_normal((N, n * n)) for n in (4, 3, 2)]
+    Lc = rng.standard_normal((3, nL * nL))
+    out = product_integral_channels(Lc, [J.Float64(np.ascontiguousarray(V[:, i])) for i in range(nV * nV)],
+                                    per_channel=[[J.Float64(np.ascontiguousarray(r[:, i])) for i in range(r.shape[1])]
+                                                 for r in rho])
+    dr.eval(out)
+    for c, r in enumerate(rho):
+        n = int(round(np.sqrt(r.shape[1])))
+        G = gaunt_tensor(nL, nV, n).dense()
+        ref = np.einsum("ijk,i,nj,nk->n", G, Lc[c], V, r)
+        np.testing.assert_allclose(np.asarray(out[c]), ref, rtol=1e-10, atol=1e-10)
+    host = product_integral_channels(Lc, V, per_channel=rho)       # numpy: per channel
+    for c in range(3):
+        np.testing.assert_allclose(host[c], np.asarray(out[c]), rtol=1e-10, atol=1e-10)
+    with pytest.raises(ValueError, match="per_channel: needs one input per row of channels"):
+        product_integral_channels(Lc, V, per_channel=rho[:2])
