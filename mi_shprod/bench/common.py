@@ -19,6 +19,50 @@ import numpy as np
 
 from . import flops
 
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def choice_list(s, allowed=None, what="value", command="bench"):
+    """Comma-separated values of an option; names outside ``allowed`` exit with a message
+    naming the ``command`` (e.g. 'bench relight') and the accepted values."""
+    out = [x.strip() for x in str(s).split(",") if x.strip()]
+    if allowed is not None:
+        bad = [x for x in out if x not in allowed]
+        if bad:
+            raise SystemExit(f"{command}: unknown {what} {', '.join(bad)} (choose from {', '.join(allowed)})")
+    return out
+
+
+def parse_res(s, command="bench", option="--res"):
+    """``WxH`` -> (W, H) with W, H >= 1, else exit naming the command and option."""
+    try:
+        w, h = (int(x) for x in str(s).lower().split("x"))
+        if w < 1 or h < 1:
+            raise ValueError
+        return w, h
+    except ValueError:
+        raise SystemExit(f"{command}: {option} expects WxH, got {s!r}") from None
+
+
+def median(xs):
+    """The median of a sequence, None when empty."""
+    return float(np.median(xs)) if len(xs) else None
+
+
+def finite(v):
+    """``v`` as a finite float, else None."""
+    try:
+        x = float(v)
+        return x if np.isfinite(x) else None
+    except (TypeError, ValueError):
+        return None
+
+
+def z_rotation(angle_deg, axis=(0.0, 0.0, 1.0)):
+    """A Mitsuba ``Transform4f`` rotating by ``angle_deg`` about ``axis``."""
+    import mitsuba as mi
+    return mi.Transform4f().rotate(list(axis), float(angle_deg))
+
 # their former home (tests import them from here)
 ir_flops = flops.ir_flops
 sphgrid_flops = flops.sphgrid_flops

@@ -71,7 +71,6 @@ import time
 import numpy as np
 
 from . import common
-from .relight import REPO, _list, _med, _num, parse_res, rotation
 
 DEFAULTS = dict(frames=8, warmup=3, methods="exact,approx,recursive",
                 configs="k4_n10_36k,k6_n12_100k,k6_n15_78k,balls3_n9_37k", res="64x48", spp=1, loop=48,
@@ -152,7 +151,7 @@ class Camera:
         """Even ``j``: the turned camera; odd ``j`` (the default): the original one."""
         import mitsuba as mi
         T = mi.Transform4f(self.T0)
-        self.params[self.key] = rotation(NUDGE_DEG) @ T if j % 2 == 0 else T
+        self.params[self.key] = common.z_rotation(NUDGE_DEG) @ T if j % 2 == 0 else T
         self.params.update()
 
 
@@ -284,7 +283,7 @@ def run_one(scene, anim, cam, config, method, args, cache_dir, log=common.progre
                 break
         def med(rs, key="frame_s", scale=1.0):
             vals = [f[key] for f in rs if f[key] is not None]
-            return scale * _med(vals) if vals else None
+            return scale * common.median(vals) if vals else None
         last, warmup, timed = moved[-1]["_lanes"], [f for f in frames if f["phase"] == "warmup"], moved + reshade
         row.update(
             warmup_s=sum(f["frame_s"] for f in warmup), warmup_compiled=sum(f["compiled"] for f in warmup),
@@ -412,8 +411,9 @@ def run(args, log=common.progress):
     args.variant_used = variant = pick_variant(args.variant)
     mi.set_variant(variant)
     args.threads_used = threads = common.set_threads(args.threads)[0]
-    args.res_wh = parse_res(args.res)
-    configs, methods = _list(args.configs), _list(args.methods)
+    args.res_wh = common.parse_res(args.res, "bench dynamic")
+    configs = common.choice_list(args.configs, command="bench dynamic")
+    methods = common.choice_list(args.methods, command="bench dynamic")
     try:
         [SD.get_config(c) for c in configs] + [variant_props(m, 1) for m in methods]
     except ValueError as ex:
@@ -494,7 +494,7 @@ def report(header, rows, frames, out_dir, docs_dir=None, plot=True, file=None):
         "{first_timeout_s:g} s".format(**header) if header["run_timeout_s"] > 0 else "all runs in one process")
       + "; one run on a shared machine: compare the timings within the table, they are not exact\n")
     common.print_table(rows, COLS, file=f)
-    errs = [r for r in rows if _num(r.get("psnr")) is not None or _num(r.get("vrel_rmse")) is not None]
+    errs = [r for r in rows if common.finite(r.get("psnr")) is not None or common.finite(r.get("vrel_rmse")) is not None]
     if errs:
         p("\n# error against exact (first timed frame): image rel. RMSE / PSNR over the object pixels; "
           "vertex colours rel. RMSE")
@@ -506,7 +506,7 @@ def report(header, rows, frames, out_dir, docs_dir=None, plot=True, file=None):
     if paper:
         p("\n# paper Table 2(b)(c) (RTX 4090, FPS): accurate SHFFT / ours; approximate traditional / SHFFT / ours")
     for c, r in paper.items():
-        v = {k: common.fmt(_num(r.get(f"paper_fps_{k}")), "{:g}") for k in
+        v = {k: common.fmt(common.finite(r.get(f"paper_fps_{k}")), "{:g}") for k in
              ("accurate_shfft", "accurate_ours", "approx_trad", "approx_shfft", "approx_ours")}
         p(f"#   {c} ({r['paper_scene']}: {r['paper_vertices']} vertices, k = {r['paper_k']}, n = {r['paper_order']}): "
           "{accurate_shfft} / {accurate_ours}; {approx_trad} / {approx_shfft} / {approx_ours}".format(**v))
@@ -516,7 +516,7 @@ def report(header, rows, frames, out_dir, docs_dir=None, plot=True, file=None):
         common.write_csv(path, data, fields)
     with open(paths[2], "w") as fh:
         fh.write(buf.getvalue())
-    if plot and any(_num(r.get("fps")) for r in rows):
+    if plot and any(common.finite(r.get("fps")) for r in rows):
         png = os.path.join(out_dir, "dynamic.png")
         plot_dynamic(header, rows, png)
         paths.append(png)
@@ -542,14 +542,14 @@ def plot_dynamic(header, rows, path):
     for j, m in enumerate(methods):
         xs = x - 0.4 + w * (j + 0.5)
         get = [by.get((c, m), {}) for c in configs]
-        fps = [_num(r.get("fps")) for r in get]
+        fps = [common.finite(r.get("fps")) for r in get]
         a1.bar(xs, [v or 0.0 for v in fps], w, color=col[m], label=f"{m} (moved frames)")
         for xi, r, v in zip(xs, get, fps):
             if v is None and r.get("status"):
                 a1.text(xi, 1.0, str(r["status"]).split(":")[0], rotation=90, ha="center", va="bottom", fontsize=6)
-        a1.plot(xs, [_num(r.get("reshade_fps")) or np.nan for r in get], "k_", ms=14 * w / 0.27, mew=1.5,
+        a1.plot(xs, [common.finite(r.get("reshade_fps")) or np.nan for r in get], "k_", ms=14 * w / 0.27, mew=1.5,
                 label="reshade frame" if j == 0 else None)
-        a1.plot(xs, [_num(r.get("paper_fps")) or np.nan for r in get], "D", color=col[m], mec="black", ms=6,
+        a1.plot(xs, [common.finite(r.get("paper_fps")) or np.nan for r in get], "D", color=col[m], mec="black", ms=6,
                 label=f"paper ({PAPER_KEY[m].replace('_', ' / ')})")
     a1.set_yscale("log")
     a1.set_xticks(x)
@@ -561,7 +561,7 @@ def plot_dynamic(header, rows, path):
     others = [m for m in methods if m != "exact"]
     w2 = 0.8 / max(1, len(others))
     for j, m in enumerate(others):
-        ps = [_num(by.get((c, m), {}).get("psnr")) for c in configs]
+        ps = [common.finite(by.get((c, m), {}).get("psnr")) for c in configs]
         xs = x - 0.4 + w2 * (j + 0.5)
         a2.bar(xs, [v if v is not None and math.isfinite(v) else 0.0 for v in ps], w2, color=col[m], label=m)
         for xi, c, v in zip(xs, configs, ps):
@@ -624,7 +624,7 @@ def build_parser(prog="python -m mi_shprod.bench dynamic"):
 def _fill_defaults(args):
     vars(args).update({k: v for k, v in (QUICK if args.quick else DEFAULTS).items() if getattr(args, k) is None})
     if args.docs is None:   # --quick: no copy, so the committed full-run tables stay
-        args.docs = "" if args.quick else os.path.join(REPO, "docs", "bench")
+        args.docs = "" if args.quick else os.path.join(common.REPO, "docs", "bench")
     if args.frames < 1 or args.warmup < 0 or args.spp < 1 or args.loop < 1:
         raise SystemExit("bench dynamic: --frames, --spp and --loop must be >= 1, --warmup >= 0")
     return args

@@ -66,7 +66,6 @@ import numpy as np
 
 from . import common
 
-REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 DEFAULTS = dict(frames=8, warm=3, modes="pixel,vertex", methods="sphgrid,gaunt",
                 configs="n10_45k_diffuse,n10_45k_glossy,n15_99k_diffuse,n15_99k_glossy",
@@ -97,25 +96,6 @@ COLS = [("config", "config", None), ("vertices", "vertices", None), ("mode", "mo
 
 # ----------------------------------------------------------------------------- helpers
 
-def _list(s, allowed=None, what="value"):
-    out = [x.strip() for x in str(s).split(",") if x.strip()]
-    if allowed is not None:
-        bad = [x for x in out if x not in allowed]
-        if bad:
-            raise SystemExit(f"bench relight: unknown {what} {', '.join(bad)} (choose from {', '.join(allowed)})")
-    return out
-
-
-def parse_res(s):
-    try:
-        w, h = (int(x) for x in str(s).lower().split("x"))
-        if w < 1 or h < 1:
-            raise ValueError
-        return w, h
-    except ValueError:
-        raise SystemExit(f"bench relight: --res expects WxH, got {s!r}") from None
-
-
 def has_shading_property() -> bool:
     """Whether this ``shprt`` has the ``shading`` (``pixel`` | ``vertex``) property."""
     from ..prt.properties import DEFAULTS as PROPS
@@ -134,15 +114,6 @@ def mode_props(mode: str) -> dict:
     if mode == "vertex":
         raise ValueError(VERTEX_SKIP)
     return {}
-
-
-def rotation(angle_deg, axis=(0.0, 0.0, 1.0)):
-    import mitsuba as mi
-    return mi.Transform4f().rotate(list(axis), float(angle_deg))
-
-
-def _med(xs):
-    return float(np.median(xs)) if len(xs) else None
 
 
 # ----------------------------------------------------------------------------- one run
@@ -194,7 +165,7 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log):
         for i in range(1, args.frames + 1):
             angle = 360.0 * i / args.frames
             t0 = time.perf_counter()
-            params[key] = rotation(angle, args.axis) @ mi.Transform4f(T0)
+            params[key] = common.z_rotation(angle, args.axis) @ mi.Transform4f(T0)
             params.update()
             t_upd = time.perf_counter() - t0
             before = integ.state
@@ -215,14 +186,14 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log):
                 break
         ft = [f["frame_s"] for f in frames]
         row.update(
-            warm_med_s=_med(warm), warm_min_s=min(warm) if warm else None, frames_done=len(frames),
-            frame_med_s=_med(ft), frame_min_s=min(ft), fps=1.0 / _med(ft), fps_best=1.0 / min(ft),
-            warm_fps=1.0 / _med(warm) if warm else None,
-            relit_warm_ratio=_med(ft) / _med(warm) if warm else None,
-            lighting_med_ms=1e3 * _med([f["lighting_s"] for f in frames]),
-            update_med_ms=1e3 * _med([f["update_s"] for f in frames]),
-            shading_med_s=_med([f["shading_s"] for f in frames]),
-            image_med_ms=1e3 * _med([f["image_s"] for f in frames]),
+            warm_med_s=common.median(warm), warm_min_s=min(warm) if warm else None, frames_done=len(frames),
+            frame_med_s=common.median(ft), frame_min_s=min(ft), fps=1.0 / common.median(ft), fps_best=1.0 / min(ft),
+            warm_fps=1.0 / common.median(warm) if warm else None,
+            relit_warm_ratio=common.median(ft) / common.median(warm) if warm else None,
+            lighting_med_ms=1e3 * common.median([f["lighting_s"] for f in frames]),
+            update_med_ms=1e3 * common.median([f["update_s"] for f in frames]),
+            shading_med_s=common.median([f["shading_s"] for f in frames]),
+            image_med_ms=1e3 * common.median([f["image_s"] for f in frames]),
             relit=f"{sum(f['relit'] for f in frames)}/{len(frames)}")
         row["status"] = "ok" if len(frames) == args.frames else \
             f"ok (stopped after {len(frames)} frames: --run-budget-s {args.run_budget_s:g})"
@@ -249,15 +220,15 @@ def run(args, log=common.progress):
     mi.set_variant(variant)
     threads, _ = common.set_threads(args.threads)
     args.threads_used = threads
-    args.res_wh = parse_res(args.res)
-    configs = _list(args.configs, what="configuration")
+    args.res_wh = common.parse_res(args.res, "bench relight")
+    configs = common.choice_list(args.configs, what="configuration", command="bench relight")
     for c in configs:
         try:
             SR.parse_config(c)
         except ValueError as ex:
             raise SystemExit(f"bench relight: {ex}") from None
-    modes = _list(args.modes, MODES, "mode")
-    methods = _list(args.methods, METHODS, "method")
+    modes = common.choice_list(args.modes, MODES, "mode", command="bench relight")
+    methods = common.choice_list(args.methods, METHODS, "method", command="bench relight")
     cache_dir = os.path.abspath(os.path.join(args.out, "cache"))
     if not args.keep_vis_cache and os.path.isdir(cache_dir):
         shutil.rmtree(cache_dir, ignore_errors=True)
@@ -362,15 +333,15 @@ def plot_relight(header, rows, path):
         matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.ticker import FormatStrFormatter
-    rr = [r for r in rows if _num(r.get("fps"))]
+    rr = [r for r in rows if common.finite(r.get("fps"))]
     labels = [f"{r['config']} | {r['mode']} | {r['method']}" for r in rr]
     y = np.arange(len(rr))[::-1]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12.5, 0.42 * len(rr) + 1.6), sharey=True)
     col = {"sphgrid": "tab:blue", "gaunt": "tab:orange", "recursive": "tab:green"}
     for yi, r in zip(y, rr):   # vertex-mode bars hatched
-        a1.barh(yi, _num(r["fps"]), color=col.get(r["method"], "grey"), hatch="//" if r["mode"] == "vertex" else None,
+        a1.barh(yi, common.finite(r["fps"]), color=col.get(r["method"], "grey"), hatch="//" if r["mode"] == "vertex" else None,
                 edgecolor="white")
-    a1.plot([_num(r.get("warm_fps")) or np.nan for r in rr], y, "k|", ms=12, mew=2, label="warm (unchanged) frame")
+    a1.plot([common.finite(r.get("warm_fps")) or np.nan for r in rr], y, "k|", ms=12, mew=2, label="warm (unchanged) frame")
     a1.set_yticks(y)
     a1.set_yticklabels(labels, fontsize=8)
     a1.set_xscale("log")
@@ -382,14 +353,14 @@ def plot_relight(header, rows, path):
     parts = [("lighting_med_ms", 1e-3, "lighting (SH rotation)", "tab:red"),
              ("update_med_ms", 1e-3, "update (params, change detection)", "tab:grey"),
              ("shading_med_s", 1.0, "shading", "tab:blue"), ("image_med_ms", 1e-3, "image (to numpy)", "tab:green")]
-    vals = np.array([[(_num(r.get(k)) or 0.0) * sc for k, sc, _, _ in parts] for r in rr])
+    vals = np.array([[(common.finite(r.get(k)) or 0.0) * sc for k, sc, _, _ in parts] for r in rr])
     tot = np.maximum(vals.sum(1), 1e-12)
     left = np.zeros(len(rr))
     for j, (_, _, lab, c) in enumerate(parts):
         a2.barh(y, 100 * vals[:, j] / tot, left=left, color=c, label=lab)
         left += 100 * vals[:, j] / tot
     for yi, r, t in zip(y, rr, tot):
-        a2.text(101, yi, f"{_num(r.get('frame_med_s')) or t:.3g} s", va="center", fontsize=7)
+        a2.text(101, yi, f"{common.finite(r.get('frame_med_s')) or t:.3g} s", va="center", fontsize=7)
     a2.set_xlim(0, 118)
     a2.set_xlabel("share of the median relit frame [%] (its time at the right)")
     a2.grid(alpha=0.3, axis="x")
@@ -402,14 +373,6 @@ def plot_relight(header, rows, path):
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return None
-
-
-def _num(v):
-    try:
-        x = float(v)
-        return x if np.isfinite(x) else None
-    except (TypeError, ValueError):
-        return None
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -445,7 +408,7 @@ def build_parser(prog="python -m mi_shprod.bench relight"):
 def _fill_defaults(args):
     base = QUICK if args.quick else DEFAULTS
     if args.docs is None:   # a quick run must not replace the committed full-run tables
-        args.docs = "" if args.quick else os.path.join(REPO, "docs", "bench")
+        args.docs = "" if args.quick else os.path.join(common.REPO, "docs", "bench")
     for k, v in base.items():
         if getattr(args, k, None) is None:
             setattr(args, k, v)

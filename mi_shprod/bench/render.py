@@ -74,11 +74,10 @@ import time
 from . import common
 from .render_plots import plot_pareto, plot_times
 from .render_report import report
-from .render_sweep import parse_res, run_fps, run_scene, scene_files
+from .render_sweep import run_fps, run_scene, scene_files
 
 __all__ = ["build_parser", "main", "run", "report", "plot_pareto", "plot_times", "DEFAULTS", "QUICK"]
 
-REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 DEFAULTS = dict(res="128x96", spp=4, ref_spp=1024, orders="3,5,8,10",
                 tolerances="0.1,0.03,0.01,0.003,0.001", t_fractions="0.5,0.75",
@@ -129,7 +128,7 @@ def build_parser(prog="python -m mi_shprod.bench render"):
 def _fill_defaults(args):
     base = QUICK if args.quick else DEFAULTS
     if args.docs is None:   # a quick run must not replace the committed full-run tables
-        args.docs = "" if args.quick else os.path.join(REPO, "docs", "bench")
+        args.docs = "" if args.quick else os.path.join(common.REPO, "docs", "bench")
     for k, v in base.items():
         if getattr(args, k, None) is None:
             setattr(args, k, v)
@@ -147,7 +146,7 @@ def run(args):
     threads, _ = common.set_threads(args.threads)
     args.threads_used = threads
     files = scene_files(args.scenes)
-    res = parse_res(args.res)
+    res = common.parse_res(args.res, "bench render")
     bench_cache = os.path.abspath(os.path.join(args.out, "cache"))
     if not args.keep_vis_cache and os.path.isdir(bench_cache):
         shutil.rmtree(bench_cache, ignore_errors=True)

@@ -53,14 +53,6 @@ QUICK_FPS = (0, 4, 5)
 
 # ----------------------------------------------------------------------------- helpers
 
-def parse_res(s):
-    try:
-        w, h = (int(x) for x in s.lower().split("x"))
-        return w, h
-    except Exception:
-        raise SystemExit(f"bench render: --res expects WxH, got {s!r}")
-
-
 def _floats(s):
     return [float(x) for x in str(s).split(",") if x.strip()]
 
@@ -304,7 +296,7 @@ def run_fps(args, log, bench_cache):
     """The FPS rows (:data:`FPS_SETTINGS`; with ``--quick`` those of :data:`QUICK_FPS`)."""
     from .. import validation as V
     import mitsuba as mi
-    W, H = parse_res(args.fps_res)
+    W, H = common.parse_res(args.fps_res, "bench render", "--fps-res")
     out = []
     todo = [FPS_SETTINGS[i] for i in (QUICK_FPS if args.quick else range(len(FPS_SETTINGS)))]
     scenes, baselines = {}, {}
