@@ -262,12 +262,13 @@ def bandlimited_envmap(coeffs_rgb, H: int = 128, W: int = 256, to_world=None) ->
 # Sky
 # --------------------------------------------------------------------------- #
 def sky_function(d, sun_dir=None, sun_radius_deg: float = 2.0, sun_radiance: float = 400.0,
-                 pixel_deg: float = 0.0):
+                 pixel_deg: float = 0.0, glow: float = 1.0):
     """HDR sky radiance [N, 3] at world directions ``d`` [N, 3] (z-up).
 
-    Horizon-to-zenith gradient, a warm glow around the sun, a sun disk of
-    ``sun_radius_deg`` (edge antialiased over ``pixel_deg``) and a darker,
-    slightly brighter-near-the-horizon ground below z = 0.
+    Horizon-to-zenith gradient, a warm glow around the sun (scaled by ``glow``; 0: a
+    bare disk on the gradient), a sun disk of ``sun_radius_deg`` (edge antialiased
+    over ``pixel_deg``) and a darker, slightly brighter-near-the-horizon ground below
+    z = 0.
     """
     d = np.asarray(d, dtype=np.float64)
     s = _dir(SUN_ELEV, SUN_AZIM) if sun_dir is None else np.asarray(sun_dir, float)
@@ -279,8 +280,8 @@ def sky_function(d, sun_dir=None, sun_radius_deg: float = 2.0, sun_radiance: flo
     sky = horizon[None] * (1 - t)[:, None] + zenith[None] * t[:, None]
     cosg = np.clip(d @ s, -1.0, 1.0)
     gamma = np.arccos(cosg)
-    glow = 1.8 * np.exp(-gamma / 0.12) + 0.25 * np.exp(-gamma / 0.6)
-    sky = sky + glow[:, None] * np.array([1.0, 0.85, 0.6])[None]
+    halo = glow * (1.8 * np.exp(-gamma / 0.12) + 0.25 * np.exp(-gamma / 0.6))
+    sky = sky + halo[:, None] * np.array([1.0, 0.85, 0.6])[None]
     gnd = np.array([0.09, 0.08, 0.07])[None] * (1 + 0.8 * np.exp(z / 0.1)[:, None])
     w = _smoothstep(-0.02, 0.02, z)[:, None]          # soft horizon (~1 degree)
     out = w * sky + (1 - w) * gnd

@@ -13,6 +13,7 @@ import mitsuba as mi
 from mi_shprod import validation as V
 from mi_shprod.prt import direct as DI
 from mi_shprod.prt import lighting as LG
+from mi_shprod.scenegen import envmaps as E
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ASSETS = os.path.join(ROOT, "scenes", "assets")
@@ -21,19 +22,15 @@ pytestmark = [pytest.mark.usefixtures("mi_variant"),
                                  reason="scene assets not generated")]
 
 
-def sharp_sky(H=128, W=256, sun_elev=40.0, sun_az=-60.0, radius=1.5, sun=3000.0):
-    """A soft gradient sky with a sun disk (Mitsuba envmap rows at θ = jπ/(H−1), local Y up)."""
-    th = np.arange(H) * math.pi / (H - 1)
-    ph = (np.arange(W) + 0.5) * 2 * math.pi / W
-    T, P = np.meshgrid(th, ph, indexing="ij")
-    d = np.stack([np.sin(P) * np.sin(T), np.cos(T), -np.cos(P) * np.sin(T)], -1)
-    up = np.clip(d[..., 1], 0, 1)
-    img = np.stack([0.15 + 0.5 * up, 0.25 + 0.6 * up, 0.45 + 0.9 * up], -1)
-    img[d[..., 1] < 0] = [0.08, 0.07, 0.06]
-    e, a = math.radians(sun_elev), math.radians(sun_az)
-    s = np.array([math.sin(a) * math.cos(e), math.sin(e), -math.cos(a) * math.cos(e)])
-    img[(d @ s) > math.cos(math.radians(radius))] = sun * np.array([1.0, 0.92, 0.8])
-    return img.astype(np.float32), s
+SUN = (-0.663, 0.383, 0.643)   # world z-up direction toward the sun (elevation 40 deg)
+
+
+def sharp_sky(radius=1.5, sun=3000.0, H=128, W=256):
+    """The project's HDR test sky (:func:`mi_shprod.scenegen.envmaps.sky_envmap`, world
+    z-up with the identity ``to_world``) with a bare sun disk (no glow) of ``radius``
+    degrees and radiance ``sun``; returns (image, unit sun direction)."""
+    s = np.array(SUN) / np.linalg.norm(SUN)
+    return E.sky_envmap(H, W, sun_dir=s, sun_radius_deg=radius, sun_radiance=sun, glow=0.0), s
 
 
 def _scene(emitter, bsdf=None, extra=None):
@@ -52,9 +49,7 @@ def _scene(emitter, bsdf=None, extra=None):
 
 
 def _sky_env():
-    img, _ = sharp_sky()
-    T = mi.ScalarTransform4f
-    return {"type": "envmap", "bitmap": mi.Bitmap(img), "to_world": T().rotate([1, 0, 0], 90)}
+    return {"type": "envmap", "bitmap": mi.Bitmap(sharp_sky()[0])}
 
 
 def _vs_path(scene, **props):

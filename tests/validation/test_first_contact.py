@@ -2,8 +2,6 @@
 vertex normals as scanners write them) on an analytic floor under an HDR sky with a
 sharp sun, rendered with default settings plus ``sun_threshold``: shprt must match
 Mitsuba's path tracer (max_depth 2) within a few times the noise."""
-import math
-import os
 
 import numpy as np
 import pytest
@@ -12,6 +10,7 @@ import mi_shprod  # noqa: F401
 import mitsuba as mi
 
 from mi_shprod import validation as V
+from mi_shprod.scenegen import envmaps as E
 from mi_shprod.scenegen import meshes as M
 
 pytestmark = [pytest.mark.usefixtures("mi_variant"), pytest.mark.slow]
@@ -31,20 +30,6 @@ def scanned_like(tmp_path, level=4, seed=0):
     return path
 
 
-def sharp_sky(H=128, W=256):
-    th = np.arange(H) * math.pi / (H - 1)
-    ph = (np.arange(W) + 0.5) * 2 * math.pi / W
-    T, P = np.meshgrid(th, ph, indexing="ij")
-    d = np.stack([np.sin(P) * np.sin(T), np.cos(T), -np.cos(P) * np.sin(T)], -1)
-    up = np.clip(d[..., 1], 0, 1)
-    img = np.stack([0.2 + 0.4 * up, 0.3 + 0.5 * up, 0.5 + 0.8 * up], -1)
-    img[d[..., 1] < 0] = [0.1, 0.09, 0.08]
-    s = np.array([0.5, 0.6, -0.62])
-    s /= np.linalg.norm(s)
-    img[(d @ s) > math.cos(math.radians(1.5))] = [2500.0, 2300.0, 2000.0]
-    return img.astype(np.float32)
-
-
 def test_scanned_like_mesh_under_a_sharp_sun_matches_path(tmp_path):
     T = mi.ScalarTransform4f
     scene = mi.load_dict({
@@ -52,7 +37,8 @@ def test_scanned_like_mesh_under_a_sharp_sun_matches_path(tmp_path):
         "sensor": {"type": "perspective", "fov": 40,
                    "to_world": T().look_at(origin=[0, -4.2, 2.6], target=[0, 0, 0.5], up=[0, 0, 1]),
                    "film": {"type": "hdrfilm", "width": 48, "height": 36, "rfilter": {"type": "box"}}},
-        "env": {"type": "envmap", "bitmap": mi.Bitmap(sharp_sky()), "to_world": T().rotate([1, 0, 0], 90)},
+        "env": {"type": "envmap", "bitmap": mi.Bitmap(E.sky_envmap(128, 256, sun_dir=[0.5, -0.6, 0.62],
+                                                                       sun_radius_deg=1.5, sun_radiance=2500.0, glow=0.0))},
         "scan": {"type": "ply", "filename": scanned_like(tmp_path), "to_world": T().translate([0, 0, 0.75]).scale(0.6),
                  "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.6, 0.5]}}},
         "floor": {"type": "rectangle", "to_world": T().scale(3)}}, optimize=False)
