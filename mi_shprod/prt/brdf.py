@@ -228,7 +228,7 @@ def project_lobe(si, n: int, samples: float = 1.0, kappa: float = 0.0, bsdf=None
     Float, UInt32 = mi.Float, mi.UInt32
     d, wt, _ = lobe_rule(n, kappa, samples)
     K = d.shape[0]
-    from .visibility import aligned
+    from .device import aligned
     tx, ty, tz, tw = (Float(aligned(a)) for a in (d[:, 0], d[:, 1], d[:, 2], wt))
     ctx = mi.BSDFContext()
     b = si.bsdf() if bsdf is None else bsdf

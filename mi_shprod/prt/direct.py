@@ -244,12 +244,6 @@ def _rotation(M):
 
 # ---------------------------------------------------------------------------- render time
 
-def has_dirac_reflection(bsdf) -> bool:
-    import mitsuba as mi
-    flags = bsdf.flags()
-    return mi.has_flag(flags, mi.BSDFFlags.DeltaReflection)
-
-
 def shade(state, scene, si, active):
     """The exact direct terms (Spectrum) at camera hits ``si``: the direct lights and
     the mirror terms of BSDFs with a Dirac reflection (module docstring)."""
@@ -262,7 +256,7 @@ def shade(state, scene, si, active):
         return out
     ctx = mi.BSDFContext()
     bsdf = si.bsdf()
-    from .oof import kernel_scalars
+    from .device import kernel_scalars
     for dl in lights:
         g = kernel_scalars(np.concatenate([dl.direction, dl.irradiance[:state.channels]]))
         d = mi.Vector3f(*g[:3])

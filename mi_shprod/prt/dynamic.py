@@ -47,7 +47,8 @@ import numpy as np
 
 from . import oof as _oof
 from . import rigid as _rigid
-from .visibility import aligned as _vis_aligned
+from . import visibility as _vis
+from .device import aligned, kernel_scalars
 from .visibility import sub_scene  # noqa: F401  (re-exported)
 from .logs import warn
 
@@ -145,7 +146,6 @@ def field_order(state, e):
 
 def build_field(state, d, progress=None):
     """Compute (or load) dynamic shape ``d``'s occlusion field in its rest pose."""
-    from . import visibility as _vis
     from . import orders as _orders
     cfg = state.config
     e = d.entry
@@ -168,7 +168,6 @@ def build_field(state, d, progress=None):
 def static_lattice(state, d):
     """This frame's static-shadow term of ``d`` (``static_shadows = lattice``): the
     static scene's visibility at the 3×3×3 cell centres of its moved bounding cube."""
-    from . import visibility as _vis
     from . import orders as _orders
     cfg = state.config
     if cfg.static_shadows != "lattice" or d.field is None:
@@ -195,7 +194,7 @@ def static_lattice(state, d):
     d.static_order = n
     step = 2.0 / 3.0 * half
     d.static_term = (n, _vis.to_buffers(coeffs[:, :n * n]), c, step,
-                     _oof.kernel_scalars(np.concatenate([c, [1.0 / step]])))
+                     kernel_scalars(np.concatenate([c, [1.0 / step]])))
 
 
 def frame_fields(state, static_same):
@@ -242,13 +241,7 @@ def _lattice_lanes(term, p):
                 wc = w[2] if cc else 1.0 - w[2]
                 idx.append(((i0[0] + a) * 3 + (i0[1] + b)) * 3 + (i0[2] + cc))
                 wts.append(wa * wb * wc)
-    out = []
-    for buf in bufs:
-        acc = wts[0] * dr.gather(mi.Float, buf, idx[0])
-        for j in range(1, 8):
-            acc = dr.fma(wts[j], dr.gather(mi.Float, buf, idx[j]), acc)
-        out.append(acc)
-    return out
+    return _vis.blend(bufs, idx, wts)
 
 
 def shade(state, g, si, V, shade_lanes):
@@ -284,7 +277,7 @@ def shade(state, g, si, V, shade_lanes):
     out = dr.zeros(mi.Spectrum, M)
     for c in present.tolist():
         sel = np.flatnonzero(codes == c).astype(np.uint32)
-        idx = mi.UInt32(_vis_aligned(sel, np.uint32))
+        idx = mi.UInt32(aligned(sel, np.uint32))
         sig = dr.gather(type(si), si, idx)
         Vg = None if V is None else [dr.gather(mi.Float, v, idx) for v in V]
         bg = [[dr.gather(mi.Float, v, idx) for v in b] for b in base]

@@ -45,6 +45,7 @@ import time
 import numpy as np
 
 from ..sh import SQRT4PI
+from .device import aligned, kernel_scalars
 
 # defaults of the sampling rule (the integrator's properties override them)
 SHELLS = 16
@@ -129,7 +130,6 @@ class OcclusionField:
         b = self._buffers.get(n)
         if b is None:
             self._buffers.clear()
-            from .visibility import aligned
             b = self._buffers[n] = mi.Float(aligned(self.table[:, :n * n]))
             dr.eval(b)
         return b
@@ -185,17 +185,6 @@ def build(shape, name, order, grid: FieldGrid, rule, eps, cache, key_parts, prog
 
 
 # ---------------------------------------------------------------------------- render time
-
-def kernel_scalars(values):
-    """Host scalars as kernel *variables* from ONE upload: a Float array of the values
-    and a literal-index gather per value, so new values compile nothing (unlike
-    literals) and cost one transfer, not one tiny kernel per ``dr.opaque`` scalar."""
-    import mitsuba as mi
-    import drjit as dr
-    from .visibility import aligned
-    buf = mi.Float(aligned(np.asarray(values, dtype=np.float64).reshape(-1)))
-    return [dr.gather(mi.Float, buf, mi.UInt32(i)) for i in range(dr.width(buf))]
-
 
 def _pose_vars(pose):
     """R, Rᵀ (Matrix3f) and t (Vector3f) of a pose as kernel variables (cached on it)."""

@@ -17,6 +17,7 @@ from . import lighting as _lighting
 from . import orders as _orders
 from . import rigid as _rigid
 from . import visibility as _vis
+from .device import aligned
 from .cache import Cache, Hasher, geometry_hashes, shape_geometry_hash
 from .changes import fingerprint
 from .orders import PropertyError
@@ -452,7 +453,7 @@ class PRTScene:
             return
         import mitsuba as mi
         e.vis_raw = _vis.ShapeVisibility("vertex", n, coeffs=coeffs,
-                                         faces=mi.UInt32(_vis.aligned(F.reshape(-1), np.uint32)),
+                                         faces=mi.UInt32(aligned(F.reshape(-1), np.uint32)),
                                          rule=rule, seconds=secs, cached=cached,
                                          captured=cap, reached=reached,
                                          occluded_fraction=_vis.occluded_fraction(coeffs))

@@ -53,6 +53,7 @@ import time
 import numpy as np
 
 from . import visibility as _vis
+from .device import aligned
 
 SITES = ("pixel", "vertex")
 
@@ -97,7 +98,7 @@ class Camera:
         """Unit world directions from the points ``p`` (Point3f) toward the camera."""
         import mitsuba as mi
         import drjit as dr
-        from .oof import kernel_scalars       # variables, not literals: a moved camera compiles nothing
+        from .device import kernel_scalars    # variables, not literals: a moved camera compiles nothing
         if self.orthographic:
             return dr.zeros(mi.Vector3f, dr.width(p)) + mi.Vector3f(*kernel_scalars(self.direction))
         return dr.normalize(mi.Point3f(*kernel_scalars(self.position)) - p)
@@ -135,7 +136,7 @@ class _Geometry:
         P, Nn, S, UV = (np.concatenate(a) for a in (Ps, Ns, Ss, UVs))
 
         def f32(a, j):
-            return _vis.aligned(a[:, j])
+            return aligned(a[:, j])
         self.p = mi.Point3f(*(f32(P, j) for j in range(3)))
         self.n = mi.Vector3f(*(f32(Nn, j) for j in range(3)))
         self.s = mi.Vector3f(*(f32(S, j) for j in range(3)))

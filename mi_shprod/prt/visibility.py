@@ -61,6 +61,7 @@ import math
 import numpy as np
 
 from ..quadrature import sphere_rule
+from .device import aligned
 from ..sh import SQRT4PI, eval_sh
 
 # Mitsuba shapes (``shape.class_name()``) whose visibility is computed at the shading
@@ -102,14 +103,6 @@ class SphereRule:
         """w_k y_i(ω_k): float32 [S, n²]."""
         n = self.n if n is None else n
         return (eval_sh(n, self.dirs) * self.weights[:, None]).astype(np.float32)
-
-
-def aligned(a, dtype=np.float32):
-    """A 64-byte aligned contiguous numpy array for a Dr.Jit upload: Dr.Jit records the
-    alignment of wrapped host memory in the kernels it generates, so arrays that land
-    at random alignments would compile the same kernel again and again."""
-    from ..forms import _aligned
-    return _aligned(np.asarray(a), dtype)
 
 
 def sub_scene(shapes):
@@ -179,11 +172,19 @@ def interpolate_uv(buffers, N: int, uv, active=True):
     r00 = i0 * (N + 1) + j0
     idx = (r00, r00 + 1, r00 + (N + 1), r00 + (N + 2))
     w = ((1 - wx) * (1 - wy), (1 - wx) * wy, wx * (1 - wy), wx * wy)
+    return blend(buffers, idx, w, active)
+
+
+def blend(buffers, rows, weights, active=True):
+    """``Σ_k weights[k] · buf[rows[k]]`` for every buffer (list of Floats): the one
+    weighted gather of the (u, v)-grid, lattice and field interpolations."""
+    import mitsuba as mi
+    import drjit as dr
     out = []
     for buf in buffers:
-        acc = w[0] * dr.gather(mi.Float, buf, idx[0], active)
-        for k in range(1, 4):
-            acc = dr.fma(w[k], dr.gather(mi.Float, buf, idx[k], active), acc)
+        acc = weights[0] * dr.gather(mi.Float, buf, rows[0], active)
+        for r, w in zip(rows[1:], weights[1:]):
+            acc = dr.fma(w, dr.gather(mi.Float, buf, r, active), acc)
         out.append(acc)
     return out
 

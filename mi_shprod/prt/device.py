@@ -1,0 +1,30 @@
+r"""Host data on its way into Dr.Jit kernels, without recompiling them.
+
+Two rules, measured by the shadow-field benchmark's kernel diffs:
+
+* Dr.Jit wraps numpy memory without a copy and records its alignment in the
+  kernels it generates: arrays that land at random alignments compile the same
+  kernel again. :func:`aligned` gives every upload 64-byte alignment.
+* Python floats enter kernels as literals: a new pose, light direction or camera
+  position compiles a new kernel. :func:`kernel_scalars` makes them kernel
+  *variables* from one upload (one ``dr.opaque`` per scalar would launch one tiny
+  kernel each: 600–900 per moved frame).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def aligned(a, dtype=np.float32):
+    """A 64-byte aligned contiguous numpy array of ``dtype`` (``a`` itself when it is one)."""
+    from ..forms import _aligned
+    return _aligned(np.asarray(a), dtype)
+
+
+def kernel_scalars(values):
+    """Host scalars as kernel variables: one Float upload and a literal-index gather
+    per value (list of width-1 Floats)."""
+    import mitsuba as mi
+    import drjit as dr
+    buf = mi.Float(aligned(np.asarray(values, dtype=np.float64).reshape(-1)))
+    return [dr.gather(mi.Float, buf, mi.UInt32(i)) for i in range(dr.width(buf))]
