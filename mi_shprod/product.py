@@ -13,8 +13,10 @@ selects the cheaper approximate variant.
 Input forms, backends and precision: see :mod:`mi_shprod.forms`. Broadcast
 inputs (1-D numpy vectors, or width-1 Dr.Jit Floats without gradients) have
 their grid values computed once on the host in float64 and shared by all
-lanes. Dr.Jit AD types are supported: gradients flow to every input (the row
-loop is then unrolled, since reverse-mode AD needs it).
+lanes. Dr.Jit AD types are supported, forward and reverse: gradients flow to every
+input through a custom op whose derivatives are SphGrid kernels on the same grid
+(:mod:`mi_shprod.kernel_ad`), so the row loop stays symbolic and compiles as fast
+as without AD.
 
 Results of SoA (and numpy) inputs are evaluated before they return (one
 kernel; the range check below reads them); tensor results, and any result
@@ -57,7 +59,7 @@ import math
 
 import numpy as np
 
-from . import kernel
+from . import kernel, kernel_ad
 from .forms import (prepare, finish, check_form, check_max_order, scale_lanes, restore_scale, host_normalize,
                       extreme_lanes, can_synchronize)
 from .quadrature import SphGrid
@@ -195,15 +197,16 @@ def _lanes(P, L, scaled, coef=1.0):
     """
     import drjit as dr
     lane = [cols for _, cols in P.lane]
-    unroll = any(dr.grad_enabled(v) for cols in lane for v in cols)
+    # inputs with gradients: the custom op (derivatives are SphGrid kernels too)
+    run = kernel_ad.sphgrid_ad if any(dr.grad_enabled(v) for cols in lane for v in cols) else kernel.sphgrid_soa
     E_lane = None
     if scaled:
         lane, E_lane = scale_lanes(lane, P.Float)
     if L.dot:
         q = int(round(math.sqrt(L.b.shape[1])))
-        outs = kernel.sphgrid_soa(lane, q, L.n_theta, L.n_phi, P.Float, dot=L.b, unroll=unroll)
+        outs = run(lane, q, L.n_theta, L.n_phi, P.Float, dot=L.b)
     else:
-        outs = kernel.sphgrid_soa(lane, L.p, L.n_theta, L.n_phi, P.Float, bcast=L.B, unroll=unroll)
+        outs = run(lane, L.p, L.n_theta, L.n_phi, P.Float, bcast=L.B)
     if coef != 1.0:
         outs = [[v * coef for v in o] for o in outs]
     if E_lane is not None or L.restore:
@@ -526,8 +529,10 @@ def _channels_split(channels, lane_coeffs, per_channel, t):
     if P.kind != "numpy":
         _jit_broadcasts(P)
     lane_idx = {i for i, _ in P.lane}
-    if P.kind != "soa" or P.bcast or P.width == 0 or not all(k + c in lane_idx for c in range(C)):
-        # not the one-kernel case (numpy or tensor inputs, broadcast or empty): per channel
+    grad = any(dr.grad_enabled(v) for _, cols in P.lane for v in cols)
+    if grad or P.kind != "soa" or P.bcast or P.width == 0 or not all(k + c in lane_idx for c in range(C)):
+        # not the one-kernel case (numpy or tensor inputs, broadcast or empty; inputs with
+        # gradients, which the per-channel custom ops differentiate): per channel
         return [product_integral_channels(channels[c:c + 1], *lane_coeffs, per_channel[c], t=t)[0]
                 for c in range(C)]
     n_L = int(round(math.sqrt(channels.shape[1])))
@@ -539,14 +544,13 @@ def _channels_split(channels, lane_coeffs, per_channel, t):
     own = [cols for i, cols in P.lane if i >= k]
 
     def build(scaled):
-        unroll = any(dr.grad_enabled(v) for _, cols in P.lane for v in cols)
         sh, pc, E_sh, E_c = shared, own, None, [None] * C
         if scaled:
             sh, E_sh = scale_lanes(shared, P.Float) if shared else (shared, None)
             scaled_own = [scale_lanes([cols], P.Float) for cols in own]
             pc = [s_[0][0] for s_ in scaled_own]
             E_c = [s_[1] for s_ in scaled_own]
-        outs = kernel.sphgrid_soa(sh, n_L, n_theta, n_phi, P.Float, dot=ch, unroll=unroll, per_channel=pc)
+        outs = kernel.sphgrid_soa(sh, n_L, n_theta, n_phi, P.Float, dot=ch, per_channel=pc)
         res = []
         for c in range(C):
             E = E_c[c] if E_sh is None else (E_sh if E_c[c] is None else E_sh + E_c[c])

@@ -1,0 +1,151 @@
+"""Derivatives of the products (mi_shprod.kernel_ad's custom op), forward and reverse,
+against independent references: the scipy quadrature of tests/core/reference.py
+(dI/df_j = A_{n_j}[Π_{i≠j} F_i], the product is multilinear) and central finite
+differences of the non-AD numpy path on the same (approximate) grid."""
+import math
+
+import numpy as np
+import pytest
+
+import drjit as dr
+import mi_shprod as ms
+from conftest import BACKENDS, _float_t
+from reference import product_reference
+
+RNG = np.random.default_rng(2024)
+N = 5
+
+
+def soa(f, Float):
+    return [Float(np.ascontiguousarray(f[:, k])) for k in range(f.shape[1])]
+
+
+def to_np(cols):
+    return np.stack([np.asarray(c) for c in cols], axis=-1)
+
+
+def rel(a, b):
+    return float(np.linalg.norm(np.asarray(a) - b) / max(np.linalg.norm(b), 1e-300))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("orders, p", [((3, 2, 4), 1), ((3, 4), 3), ((2, 3, 2), 5), ((4,), 2), ((3, 3), 1)])
+def test_reverse_gradients_are_products_of_the_others(backend, orders, p):
+    """loss = Σ_lanes Σ_lm c_lm ⊗^p(f)_lm: df_j = A_{n_j}[C Π_{i≠j} F_i] (C = Σ c_lm y_lm)."""
+    Float = _float_t(backend, double=True)
+    fs = [RNG.uniform(-1, 1, (N, n * n)) for n in orders]
+    c = RNG.uniform(-1, 1, (N, p * p))
+    lanes = [soa(f, Float) for f in fs]
+    dr.enable_grad(lanes)
+    if p == 1:
+        out = [ms.product_integral(*lanes)]
+        cw = c * (2 * math.sqrt(math.pi))   # the integral is 2√π g_0
+    else:
+        out = ms.product(*lanes, p=p)
+        cw = c
+    loss = dr.sum(sum(o * Float(c[:, i]) for i, o in enumerate(out)))
+    dr.backward(loss)
+    for j, n_j in enumerate(orders):
+        others = [cw] + fs[:j] + fs[j + 1:]
+        ref = product_reference(others, n_j)[0]
+        assert rel(to_np(dr.grad(lanes[j])), ref) < 1e-12, j
+
+
+@pytest.mark.parametrize("p", [1, 3])
+def test_broadcast_inputs_with_gradients_get_the_lanes_sum(p):
+    """A width-1 AD input (lighting with gradients) gets Σ over lanes of its gradient;
+    a numpy broadcast input is a constant."""
+    Float = dr.llvm.ad.Float64
+    light = RNG.uniform(-1, 1, 9)
+    fs = [RNG.uniform(-1, 1, (N, 4)), RNG.uniform(-1, 1, (N, 9))]
+    L = [Float(v) for v in light]
+    lanes = [soa(f, Float) for f in fs]
+    dr.enable_grad(L, lanes)
+    out = [ms.product_integral(L, *lanes)] if p == 1 else ms.product(L, *lanes, p=p)
+    dr.backward(dr.sum(sum(out)))
+    cw = np.zeros((N, p * p)); cw[:, [0]] = 1.0
+    if p > 1:
+        cw[:, :] = 1.0
+    else:
+        cw *= 2 * math.sqrt(math.pi)
+    gL = np.array([float(np.asarray(dr.grad(v))[0]) for v in L])
+    assert rel(gL, product_reference([cw] + fs, 3)[0].sum(axis=0)) < 1e-12
+    g0 = to_np(dr.grad(lanes[0]))
+    assert rel(g0, product_reference([cw, np.broadcast_to(light, (N, 9)), fs[1]], 2)[0]) < 1e-12
+    # the same with the lighting as a numpy constant: lanes' gradients unchanged
+    lanes2 = [soa(f, Float) for f in fs]
+    dr.enable_grad(lanes2)
+    out2 = [ms.product_integral(light, *lanes2)] if p == 1 else ms.product(light, *lanes2, p=p)
+    dr.backward(dr.sum(sum(out2)))
+    assert rel(to_np(dr.grad(lanes2[0])), g0) < 1e-12
+
+
+def test_forward_mode_is_the_directional_derivative():
+    """dr.forward: ẏ = Σ_j ⊗(f_1..ḟ_j..f_k) (multilinear), against the reference."""
+    Float = dr.llvm.ad.Float64
+    orders, p = (3, 2, 3), 4
+    fs = [RNG.uniform(-1, 1, (N, n * n)) for n in orders]
+    ts = [RNG.uniform(-1, 1, (N, n * n)) for n in orders]
+    lanes = [soa(f, Float) for f in fs]
+    dr.enable_grad(lanes)
+    for cols, t in zip(lanes, ts):
+        for k, v in enumerate(cols):
+            dr.set_grad(v, Float(t[:, k]))
+    out = ms.product(*lanes, p=p)
+    dr.forward_to(out)
+    got = to_np([dr.grad(o) for o in out])
+    ref = sum(product_reference(fs[:j] + [ts[j]] + fs[j + 1:], p)[0] for j in range(len(fs)))
+    assert rel(got, ref) < 1e-12
+
+
+@pytest.mark.parametrize("t", [4, 7])
+def test_approximate_grids_have_the_exact_derivative_of_their_sums(t):
+    """Below the exactness bound the result is an approximation; its gradient is still the
+    exact derivative of that approximation: central differences of the numpy path at t."""
+    Float = dr.llvm.ad.Float64
+    fs = [RNG.uniform(-1, 1, (N, 16)), RNG.uniform(-1, 1, (N, 9)), RNG.uniform(-1, 1, (N, 9))]
+    lanes = [soa(f, Float) for f in fs]
+    dr.enable_grad(lanes[0])
+    I = ms.product_integral(*lanes, t=t)
+    dr.backward(dr.sum(I * I))
+    g = to_np(dr.grad(lanes[0]))
+    h = 1e-6
+    for lane, k in ((0, 0), (2, 5), (4, 15)):
+        e = np.zeros_like(fs[0]); e[lane, k] = h
+        lp = np.sum(ms.product_integral(fs[0] + e, fs[1], fs[2], t=t) ** 2)
+        lm = np.sum(ms.product_integral(fs[0] - e, fs[1], fs[2], t=t) ** 2)
+        fd = (lp - lm) / (2 * h)
+        assert abs(fd - g[lane, k]) < 1e-7 * max(1.0, abs(fd))
+
+
+def test_per_channel_inputs_with_gradients():
+    """product_integral_channels(L, V, per_channel=ρ_c): d/dV = Σ_c A[L_c ρ_c], d/dρ_c = A[L_c V]."""
+    Float = dr.llvm.ad.Float64
+    Lc = RNG.uniform(-1, 1, (3, 9))
+    V = RNG.uniform(-1, 1, (N, 16))
+    rho = [RNG.uniform(-1, 1, (N, 4)) for _ in range(3)]
+    v = soa(V, Float)
+    r = [soa(x, Float) for x in rho]
+    dr.enable_grad(v, r)
+    out = ms.product_integral_channels(Lc, v, per_channel=r)
+    dr.backward(dr.sum(out[0] + 2.0 * out[1] + 3.0 * out[2]))
+    w = [1.0, 2.0, 3.0]
+    ref_v = sum(w[c] * product_reference([np.broadcast_to(Lc[c], (N, 9)), rho[c]], 4)[0] for c in range(3))
+    assert rel(to_np(dr.grad(v)), ref_v) < 1e-12
+    for c in range(3):
+        ref = w[c] * product_reference([np.broadcast_to(Lc[c], (N, 9)), V], 2)[0]
+        assert rel(to_np(dr.grad(r[c])), ref) < 1e-12
+
+
+def test_float32_tensor_gradients_at_a_high_order():
+    """A float32 tensor input at n = 16 (an unrolled AD kernel took minutes here)."""
+    T = dr.llvm.ad.TensorXf
+    n = 16
+    fs = [RNG.uniform(-1, 1, (4, n * n)), RNG.uniform(-1, 1, (4, 4))]
+    a = T(fs[0].astype(np.float32))
+    dr.enable_grad(a)
+    I = ms.product_integral(a, T(fs[1].astype(np.float32)))
+    dr.backward(dr.sum(I.array))
+    g = np.asarray(dr.grad(a)).reshape(4, n * n)
+    ref = np.pad(fs[1], ((0, 0), (0, n * n - 4)))     # ∫ y_j F_b: F_b's coefficients
+    assert rel(g, ref) < 1e-5
