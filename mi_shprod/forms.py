@@ -208,7 +208,9 @@ def prepare(coeffs, names=None) -> Prepared:
                 if N == 0:
                     P.lane.append((i, [dr.zeros(P.Float, 0) for _ in range(n * n)]))
                     continue
-                flat = P.Float(_aligned(full, dt))
+                # the columns are gathers, whose code does not depend on the buffer's
+                # alignment: wrap the caller's memory as it is (no aligned copy)
+                flat = P.Float(np.ascontiguousarray(full, dtype=dt).reshape(-1))
                 idx = dr.arange(dr.uint32_array_t(P.Float), N) * (n * n)
                 P.lane.append((i, [dr.gather(P.Float, flat, idx + k) for k in range(n * n)]))
         return P

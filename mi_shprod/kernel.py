@@ -25,9 +25,8 @@ Structure (what keeps it small and fast):
 Kernel size is ``O(Σ n_k² + N_phi Σ n_k + p²)`` ops (not ``O(t)`` times that), so
 the first call compiles quickly up to n = 20 and beyond.
 
-With ``unroll=True`` (used automatically for AD inputs, since reverse-mode AD
-through a symbolic loop is not available) the row loop is a Python loop with
-literal constants instead.
+Derivatives: :mod:`mi_shprod.kernel_ad`, a custom op whose derivatives are this
+kernel again (Dr.Jit cannot differentiate a symbolic loop in reverse mode).
 """
 from __future__ import annotations
 
@@ -74,7 +73,7 @@ def _fma(a, b, c):
     return dr.fma(a, b, c)
 
 
-def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=False, per_channel=None):
+def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, per_channel=None):
     """SH coefficients of the product of the ``inputs`` on an ``n_theta × n_phi`` grid.
 
     Parameters
@@ -90,7 +89,6 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=F
              coefficients of a broadcast factor B this *is* the grid sum
              Σ w H·B = ∫ H B dΩ on this grid, for any grid, because B's grid
              values equal Σ b_k y_k exactly (used for lighting: no per-row table).
-    unroll : Python loop over rows with literal constants (for reverse AD).
     per_channel : None or a list of C lane inputs (with ``dot``): channel c integrates
              the shared inputs' product times its own input (e.g. RGB BRDF lobes
              against one visibility): the shared inputs' θ and φ work is done once.
@@ -119,14 +117,10 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=F
         T = np.concatenate([T, Bt.reshape(R, -1)], axis=1)
     stride = T.shape[1]
 
-    if not unroll:
-        table = Float(np.ascontiguousarray(T, dtype=np.float64).ravel())
+    table = Float(np.ascontiguousarray(T, dtype=np.float64).ravel())
 
-        def const(r, c):
-            return dr.gather(Float, table, r * stride + c)
-    else:
-        def const(r, c):
-            return float(T[r, c])
+    def const(r, c):
+        return dr.gather(Float, table, r * stride + c)
 
     zero = Float(0.0)
     if per_channel is not None:
@@ -207,35 +201,27 @@ def sphgrid_soa(inputs, p, n_theta, n_phi, Float, bcast=None, dot=None, unroll=F
 
     nout = 1 if integral else p * p
     acc0 = [[Float(0.0) for _ in range(nout)] for _ in range(nchan_acc)]
-    if unroll:
-        acc = acc0
-        for r in range(R):
-            acc = row_body(r, acc)
-    else:
-        def cond(r, *flat):
-            return r < R
 
-        def body(r, *flat):
-            acc = [list(flat[c * nout:(c + 1) * nout]) for c in range(nchan_acc)]
-            acc = row_body(r, acc)
-            return (r + 1, *[v for a in acc for v in a])
+    def cond(r, *flat):
+        return r < R
 
-        res = dr.while_loop(state=(UInt32(0), *[v for a in acc0 for v in a]),
-                            cond=cond, body=body, label="mi_shprod_sphgrid")
-        flat = res[1:]
+    def body(r, *flat):
         acc = [list(flat[c * nout:(c + 1) * nout]) for c in range(nchan_acc)]
+        acc = row_body(r, acc)
+        return (r + 1, *[v for a in acc for v in a])
+
+    res = dr.while_loop(state=(UInt32(0), *[v for a in acc0 for v in a]),
+                        cond=cond, body=body, label="mi_shprod_sphgrid")
+    flat = res[1:]
+    acc = [list(flat[c * nout:(c + 1) * nout]) for c in range(nchan_acc)]
     if dot is None:
         return acc
     out = []
     for c in range(C):
         a = acc[c if per_channel is not None else 0]
         h = a if not integral else [a[0] * Y00]
-        coeffs = dot[c]
-        if unroll:
-            terms = [(float(coeffs[k]), h[k]) for k in range(len(h))]
-        else:  # opaque scalars: new lighting reuses the compiled kernel
-            ops = _opaque_coeffs(Float, coeffs)
-            terms = [(ops[k], h[k]) for k in range(len(h))]
+        ops = _opaque_coeffs(Float, dot[c])   # opaque scalars: new lighting reuses the kernel
+        terms = [(ops[k], h[k]) for k in range(len(h))]
         out.append([_fma_sum(terms, zero)])
     return out
 

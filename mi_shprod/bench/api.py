@@ -6,13 +6,13 @@ not touch the benchmarks. Importing this module does not import drjit.
 from __future__ import annotations
 
 from .. import (SphGrid, eval_sh, exact_resolution, full_order, gauss_legendre,  # noqa: F401
-                grid_shape, kernel_grid, product, product_integral, sh_lm)
+                grid_shape, kernel_grid, product, product_integral, product_integral_channels, sh_lm)
 from .. import baselines
 from ..baselines import gaunt_tensor, np_flops, np_product, np_product_integral  # noqa: F401
 from ..sh import SQRT4PI, check_order  # noqa: F401
 
 __all__ = ["SphGrid", "eval_sh", "exact_resolution", "full_order", "gauss_legendre", "grid_shape",
-           "kernel_grid", "product", "product_integral", "sh_lm", "baselines", "np_flops", "np_product",
+           "kernel_grid", "product", "product_integral", "product_integral_channels", "sh_lm", "baselines", "np_flops", "np_product",
            "np_product_integral", "gaunt_auto_kernel", "check_order", "gaunt_nnz", "gaunt_tensor", "SQRT4PI"]
 
 

@@ -83,7 +83,7 @@ import time
 
 import numpy as np
 
-from . import api, common, flops as F
+from . import api, common, flops as F, kernel_targets
 from .products_report import ANCHOR_GAUNT_CPP_US, ANCHOR_SHFFT_US, report
 
 METHODS = ("sphgrid", "gaunt", "recursive", "numpy")
@@ -119,6 +119,7 @@ def build_parser(prog="python -m mi_shprod.bench products"):
                     help="matrix size of the sgemm ceiling measurement (default 2048)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-plot", action="store_true")
+    kernel_targets.add_arguments(ap)
     return ap
 
 
@@ -400,8 +401,14 @@ def _derive(rows, ceiling, ceiling_core):
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.targets_only:
+        args.orders = ""
     header, rows = run(args)
-    report(header, rows, args.out, plot=not args.no_plot)
+    if rows:
+        report(header, rows, args.out, plot=not args.no_plot)
+    if not args.no_targets:
+        trows = kernel_targets.targets(rows, header, args, common.fresh_kernel_cache(args.keep_cache))
+        kernel_targets.report(trows, args.out)
     return 0
 
 

@@ -151,7 +151,7 @@ def test_bench_products_smoke(tmp_path):
     threads = dr.thread_count()
     try:
         rc = products.main(["--lanes", "300", "--orders", "3", "--repeat", "1", "--threads", "1",
-                            "--pilot-lanes", "128", "--sgemm-size", "256", "--out", str(tmp_path)])
+                            "--pilot-lanes", "128", "--sgemm-size", "256", "--out", str(tmp_path), "--no-targets"])
     finally:
         dr.set_thread_count(threads)
     assert rc == 0
@@ -164,3 +164,31 @@ def test_bench_products_smoke(tmp_path):
     # the IR count adds the few ops outside the row loop
     assert all(0 <= int(r["flops_ir"]) - int(r["flops_per_product"]) <= 4 for r in sph)
     assert (tmp_path / "products.png").stat().st_size > 0
+
+
+def test_bench_products_targets_smoke(tmp_path):
+    """--targets-only: one row per target, and 'met' agrees with the measured figure."""
+    import csv
+    import re
+    import drjit as dr
+    from mi_shprod.bench import products
+    threads = dr.thread_count()
+    try:
+        rc = products.main(["--targets-only", "--threads", "1", "--target-lanes", "2048", "--target-small",
+                            "--target-first-orders", "4", "--target-ad", "2,4,16", "--sgemm-size", "256",
+                            "--out", str(tmp_path)])
+    finally:
+        dr.set_thread_count(threads)
+    assert rc == 0
+    rows = list(csv.DictReader(open(tmp_path / "targets.csv")))
+    by = {r["target"]: r for r in rows}
+    assert len(rows) == len(by) >= 10
+    assert all(r["met"] in ("met", "not met", "-") for r in rows)
+    for r in rows:
+        m = re.fullmatch(r"([0-9.]+) M/s", r["measured"])
+        if m:   # the throughput rows: met iff measured >= goal
+            goal = float(re.search(r"[0-9.]+", r["goal"]).group())
+            assert (r["met"] == "met") == (float(m.group(1)) >= goal), r
+    ad = next(r for r in rows if r["target"].startswith("reverse AD"))
+    a, b = map(float, re.findall(r"([0-9.]+(?:e[-+]?[0-9]+)?) s", ad["measured"]))
+    assert (ad["met"] == "met") == (a <= 5 * b)
