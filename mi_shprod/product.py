@@ -396,14 +396,22 @@ def product_integral(*coeffs, t=None, method="sphgrid"):
         if method == "gaunt" and (len(coeffs) != 3 or t is not None):
             raise ValueError(f"method: 'gaunt' is the triple product integral (3 inputs, exact, no t); got "
                              f"{len(coeffs)} inputs{'' if t is None else f' and t={t}'}: use 'sphgrid' or 'auto'")
-        P0 = None
+        P0, bcast = None, False
         if len(coeffs) == 3 and t is None:
             _check_forms(coeffs, [f"coeffs[{i}]" for i in range(len(coeffs))])
             P0 = prepare(coeffs)
+            if P0.kind != "numpy":
+                _jit_broadcasts(P0)
+            bcast = len(P0.bcast) == 1 and len(P0.lane) == 2 and P0.width > 0
         if method == "auto" and P0 is not None:
             import drjit as dr
             backend = "cuda" if dr.backend_v(P0.Float) == dr.JitBackend.CUDA else "llvm"
-            method = _auto_method(P0.orders, backend)
+            method = _auto_method(P0.orders, backend, broadcast=bcast)
+        if method == "gaunt" and bcast:
+            res = _bilinear(P0)
+            if res is not None:
+                return res
+            method = "sphgrid"     # non-finite lanes: SphGrid's dynamic-range handling
         if method == "gaunt":
             from .baselines.recursive import gaunt_triple_integral
             out = gaunt_triple_integral(*coeffs)
@@ -432,6 +440,32 @@ def product_integral(*coeffs, t=None, method="sphgrid"):
 
 
 from .crossover import METHODS as _METHODS, auto_method as _auto_method  # noqa: E402
+
+
+def _bilinear(P):
+    """∫ B F G with one broadcast input B as f^T M_B g (:mod:`mi_shprod.bilinear`), in the
+    input's form; None when :func:`forms.extreme_lanes` flags a lane (overflow, or inputs
+    small enough to underflow): the caller reruns with SphGrid, whose scaled path
+    handles any finite input. Tensor inputs (and symbolic scopes) are scaled per lane
+    directly, as SphGrid does there."""
+    import drjit as dr
+    from .bilinear import bilinear_integral
+    (_, b), = P.bcast
+    (_, f), (_, g) = P.lane
+    bn, e = host_normalize(b)        # M_b in range on the host; 2^e restored exactly
+    checked = P.kind != "tensor" and can_synchronize()
+    E = None
+    if not checked:                  # as SphGrid there: every lane scaled by powers of two
+        (f, g), E = scale_lanes([f, g], P.Float)
+    (v,) = restore_scale([bilinear_integral(bn, f, g, P.Float)], E, e, P.Float)
+    if dr.width(v) != P.width:
+        v = v + dr.zeros(P.Float, P.width)
+    if checked:
+        dr.eval(v)
+        flag = extreme_lanes([f, g], [v], P.Float)   # overflow or underflow: SphGrid's checks
+        if bool(dr.any(flag)):
+            return None
+    return _integral_result(P, finish(P, [v], 1))
 
 
 def _check_channels(channels):

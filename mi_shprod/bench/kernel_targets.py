@@ -17,6 +17,9 @@ thread count):
 * ``first call`` at n = 32, 48, 64 on a fresh kernel cache (256 lanes);
 * ``AD``: reverse mode on a fresh kernel cache (forward + backward + gradients), the
   issue's two cases, against the same call without AD;
+* ``broadcast crossover``: ∫ L V ρ with L shared by every lane, the bilinear form
+  (``method='gaunt'``, :mod:`mi_shprod.bilinear`) against SphGrid, n = 3..8, against
+  the stored broadcast table;
 * from the main table: % of sgemm (n >= 8), the first call at n <= 20, the measured
   Gaunt/SphGrid crossover against the stored table (:mod:`mi_shprod.crossover`).
 """
@@ -132,6 +135,22 @@ def measure_k(lanes=1 << 16, n=10, seed=2):
     return res
 
 
+def measure_broadcast_crossover(lanes=1 << 18, orders=(3, 4, 5, 6, 7, 8), seed=5):
+    """n -> (bilinear s, SphGrid s): ∫ L V ρ with L broadcast (the rendering case)."""
+    import drjit as dr
+    rng = np.random.default_rng(seed)
+    res = {}
+    for n in orders:
+        common.progress(f"targets: broadcast crossover n={n}")
+        V, R = (common.soa(rng.uniform(-1, 1, (lanes, n * n)), dr.llvm.Float) for _ in range(2))
+        L = rng.uniform(-1, 1, n * n).astype(np.float32)
+        fns = [_sync(lambda m=m: api.product_integral(L, V, R, method=m)) for m in ("gaunt", "sphgrid")]
+        for fn in fns:
+            fn()
+        res[n] = tuple(_best(fn) for fn in fns)
+    return res
+
+
 def _cold(fn, cache_dir):
     common.clear_kernel_caches(cache_dir)
     t, _ = common.timed(fn)
@@ -217,6 +236,19 @@ def targets(rows, header, args, cache_dir):
                     f"stored {GAUNT_MAX_ORDER['llvm']} (run the main table to measure)",
                     "stored table = measured", (cx == GAUNT_MAX_ORDER["llvm"]) if cx is not None else "-",
                     BEFORE["crossover"]))
+    from ..crossover import GAUNT_BCAST_MAX_ORDER
+    bx = measure_broadcast_crossover(lanes=4096, orders=(3, 4)) if small else measure_broadcast_crossover()
+    cross = 0
+    for n in sorted(bx):
+        if bx[n][0] >= bx[n][1]:
+            break
+        cross = n
+    out.append(_row("method='auto' with broadcast lighting (bilinear up to n)",
+                    f"measured {cross}, stored {GAUNT_BCAST_MAX_ORDER['llvm']}", "stored table = measured",
+                    cross == GAUNT_BCAST_MAX_ORDER["llvm"], "lane-wise Gaunt up to 5",
+                    "us/product*core bilinear / SphGrid: " + ", ".join(
+                        f"n={n}: {a / L_ * 1e6 * header['threads']:.3g} / {b / L_ * 1e6 * header['threads']:.3g}"
+                        for n, (a, b) in bx.items() for L_ in [4096 if small else 1 << 18])))
     first = [r for r in rows if r["method"] == "sphgrid" and r["n"] <= 20]
     if first:
         worst = max(first, key=lambda r: r["first_call_s"])

@@ -475,7 +475,8 @@ def _resolve_method(cfg, orders):
         return cfg.method
     import mitsuba as mi
     from ..crossover import auto_method
-    return auto_method(orders, "cuda" if mi.variant().startswith("cuda") else "llvm", cfg.grid_t)
+    # the lighting is shared by every lane: the broadcast table (bilinear form)
+    return auto_method(orders, "cuda" if mi.variant().startswith("cuda") else "llvm", cfg.grid_t, broadcast=True)
 
 
 def _frame_view(raw):

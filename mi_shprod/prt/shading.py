@@ -159,7 +159,7 @@ def _integrals(self, g, V, lobes, shared, extra=()):
     inputs, and for more the traditional pairwise Gaunt products truncated to the
     largest input order (as ``recursive``)."""
     import drjit as dr
-    from ..product import product_integral_channels
+    from ..product import product_integral, product_integral_channels
     method = g.method or self.config.method
     if extra and self.config.method == "auto":
         method = "sphgrid"                 # more than three inputs: no Gaunt counterpart
@@ -181,8 +181,8 @@ def _integrals(self, g, V, lobes, shared, extra=()):
     res = []
     for c in range(C):
         rho = lobes[0] if shared else lobes[c]
-        if method == "gaunt" and len(Vin) == 1:
-            res.append(_bl.gaunt_triple_integral(L[c], Vin[0], rho))
+        if method == "gaunt" and len(Vin) == 1:   # with lane V and rho: the bilinear form
+            res.append(product_integral(L[c], Vin[0], rho, method="gaunt"))
         else:
             r = _bl.recursive_product(L[c], *Vin, rho, p=1)
             res.append(r[0] * SQRT4PI)
