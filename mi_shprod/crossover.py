@@ -2,20 +2,20 @@ r"""Which method computes the triple product integral fastest, by SH order: the 
 that ``method="auto"`` reads (:func:`mi_shprod.product_integral`, the ``shprt``
 integrator).
 
-Measured with ``python -m mi_shprod.bench products`` on the 2-core development machine
-(Dr.Jit LLVM, float32, 2^18 lanes, 2 threads; ``docs/bench/products_threads2.txt``): the
-steady time of one triple product integral (``TPI``), SphGrid against the unrolled Gaunt
-triple product,
+Measured with ``python -m mi_shprod.bench products --threads 2`` on the 2-core
+development machine (Dr.Jit LLVM, float32, 2^18 lanes; ``docs/bench/products_threads2.txt``,
+the run of 2026-12-16): the steady time of one triple product integral (``TPI``) in µs
+per product per core, SphGrid against the unrolled Gaunt triple product,
 
-====  ==================  ================
- n     SphGrid [µs/prod]   Gaunt [µs/prod]
-====  ==================  ================
- 3     0.016               0.005
- 4     0.029               0.014
- 5     0.070               0.044
- 6     0.084               0.120
- 8     0.226               0.66 (TP row)
-====  ==================  ================
+====  ==========  ========
+ n     SphGrid     Gaunt
+====  ==========  ========
+ 3     0.020       0.007
+ 4     0.034       0.023
+ 5     0.093       0.076
+ 6     0.111       0.175
+ 8     0.326       0.983
+====  ==========  ========
 
 so Gaunt is faster up to n = 5 and SphGrid from n = 6 on (Gaunt's cost grows like
 its ~n⁵ non-zeros, SphGrid's like n³). The benchmark prints the crossover it
@@ -25,28 +25,31 @@ counterpart; every other case (k ≠ 3 inputs, an approximate ``t``) is SphGrid.
 
 With one input broadcast to every lane (lighting: the rendering case, and every
 product of the ``shprt`` integrator), Gaunt contracted with it first is a bilinear
-form per lane (:mod:`mi_shprod.bilinear`), cheaper still. Same machine and run
-conditions (``bench products``, targets table, "broadcast crossover", 2^18 lanes),
-µs per product per core:
+form per lane (:mod:`mi_shprod.bilinear`), cheaper still. Same machine, ``bench
+products --threads 2`` targets table ("broadcast crossover", 2^18 lanes; the
+lane-wise Gaunt column from an ad-hoc run before the bilinear form existed), µs per
+product per core:
 
 ====  =========  ========  ===========================
  n     bilinear   SphGrid   lane-wise Gaunt (before)
 ====  =========  ========  ===========================
- 3     0.004      0.017     0.006
- 4     0.010      0.032     0.016
- 5     0.029      0.070     0.056
- 6     0.089      0.126     0.261
- 8     0.54       0.24      -
+ 3     0.0088     0.019     0.006
+ 4     0.016      0.033     0.016
+ 5     0.037      0.064     0.056
+ 6     0.107      0.105     0.261
+ 7     0.20       0.146     -
+ 8     0.42       0.22      -
 ====  =========  ========  ===========================
 
-so with a broadcast input ``auto`` picks the bilinear form up to n = 6.
+so with a broadcast input ``auto`` picks the bilinear form up to n = 5 (at n = 6 the
+two tie; an earlier ad-hoc run had the bilinear form 1.4x faster there).
 """
 from __future__ import annotations
 
 # largest max-order at which the Gaunt triple product integral is faster, per backend:
 # three lane inputs, and one input broadcast to every lane (the bilinear form)
 GAUNT_MAX_ORDER = {"llvm": 5, "cuda": 0}
-GAUNT_BCAST_MAX_ORDER = {"llvm": 6, "cuda": 0}
+GAUNT_BCAST_MAX_ORDER = {"llvm": 5, "cuda": 0}
 METHODS = ("sphgrid", "gaunt", "auto")
 
 
