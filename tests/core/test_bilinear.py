@@ -110,7 +110,8 @@ def test_new_lighting_reuses_the_compiled_kernel():
 
 
 def test_the_broadcast_table():
-    assert CO.auto_method([6, 6, 6], broadcast=True) == "gaunt"
-    assert CO.auto_method([CO.GAUNT_BCAST_MAX_ORDER["llvm"] + 1, 2, 2], broadcast=True) == "sphgrid"
-    assert CO.auto_method([6, 6, 6]) == "sphgrid"          # three lane inputs: the other table
+    nb, nl = CO.GAUNT_BCAST_MAX_ORDER["llvm"], CO.GAUNT_MAX_ORDER["llvm"]
+    assert CO.auto_method([nb, nb, 2], broadcast=True) == "gaunt"
+    assert CO.auto_method([nb + 1, 2, 2], broadcast=True) == "sphgrid"
+    assert CO.auto_method([nl + 1] * 3) == "sphgrid"          # three lane inputs: the other table
     assert CO.auto_method([3, 3, 3], broadcast=True, t=5) == "sphgrid"
