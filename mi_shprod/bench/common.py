@@ -184,6 +184,15 @@ def jit_sync(outs):
     dr.sync_thread()
 
 
+def synced(fn):
+    """``fn`` followed by :func:`jit_sync` of its result (a timing includes the kernel)."""
+    def go():
+        out = fn()
+        jit_sync(out)
+        return out
+    return go
+
+
 def timed(fn):
     """(seconds, result) of one call."""
     t0 = time.perf_counter()

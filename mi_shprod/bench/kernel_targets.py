@@ -65,14 +65,6 @@ def _best(fn, repeat=3):
     return best
 
 
-def _sync(fn):
-    def go():
-        out = fn()
-        common.jit_sync(out)
-        return out
-    return go
-
-
 def measure_forms(lanes, n=10, seed=0):
     import drjit as dr
     rng = np.random.default_rng(seed)
@@ -80,15 +72,15 @@ def measure_forms(lanes, n=10, seed=0):
     soa = [common.soa(x, dr.llvm.Float) for x in X]
     ten = [dr.llvm.TensorXf(x) for x in X]
     out = {}
-    calls = {"soa": _sync(lambda: api.product_integral(*soa)),
-             "tensor": _sync(lambda: api.product_integral(*ten)),
+    calls = {"soa": common.synced(lambda: api.product_integral(*soa)),
+             "tensor": common.synced(lambda: api.product_integral(*ten)),
              "numpy": lambda: api.product_integral(*X)}
     for name, fn in calls.items():
         common.progress(f"targets: n={n} integral from {name} inputs, {lanes} lanes")
         fn()                       # compile (and the first-touch of outputs)
         out[name] = lanes / _best(fn) / 1e6
     cols = [c for s in soa for c in s]
-    out["read_ms"] = 1e3 * _best(_sync(lambda: sum(cols[1:], cols[0])))
+    out["read_ms"] = 1e3 * _best(common.synced(lambda: sum(cols[1:], cols[0])))
     out["read_gbs"] = lanes * len(cols) * 4 / out["read_ms"] * 1e-6
     U = dr.llvm.UInt32
 
@@ -96,7 +88,7 @@ def measure_forms(lanes, n=10, seed=0):
         i = dr.llvm.Float(dr.arange(U, lanes))
         L = [[dr.fma(i, 1e-7 * (k + 1), -0.5 + 1e-3 * j) for k in range(n * n)] for j in range(3)]
         return api.product_integral(*L)
-    fn = _sync(computed)
+    fn = common.synced(computed)
     fn()
     out["computed"] = lanes / _best(fn) / 1e6
     out["soa_ms"] = 1e3 * lanes / (out["soa"] * 1e6)
@@ -113,8 +105,8 @@ def measure_channels(lanes=1 << 18, configs=((10, 10, 10), (12, 6, 6)), seed=1):
         V = common.soa(rng.uniform(-1, 1, (lanes, nV * nV)), dr.llvm.Float)
         rho = [common.soa(rng.uniform(0, 1, (lanes, nr * nr)), dr.llvm.Float) for _ in range(3)]
         L = rng.uniform(-1, 1, (3, nL * nL))
-        one = _sync(lambda: api.product_integral_channels(L, V, per_channel=rho))
-        three = _sync(lambda: [api.product_integral_channels(L[c:c + 1], V, rho[c])[0] for c in range(3)])
+        one = common.synced(lambda: api.product_integral_channels(L, V, per_channel=rho))
+        three = common.synced(lambda: [api.product_integral_channels(L[c:c + 1], V, rho[c])[0] for c in range(3)])
         one(), three()
         res[(nV, nr, nL)] = (_best(one), _best(three))
     return res
@@ -128,7 +120,7 @@ def measure_k(lanes=1 << 16, n=10, seed=2):
     res = {}
     for k in KS:
         common.progress(f"targets: k={k} inputs of order {n}")
-        fn = _sync(lambda: api.product_integral(*cols[:k]))
+        fn = common.synced(lambda: api.product_integral(*cols[:k]))
         fn()
         nt, nph = api.kernel_grid([n] * k, 1)
         res[k] = (_best(fn), nt * nph)
@@ -144,7 +136,7 @@ def measure_broadcast_crossover(lanes=1 << 18, orders=(3, 4, 5, 6, 7, 8), seed=5
         common.progress(f"targets: broadcast crossover n={n}")
         V, R = (common.soa(rng.uniform(-1, 1, (lanes, n * n)), dr.llvm.Float) for _ in range(2))
         L = rng.uniform(-1, 1, n * n).astype(np.float32)
-        fns = [_sync(lambda m=m: api.product_integral(L, V, R, method=m)) for m in ("gaunt", "sphgrid")]
+        fns = [common.synced(lambda m=m: api.product_integral(L, V, R, method=m)) for m in ("gaunt", "sphgrid")]
         for fn in fns:
             fn()
         res[n] = tuple(_best(fn) for fn in fns)
@@ -165,7 +157,7 @@ def measure_first_calls(cache_dir, orders=FIRST_ORDERS, lanes=256, seed=3):
         X = [common.soa(rng.uniform(-1, 1, (lanes, n * n)), dr.llvm.Float) for _ in range(3)]
         for task, fn in (("TPI", lambda: api.product_integral(*X)), ("TP", lambda: api.product(X[0], X[1], p=n))):
             common.progress(f"targets: first call {task} n={n} (fresh kernel cache)")
-            res[(task, n)] = _cold(_sync(fn), cache_dir)
+            res[(task, n)] = _cold(common.synced(fn), cache_dir)
     return res
 
 

@@ -156,12 +156,7 @@ def _call(method, task, n, jit_in, np_in, threads, gkernel="auto"):
             return lambda: api.np_product(np_in[0], np_in[1], p=n, threads=threads)
         return lambda: api.np_product_integral(*np_in[:3], threads=threads)
 
-    def run(fn):
-        def go():
-            out = fn()
-            common.jit_sync(out)
-            return out
-        return go
+    run = common.synced
     a, b, c = jit_in[0], jit_in[1], jit_in[2] if len(jit_in) > 2 else None
     if method == "sphgrid":
         return run(lambda: product(a, b, p=n)) if task == "TP" else run(lambda: product_integral(a, b, c))
