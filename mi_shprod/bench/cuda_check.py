@@ -15,9 +15,11 @@ On a GPU it runs, and writes as JSON to ``--out`` (default
    round trip, truncated triple product, triple product integral, full-order
    product, the generalized products (4, 6, 8) -> 4 and (3, 5, 9) -> 9, a
    5-fold product, a broadcast (numpy vector) input, an explicit (N_theta,
-   N_phi) grid, TensorXf inputs, and the Gaunt baselines
+   N_phi) grid, TensorXf inputs, the Gaunt baselines
    (:func:`~mi_shprod.baselines.gaunt_product`,
-   :func:`~mi_shprod.baselines.gaunt_triple_integral`) beside them.
+   :func:`~mi_shprod.baselines.gaunt_triple_integral`) beside them, the bilinear
+   form of a broadcast input (:mod:`mi_shprod.bilinear`) and a reverse-mode gradient
+   through the custom op (:mod:`mi_shprod.kernel_ad`).
 2. **benchmark**: n = 5, 10, 15, 20; the truncated triple product (k = 2,
    p = n) and the triple product integral (k = 3, p = 1) at the exact grid
    t = 3n - 2, ``--lanes`` (2^20) float32 lanes (SoA): first call (trace +
@@ -135,6 +137,9 @@ def exactness(mod, log):
     add("TensorXf inputs n=5 (p=5)", [U(5), U(5)], 5, None, "tensor")
     add("gaunt_product n=5 (p=5) vs SphGrid ref", [U(5), U(5)], 5, None, "gaunt")
     add("gaunt_triple_integral n=5 vs SphGrid ref", [U(5), U(5), U(5)], 1, None, "gaunt_tpi")
+    add("bilinear form: broadcast light x 2 lanes, n=5 (method='gaunt')",
+        [rng.uniform(-1, 1, 25), U(5), U(4)], 1, None, "bilinear")
+    add("reverse AD: d/df1 of TPI (6,5,4) = A_6[F2 F3] (custom op)", [U(6), U(5), U(4)], 1, None, "ad")
 
     out = []
     for double in (False, True):
@@ -142,7 +147,8 @@ def exactness(mod, log):
         tol = TOL64 if double else TOL32
         prec = "float64" if double else "float32"
         for name, xs, p, t, kind in cases:
-            ref = _reference(xs, p, t)
+            # the AD case's reference: the gradient, the others' product at input 0's order
+            ref = _reference(xs[1:], 6) if kind == "ad" else _reference(xs, p, t)
             t0 = time.perf_counter()
             try:
                 lane_in = [x if x.ndim == 1 else common.soa(x, Float) for x in xs]
@@ -159,6 +165,15 @@ def exactness(mod, log):
                     got = np.asarray(product(*ts_, p=p, t=t), np.float64)
                 elif kind == "gaunt":
                     got = common.cols_to_numpy(gaunt_product(*lane_in, p))
+                elif kind == "bilinear":
+                    v = product_integral(*lane_in, method="gaunt")
+                    got = np.asarray(v, np.float64).reshape(-1, 1) / SQ
+                elif kind == "ad":
+                    Fad = (mod.ad.Float64 if double else mod.ad.Float)
+                    cols = [common.soa(x, Fad) for x in xs]
+                    dr.enable_grad(cols[0])
+                    dr.backward(dr.sum(product_integral(*cols)))
+                    got = common.cols_to_numpy([dr.grad(v) for v in cols[0]])
                 elif kind == "gaunt_tpi":
                     v = gaunt_triple_integral(*lane_in)
                     dr.eval(v)
