@@ -125,3 +125,22 @@ def test_render_writes_the_aov_channels_into_the_exr(tmp_path):
     assert vis.shape == (8, 12) and 0.0 <= vis.min() and vis.max() <= 1.0 + 1e-4 and vis.max() > 0.5
     # orders (0 on misses; the film's filter blends them at silhouettes)
     assert nV.max() >= 1 and abs(nV.max() - round(float(nV.max()))) < 1e-3
+
+
+def test_cuda_check_script_runs_on_llvm(tmp_path):
+    """The one script meant for a GPU machine, run on the LLVM backend (its --llvm mode):
+    every exactness case passes against its float64 reference (the new bilinear and AD
+    cases included), so the script does not rot while no GPU is lent."""
+    import json
+    import drjit as dr
+    from mi_shprod.bench import cuda_check
+    threads = dr.thread_count()
+    try:
+        rc = cuda_check.main(["--llvm", "--skip-bench", "--out", str(tmp_path / "cc.json")])
+    finally:
+        dr.set_thread_count(threads)
+    assert rc == 0
+    res = json.load(open(tmp_path / "cc.json"))
+    cases = {r["case"] for r in res["exactness"]}
+    assert any("bilinear" in c for c in cases) and any("reverse AD" in c for c in cases)
+    assert res["all_passed"], [r for r in res["exactness"] if not r["passed"]]
