@@ -13,13 +13,20 @@ This is what ``method='gaunt'`` (and ``'auto'`` at small orders) computes for a
 product integral of two lane inputs and one broadcast input.
 
 M_b's entries enter the kernel as opaque scalars, so new lighting reuses the
-compiled kernel. The result is exact (the Gaunt identity), like SphGrid's.
+compiled kernel. The result is exact (the Gaunt identity), like SphGrid's. Above
+:data:`MAX_TERMS` non-zeros of M_b (one straight-line kernel would take long to
+compile) ``method='gaunt'`` uses the lane-wise Gaunt baseline instead.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .baselines.gaunt import gaunt_tensor
+
+# one kernel of this many FMAs compiles in ~5 s here (n = 8: 4020 non-zeros); larger
+# contractions (n = 10: 9870, 30 s) go to the lane-wise Gaunt baseline, which splits
+# its terms over several kernels
+MAX_TERMS = 4096
 
 _M = {}
 
@@ -74,3 +81,8 @@ def bilinear_integral(b, f, g, Float):
         if u is not None:
             acc = f[j] * u if acc is None else dr.fma(f[j], u, acc)
     return acc if acc is not None else dr.zeros(Float, max(dr.width(f[0]), dr.width(g[0])))
+
+
+def fits(b, n_f: int, n_g: int) -> bool:
+    """Whether M_b is small enough for one kernel (:data:`MAX_TERMS`)."""
+    return int(np.count_nonzero(contracted_gaunt(b, n_f, n_g))) <= MAX_TERMS

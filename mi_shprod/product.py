@@ -403,6 +403,11 @@ def product_integral(*coeffs, t=None, method="sphgrid"):
             if P0.kind != "numpy":
                 _jit_broadcasts(P0)
             bcast = len(P0.bcast) == 1 and len(P0.lane) == 2 and P0.width > 0
+            if bcast:
+                from .bilinear import fits
+                (_, b0), = P0.bcast
+                (_, f0), (_, g0) = P0.lane
+                bcast = fits(b0, order_of(len(f0)), order_of(len(g0)))
         if method == "auto" and P0 is not None:
             import drjit as dr
             backend = "cuda" if dr.backend_v(P0.Float) == dr.JitBackend.CUDA else "llvm"

@@ -115,3 +115,19 @@ def test_the_broadcast_table():
     assert CO.auto_method([nb + 1, 2, 2], broadcast=True) == "sphgrid"
     assert CO.auto_method([nl + 1] * 3) == "sphgrid"          # three lane inputs: the other table
     assert CO.auto_method([3, 3, 3], broadcast=True, t=5) == "sphgrid"
+
+
+def test_large_contractions_use_the_lane_wise_gaunt_kernel(monkeypatch):
+    """Above MAX_TERMS non-zeros of M_b one straight-line kernel would compile for long:
+    method='gaunt' then runs the lane-wise Gaunt baseline (same exact result)."""
+    calls = []
+    orig = BL.bilinear_integral
+    monkeypatch.setattr(BL, "bilinear_integral", lambda *a, **k: calls.append(1) or orig(*a, **k))
+    monkeypatch.setattr(BL, "MAX_TERMS", 50)
+    b = RNG.uniform(-1, 1, 9)
+    f, g = RNG.uniform(-1, 1, (N, 16)), RNG.uniform(-1, 1, (N, 9))
+    assert int(np.count_nonzero(BL.contracted_gaunt(b, 4, 3))) > 50
+    out = ms.product_integral(b, f, g, method="gaunt")
+    assert not calls and rel(out, _ref(b, f, g)) < 1e-12
+    small = ms.product_integral(b[:1], f[:, :1], g[:, :4], method="gaunt")   # 2 non-zeros: bilinear
+    assert calls and rel(small, _ref(b[:1], f[:, :1], g[:, :4])) < 1e-12
