@@ -386,42 +386,18 @@ def product_integral(*coeffs, t=None, method="sphgrid"):
     or a single Float for SoA input (evaluated; lazy inside symbolic scopes).
 
     ``method``: ``sphgrid`` (default), ``gaunt`` (the exact Gaunt triple product; three
-    inputs, ``t`` not given) or ``auto``: Gaunt where the measured crossover table says
-    it is faster (small orders, three inputs: :mod:`mi_shprod.crossover`), else SphGrid.
-    Both are exact; their results agree to rounding.
+    inputs, ``t`` not given; with one of them broadcast, e.g. lighting, the Gaunt tensor
+    is contracted with it first: the bilinear form of :mod:`mi_shprod.bilinear`) or
+    ``auto``: Gaunt where the measured crossover tables say it is faster (small orders,
+    three inputs: :mod:`mi_shprod.crossover`), else SphGrid. All are exact; their results
+    agree to rounding.
     """
     if method not in _METHODS:
         raise ValueError(f"method: must be one of {', '.join(_METHODS)}, got {method!r}")
     if method != "sphgrid":
-        if method == "gaunt" and (len(coeffs) != 3 or t is not None):
-            raise ValueError(f"method: 'gaunt' is the triple product integral (3 inputs, exact, no t); got "
-                             f"{len(coeffs)} inputs{'' if t is None else f' and t={t}'}: use 'sphgrid' or 'auto'")
-        P0, bcast = None, False
-        if len(coeffs) == 3 and t is None:
-            _check_forms(coeffs, [f"coeffs[{i}]" for i in range(len(coeffs))])
-            P0 = prepare(coeffs)
-            if P0.kind != "numpy":
-                _jit_broadcasts(P0)
-            bcast = len(P0.bcast) == 1 and len(P0.lane) == 2 and P0.width > 0
-            if bcast:
-                from .bilinear import fits
-                (_, b0), = P0.bcast
-                (_, f0), (_, g0) = P0.lane
-                bcast = fits(b0, order_of(len(f0)), order_of(len(g0)))
-        if method == "auto" and P0 is not None:
-            import drjit as dr
-            backend = "cuda" if dr.backend_v(P0.Float) == dr.JitBackend.CUDA else "llvm"
-            method = _auto_method(P0.orders, backend, broadcast=bcast)
-        if method == "gaunt" and bcast:
-            res = _bilinear(P0)
-            if res is not None:
-                return res
-            method = "sphgrid"     # non-finite lanes: SphGrid's dynamic-range handling
-        if method == "gaunt":
-            from .baselines.recursive import gaunt_triple_integral
-            out = gaunt_triple_integral(*coeffs)
-            # the same result dtype as SphGrid's (float32 unless an input is float64)
-            return _cast(out, _np_dtype(P0)) if isinstance(out, np.ndarray) else out
+        res = _gaunt_or_none(coeffs, method, t)
+        if res is not None:
+            return res
     _check_forms(coeffs, [f"coeffs[{i}]" for i in range(len(coeffs))])
     if _is_numpy_call(coeffs):
         r = _chunked(product_integral, coeffs, dict(t=t))
@@ -445,6 +421,38 @@ def product_integral(*coeffs, t=None, method="sphgrid"):
 
 
 from .crossover import METHODS as _METHODS, auto_method as _auto_method  # noqa: E402
+
+
+def _gaunt_or_none(coeffs, method, t):
+    """``method`` 'gaunt' / 'auto' of :func:`product_integral`: the Gaunt result, or None
+    where SphGrid computes it ('auto' chose it, or the bilinear form flagged a lane).
+    Three inputs with one broadcast: the bilinear form (up to :data:`bilinear.MAX_TERMS`)."""
+    if method == "gaunt" and (len(coeffs) != 3 or t is not None):
+        raise ValueError(f"method: 'gaunt' is the triple product integral (3 inputs, exact, no t); got "
+                         f"{len(coeffs)} inputs{'' if t is None else f' and t={t}'}: use 'sphgrid' or 'auto'")
+    if len(coeffs) != 3 or t is not None:
+        return None                          # 'auto' without a Gaunt counterpart
+    _check_forms(coeffs, [f"coeffs[{i}]" for i in range(len(coeffs))])
+    P = prepare(coeffs)
+    if P.kind != "numpy":
+        _jit_broadcasts(P)
+    bcast = len(P.bcast) == 1 and len(P.lane) == 2 and P.width > 0
+    if bcast:
+        from .bilinear import fits
+        (_, b), = P.bcast
+        (_, f), (_, g) = P.lane
+        bcast = fits(b, order_of(len(f)), order_of(len(g)))
+    if method == "auto":
+        import drjit as dr
+        backend = "cuda" if dr.backend_v(P.Float) == dr.JitBackend.CUDA else "llvm"
+        if _auto_method(P.orders, backend, broadcast=bcast) != "gaunt":
+            return None
+    if bcast:
+        return _bilinear(P)     # None on flagged lanes: SphGrid's dynamic-range handling
+    from .baselines.recursive import gaunt_triple_integral
+    out = gaunt_triple_integral(*coeffs)
+    # the same result dtype as SphGrid's (float32 unless an input is float64)
+    return _cast(out, _np_dtype(P)) if isinstance(out, np.ndarray) else out
 
 
 def _bilinear(P):
