@@ -316,7 +316,8 @@ class PRTScene:
                           cast_scene=cast_scene)
                 if vmode == "pixel":
                     g.rule = _vis.SphereRule(nV, cfg.pixel_visibility_samples)
-                g.method = _resolve_method(cfg, [g.n_L, g.n_rho] + ([nV] if vmode != "none" else [1]))
+                g.method = _resolve_method(cfg, [g.n_L, g.n_rho] + ([nV] if vmode != "none" else [1]),
+                                           per_channel=e.brdf.kind == "projected" and not e.brdf.gray)
                 self.groups[key] = g
             g.members.append(e)
             e.group = g
@@ -469,14 +470,21 @@ class PRTScene:
         return _shading.shade(self, scene, ray, active)
 
 
-def _resolve_method(cfg, orders):
-    """The group's method: ``auto`` reads the crossover table (:mod:`mi_shprod.crossover`)."""
+def _resolve_method(cfg, orders, per_channel=False):
+    """The group's method: ``auto`` reads the crossover table (:mod:`mi_shprod.crossover`).
+
+    A group shades every channel of the lighting (RGB) at once. With one lobe for all
+    channels its Gaunt path is one Gaunt product V ⊗ ρ and a dot per channel, the cost
+    of a lane-wise Gaunt triple integral: the three-lane-input table. With per-channel
+    lobes (coloured glossy BSDFs) Gaunt would repeat its work per channel while
+    SphGrid shares the visibility's (``per_channel``): SphGrid."""
     if cfg.method != "auto":
         return cfg.method
+    if per_channel:
+        return "sphgrid"
     import mitsuba as mi
     from ..crossover import auto_method
-    # the lighting is shared by every lane: the broadcast table (bilinear form)
-    return auto_method(orders, "cuda" if mi.variant().startswith("cuda") else "llvm", cfg.grid_t, broadcast=True)
+    return auto_method(orders, "cuda" if mi.variant().startswith("cuda") else "llvm", cfg.grid_t)
 
 
 def _frame_view(raw):

@@ -13,6 +13,8 @@ BRDF-and-product step both sites use.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import brdf as _brdf
@@ -178,10 +180,27 @@ def _integrals(self, g, V, lobes, shared, extra=()):
         return res
     from .. import baselines as _bl
     Vin = lane if lane else [np.array([SQRT4PI])]
+    if method == "gaunt" and len(Vin) == 1 and shared:
+        # one Gaunt product V ⊗ ρ to the lighting's order, shared by the channels, then
+        # one dot per channel (the lighting as kernel variables: relit frames compile nothing)
+        from ..kernel import _opaque_coeffs
+        n_L = int(round(math.sqrt(L.shape[1])))
+        nV = int(round(math.sqrt(len(Vin[0]))))
+        q = min(n_L, nV + g.n_rho - 1)
+        w = _bl.gaunt_product(Vin[0], lobes[0], q)
+        res = []
+        for c in range(C):
+            Lc = _opaque_coeffs(type(w[0]), L[c, :q * q])
+            acc = w[0] * Lc[0]
+            for k in range(1, q * q):
+                acc = dr.fma(w[k], Lc[k], acc)
+            res.append(acc)
+        dr.eval(res)
+        return res
     res = []
     for c in range(C):
         rho = lobes[0] if shared else lobes[c]
-        if method == "gaunt" and len(Vin) == 1:   # with lane V and rho: the bilinear form
+        if method == "gaunt" and len(Vin) == 1:   # per-channel lobes: the bilinear form
             res.append(product_integral(L[c], Vin[0], rho, method="gaunt"))
         else:
             r = _bl.recursive_product(L[c], *Vin, rho, p=1)

@@ -36,9 +36,9 @@ def _scene():
         "floor": {"type": "ply", "filename": PLANE_PLY, "to_world": T().scale(3)}})
 
 
-def _shprt():
+def _shprt(**kw):
     return mi.load_dict({"type": "shprt", "light_order": 6, "visibility_order": 6, "cache": False,
-                         "progress": False, "visibility_samples": 256})
+                         "progress": False, "visibility_samples": 256, **kw})
 
 
 def _render(scene, integ):
@@ -83,15 +83,17 @@ def test_swapped_bitmap_reprojects_only_the_lighting():
     np.testing.assert_allclose(img, _render(scene, _shprt()), rtol=1e-4, atol=1e-5 * img.max())
 
 
-def test_relit_frames_reuse_the_compiled_kernels():
+@pytest.mark.parametrize("method", ["sphgrid", "gaunt"])
+def test_relit_frames_reuse_the_compiled_kernels(method):
     """Lighting enters the kernels as opaque values: once a relit frame has run, the
-    next relit frames (other rotations) compile nothing new in shprt's render.
+    next relit frames (other rotations) compile nothing new in shprt's render, with
+    SphGrid and with the Gaunt path (its per-channel dots of V ⊗ ρ with the lighting).
     (Mitsuba's own envmap update after ``params.update()`` bakes the new transform
     into one small kernel of its own; that one is run before the render and not
     counted.)"""
     import drjit as dr
     scene = _scene()
-    integ = _shprt()
+    integ = _shprt(method=method, **({"light_order": 4, "visibility_order": 4} if method == "gaunt" else {}))
     params = mi.traverse(scene)
     missed = []
 
@@ -116,3 +118,4 @@ def test_relit_frames_reuse_the_compiled_kernels():
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert not missed, missed
+    assert {e.group.method for e in integ.state.entries} == {method}
