@@ -24,19 +24,10 @@ there. Only the *triple* integral with equal-weight exact evaluation has a Gaunt
 counterpart; every other case (k ≠ 3 inputs, an approximate ``t``) is SphGrid.
 
 With one input broadcast to every lane (lighting), Gaunt contracted with it first is
-a bilinear form per lane (:mod:`mi_shprod.bilinear`), cheaper still for *one* channel.
-Its cost grows with the number of lighting channels while SphGrid's channels share
-the grid work, so the ``shprt`` integrator (RGB) does not use it for auto: a group
-with one lobe for all channels runs one Gaunt product V ⊗ ρ and a dot per channel
-(the cost of the three-lane-input table above), and a group with per-channel lobes
-runs SphGrid (``mi_shprod.prt.precompute._resolve_method``). Measured on
-``scenes/scene_a_diffuse.xml`` (256x192, 4 spp per frame, warm frames, best of 12; ad
-hoc): auto 9.2 ms against SphGrid 11.0 ms at orders 3, 17.3 against 18.6 ms at
-orders 5; the bilinear form per channel had made auto *slower* (24.9 against 15.8 ms
-at orders 3). Same machine, ``bench
-products --threads 2`` targets table ("broadcast crossover", 2^18 lanes; the
-lane-wise Gaunt column from an ad-hoc run before the bilinear form existed), µs per
-product per core:
+a bilinear form per lane (:mod:`mi_shprod.bilinear`), cheaper still for one channel.
+Same machine, ``bench products --threads 2`` targets table ("broadcast crossover",
+2^18 lanes; the lane-wise Gaunt column from an ad-hoc run before the bilinear form
+existed), µs per product per core:
 
 ====  =========  ========  ===========================
  n     bilinear   SphGrid   lane-wise Gaunt (before)
@@ -51,6 +42,16 @@ product per core:
 
 so with a broadcast input ``auto`` picks the bilinear form up to n = 5 (at n = 6 the
 two tie; an earlier ad-hoc run had the bilinear form 1.4x faster there).
+
+The bilinear form's cost grows with the number of lighting channels, while SphGrid's
+channels share the grid work. So the ``shprt`` integrator (RGB) does not use it for
+``auto`` (``mi_shprod.prt.precompute._resolve_method``): a group with one lobe for all
+channels runs one Gaunt product V ⊗ ρ and a dot per channel (the cost of a lane-wise
+Gaunt triple integral: the first table), and a group with per-channel lobes runs
+SphGrid. On ``scenes/scene_a_diffuse.xml`` (256x192, 4 spp, warm frames, best of 12;
+ad hoc): auto 9.2 ms against SphGrid 11.0 ms at orders 3, 17.3 against 18.6 ms at
+orders 5; the bilinear form per channel had made auto slower (24.9 against 15.8 ms
+at orders 3, best of 3).
 """
 from __future__ import annotations
 
