@@ -18,10 +18,9 @@ input through a custom op whose derivatives are SphGrid kernels on the same grid
 (:mod:`mi_shprod.kernel_ad`), so the row loop stays symbolic and compiles as fast
 as without AD.
 
-Results of SoA (and numpy) inputs are evaluated before they return (one
-kernel; the range check below reads them); tensor results, and any result
-computed inside a symbolic or frozen scope (where nothing may be evaluated),
-are returned lazy.
+Results are evaluated before they return (one kernel; the range check below reads
+them), for numpy, tensor and SoA inputs alike; a result computed inside a symbolic
+or frozen scope (where nothing may be evaluated) is returned lazy.
 
 Dynamic range (float32 and float64, numpy, tensor and SoA inputs alike): for
 finite inputs the result is the representable value whenever it exists, ±inf
@@ -34,8 +33,8 @@ SoA/numpy lanes are computed unscaled, then a small second kernel flags every la
 whose result is non-finite (any overflow inside the product makes the integral
 and the l = 0 output non-finite) or whose inputs are small enough for partial
 products to underflow (:func:`mi_shprod.forms.extreme_lanes`); if any lane is
-flagged, the call is recomputed (tensor inputs, and calls in symbolic scopes,
-are computed this way directly) with every lane input scaled per lane by
+flagged, the call is recomputed (calls in symbolic scopes are computed this way
+directly) with every lane input scaled per lane by
 ``2^-e`` (its largest coefficient brought to [1, 4)) and the result multiplied by
 ``2^Σe`` in at most three exact steps (:func:`mi_shprod.forms.scale_lanes`,
 :func:`~mi_shprod.forms.restore_scale`). Powers of two are exact, so neither
@@ -222,13 +221,14 @@ def _checked(P, build, dc):
     kernel checks every lane (:func:`forms.extreme_lanes` on ``dc(result)``: the
     integrals / l = 0 outputs; and on the inputs), and if any lane is flagged the whole
     call runs again scaled (inputs of extreme dynamic range only). Inside symbolic
-    or frozen scopes (no evaluation allowed), and for tensor inputs, the scaled
-    variant runs directly and stays lazy: a tensor's rows are interleaved, so the
-    check's read of four coefficients per lane would touch most of its memory again,
-    while scaling its gathered columns is cheap (measured when this was chosen).
+    or frozen scopes (no evaluation allowed) the scaled variant runs directly and
+    stays lazy. Tensor inputs are checked too: scaling them always had been chosen
+    when it measured faster, but with the single upload and in-kernel gathers the
+    check is the faster (TPI n = 10, 2^20 float32 lanes, three alternating runs:
+    3.88 / 4.06 / 4.53 against 3.73 / 3.80 / 3.82 M/s scaled).
     """
     import drjit as dr
-    if P.kind == "tensor" or not can_synchronize():
+    if not can_synchronize():
         return build(True)
     res = build(False)
     dr.eval(res)
@@ -365,10 +365,10 @@ def product(*coeffs, p, t=None):
 
     def build(scaled):
         (outs,) = _lanes(P, L, scaled, coef)
-        return finish(P, outs, n_out) if P.kind == "tensor" else outs
+        return outs
 
-    res = _checked(P, build, lambda r: [r[0]])   # the l = 0 output (not for tensors)
-    return finish(P, res, n_out) if P.kind == "numpy" else res
+    res = _checked(P, build, lambda r: [r[0]])   # the l = 0 output
+    return res if P.kind == "soa" else finish(P, res, n_out)
 
 
 def _integral_result(P, res):
@@ -382,8 +382,8 @@ def _integral_result(P, res):
 def product_integral(*coeffs, t=None, method="sphgrid"):
     """``∫ F_1 ⋯ F_k dΩ`` per lane (the generalized product with p = 1, times 2√π).
 
-    Same inputs as :func:`product`; returns numpy ``[...]``, a tensor ``[N]`` (lazy)
-    or a single Float for SoA input (evaluated; lazy inside symbolic scopes).
+    Same inputs as :func:`product`; returns numpy ``[...]``, a tensor ``[N]`` or a
+    single Float for SoA input (evaluated; lazy inside symbolic scopes).
 
     ``method``: ``sphgrid`` (default), ``gaunt`` (the exact Gaunt triple product; three
     inputs, ``t`` not given; with one of them broadcast, e.g. lighting, the Gaunt tensor
@@ -414,10 +414,10 @@ def product_integral(*coeffs, t=None, method="sphgrid"):
 
     def build(scaled):
         (outs,) = _lanes(P, L, scaled)
-        return outs if P.kind == "numpy" else _integral_result(P, finish(P, outs, 1))
+        return outs
 
-    res = _checked(P, build, lambda r: [r[0]] if P.kind == "numpy" else [r])
-    return _integral_result(P, finish(P, res, 1)) if P.kind == "numpy" else res
+    res = _checked(P, build, lambda r: [r[0]])
+    return _integral_result(P, finish(P, res, 1))
 
 
 from .crossover import METHODS as _METHODS, auto_method as _auto_method  # noqa: E402
@@ -459,14 +459,14 @@ def _bilinear(P):
     """∫ B F G with one broadcast input B as f^T M_B g (:mod:`mi_shprod.bilinear`), in the
     input's form; None when :func:`forms.extreme_lanes` flags a lane (overflow, or inputs
     small enough to underflow): the caller reruns with SphGrid, whose scaled path
-    handles any finite input. Tensor inputs (and symbolic scopes) are scaled per lane
-    directly, as SphGrid does there."""
+    handles any finite input. In symbolic scopes (no check possible) the lanes are
+    scaled per lane directly, as SphGrid does there."""
     import drjit as dr
     from .bilinear import bilinear_integral
     (_, b), = P.bcast
     (_, f), (_, g) = P.lane
     bn, e = host_normalize(b)        # M_b in range on the host; 2^e restored exactly
-    checked = P.kind != "tensor" and can_synchronize()
+    checked = can_synchronize()
     E = None
     if not checked:                  # as SphGrid there: every lane scaled by powers of two
         (f, g), E = scale_lanes([f, g], P.Float)
@@ -555,11 +555,10 @@ def product_integral_channels(channels, *lane_coeffs, t=None, per_channel=None):
     L = _plan(P, 1, t, channels=channels)
 
     def build(scaled):
-        outs = _lanes(P, L, scaled)
-        return outs if P.kind == "numpy" else [_integral_result(P, finish(P, o, 1)) for o in outs]
+        return _lanes(P, L, scaled)
 
-    res = _checked(P, build, lambda r: [o[0] for o in r] if P.kind == "numpy" else list(r))
-    return [_integral_result(P, finish(P, o, 1)) for o in res] if P.kind == "numpy" else res
+    res = _checked(P, build, lambda r: [o[0] for o in r])
+    return [_integral_result(P, finish(P, o, 1)) for o in res]
 
 
 def _channels_split(channels, lane_coeffs, per_channel, t):

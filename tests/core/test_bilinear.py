@@ -59,6 +59,22 @@ def test_bilinear_matches_the_reference_in_every_form(backend, orders, monkeypat
     assert bool(calls) == (max(orders) <= CO.GAUNT_BCAST_MAX_ORDER[backend])
 
 
+def test_extreme_ranges_in_symbolic_scopes_scale_the_lanes(monkeypatch):
+    """Where nothing may be evaluated (symbolic / frozen scopes) the bilinear form scales
+    every lane by powers of two up front, as SphGrid does there (checked by pretending
+    to be in such a scope)."""
+    import sys
+    monkeypatch.setattr(sys.modules["mi_shprod.product"], "can_synchronize", lambda: False)
+    b = RNG.uniform(-1, 1, 9)
+    f, g = RNG.uniform(-1, 1, (N, 9)), RNG.uniform(-1, 1, (N, 9))
+    ref = _ref(b, f, g)
+    Float = dr.llvm.Float
+    for sf, sb in ((1e20, 1e-30), (1e-20, 1e30)):
+        out = ms.product_integral((b * sb).astype(np.float32), soa((f * sf).astype(np.float32), Float),
+                                  soa((g * sf).astype(np.float32), Float), method="gaunt")
+        assert rel(np.asarray(out) / (sb * sf * sf), ref) < 1e-5, (sf, sb)
+
+
 def test_extreme_ranges_fall_back_to_the_scaled_sphgrid_path():
     """float32 lanes of 1e20 with a 1e-30 light: the bilinear intermediate overflows, the
     call is recomputed by SphGrid (per-lane scaling); a 1e-40 light is normalized on the
@@ -71,7 +87,7 @@ def test_extreme_ranges_fall_back_to_the_scaled_sphgrid_path():
                                   (g * sf).astype(np.float32), method="gaunt")
         assert np.all(np.isfinite(out))
         assert rel(out / (sb * sf * sf), ref) < 1e-5, (sf, sb)
-        T = dr.llvm.TensorXf      # tensors: scaled per lane directly
+        T = dr.llvm.TensorXf      # tensors: checked and recomputed alike
         out = ms.product_integral((b * sb).astype(np.float32), T((f * sf).astype(np.float32)),
                                   T((g * sf).astype(np.float32)), method="gaunt")
         assert rel(np.asarray(out) / (sb * sf * sf), ref) < 1e-5, (sf, sb)
