@@ -4,17 +4,17 @@ integrator).
 
 Measured with ``python -m mi_shprod.bench products --threads 2`` on the 2-core
 development machine (Dr.Jit LLVM, float32, 2^18 lanes; ``docs/bench/products_threads2.txt``,
-the run of 2026-12-16): the steady time of one triple product integral (``TPI``) in µs
+the last run of 2026-12-16): the steady time of one triple product integral (``TPI``) in µs
 per product per core, SphGrid against the unrolled Gaunt triple product,
 
 ====  ==========  ========
  n     SphGrid     Gaunt
 ====  ==========  ========
- 3     0.020       0.007
- 4     0.034       0.023
- 5     0.093       0.076
- 6     0.111       0.175
- 8     0.326       0.983
+ 3     0.017       0.011
+ 4     0.042       0.023
+ 5     0.083       0.069
+ 6     0.111       0.163
+ 8     0.241       0.957
 ====  ==========  ========
 
 so Gaunt is faster up to n = 5 and SphGrid from n = 6 on (Gaunt's cost grows like
@@ -32,16 +32,16 @@ existed), µs per product per core:
 ====  =========  ========  ===========================
  n     bilinear   SphGrid   lane-wise Gaunt (before)
 ====  =========  ========  ===========================
- 3     0.0088     0.019     0.006
- 4     0.016      0.033     0.016
- 5     0.037      0.064     0.056
- 6     0.107      0.105     0.261
- 7     0.20       0.146     -
- 8     0.42       0.22      -
+ 3     0.0076     0.017     0.006
+ 4     0.015      0.032     0.016
+ 5     0.053      0.078     0.056
+ 6     0.118      0.104     0.261
+ 7     0.24       0.18      -
+ 8     0.43       0.24      -
 ====  =========  ========  ===========================
 
-so with a broadcast input ``auto`` picks the bilinear form up to n = 5 (at n = 6 the
-two tie; an earlier ad-hoc run had the bilinear form 1.4x faster there).
+so with a broadcast input ``auto`` picks the bilinear form up to n = 5 (n = 6 is close:
+0.107 against 0.105 µs in the previous run of the day, 1.4x faster in an ad-hoc run).
 
 The bilinear form's cost grows with the number of lighting channels, while SphGrid's
 channels share the grid work. So the ``shprt`` integrator (RGB) does not use it for

@@ -183,14 +183,15 @@ def _integrals(self, g, V, lobes, shared, extra=()):
     if method == "gaunt" and len(Vin) == 1 and shared:
         # one Gaunt product V ⊗ ρ to the lighting's order, shared by the channels, then
         # one dot per channel (the lighting as kernel variables: relit frames compile nothing)
-        from ..kernel import _opaque_coeffs
+        from .device import kernel_scalars
         n_L = int(round(math.sqrt(L.shape[1])))
         nV = int(round(math.sqrt(len(Vin[0]))))
         q = min(n_L, nV + g.n_rho - 1)
         w = _bl.gaunt_product(Vin[0], lobes[0], q)
+        Ls = kernel_scalars(L[:, :q * q])
         res = []
         for c in range(C):
-            Lc = _opaque_coeffs(type(w[0]), L[c, :q * q])
+            Lc = Ls[c * q * q:(c + 1) * q * q]
             acc = w[0] * Lc[0]
             for k in range(1, q * q):
                 acc = dr.fma(w[k], Lc[k], acc)
