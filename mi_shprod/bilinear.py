@@ -12,7 +12,7 @@ each lane costs nnz(M_b) + n_f² FMAs, fewer than the lane-wise Gaunt product
 This is what ``method='gaunt'`` (and ``'auto'`` at small orders) computes for a
 product integral of two lane inputs and one broadcast input.
 
-M_b's entries enter the kernel as opaque scalars, so new lighting reuses the
+M_b's entries enter the kernel as variables (one upload), so new lighting reuses the
 compiled kernel. The result is exact (the Gaunt identity), like SphGrid's. Above
 :data:`MAX_TERMS` non-zeros of M_b (one straight-line kernel would take long to
 compile) ``method='gaunt'`` uses the lane-wise Gaunt baseline instead.
@@ -51,17 +51,19 @@ def contracted_gaunt(b, n_f: int, n_g: int) -> np.ndarray:
 _OPAQUE = {}
 
 
-def _opaque_matrix(Float, M):
-    """{(j, k): width-1 opaque Float} for the non-zeros of M (cached: the same lighting
-    in the next frame uploads nothing)."""
-    import drjit as dr
+def _matrix_scalars(Float, M):
+    """{(j, k): kernel variable} for the non-zeros of M, from one upload
+    (:func:`mi_shprod.forms.kernel_scalars`; cached: the same lighting in the next
+    frame uploads nothing)."""
+    from .forms import kernel_scalars
     key = (Float, M.shape, M.tobytes())
     hit = _OPAQUE.get(key)
     if hit is None:
         if len(_OPAQUE) > 16:
             _OPAQUE.clear()
         nz = np.argwhere(M != 0.0)
-        hit = _OPAQUE[key] = {(int(j), int(k)): dr.opaque(Float, float(M[j, k])) for j, k in nz}
+        vals = kernel_scalars(Float, M[nz[:, 0], nz[:, 1]])
+        hit = _OPAQUE[key] = {(int(j), int(k)): v for (j, k), v in zip(nz, vals)}
     return hit
 
 
@@ -71,7 +73,7 @@ def bilinear_integral(b, f, g, Float):
     import drjit as dr
     n_f, n_g = int(round(len(f) ** 0.5)), int(round(len(g) ** 0.5))
     M = contracted_gaunt(b, n_f, n_g)
-    ops = _opaque_matrix(Float, M)
+    ops = _matrix_scalars(Float, M)
     acc = None
     for j in range(n_f * n_f):
         u = None

@@ -435,6 +435,18 @@ def extreme_lanes(lane, results, Float):
     return flag
 
 
+def kernel_scalars(Float, values):
+    """Host scalars as kernel *variables* of type ``Float``: one upload and a
+    literal-index gather per value (a list of width-1 Floats). New values reuse the
+    compiled kernel (Python floats would be literals and compile it again), and one
+    upload replaces one ``dr.opaque`` transfer per value."""
+    import drjit as dr
+    vals = np.asarray(values, dtype=np.float64).reshape(-1)
+    buf = Float(vals)
+    UInt32 = dr.uint32_array_t(Float)
+    return [dr.gather(Float, buf, UInt32(i)) for i in range(vals.size)]
+
+
 _OPAQUE_INT = {}
 
 

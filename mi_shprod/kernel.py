@@ -230,15 +230,15 @@ _OPAQUE = {}
 
 
 def _opaque_coeffs(Float, coeffs):
-    """Width-1 evaluated Floats holding ``coeffs`` (cached: the same lighting in
-    the next frame costs no new memsets/uploads)."""
-    import drjit as dr
+    """Kernel variables holding ``coeffs`` (:func:`mi_shprod.forms.kernel_scalars`; cached:
+    the same lighting in the next frame uploads nothing)."""
+    from .forms import kernel_scalars
     key = (Float, np.asarray(coeffs, dtype=np.float64).tobytes())
     hit = _OPAQUE.get(key)
     if hit is None:
         if len(_OPAQUE) > 64:
             _OPAQUE.clear()
-        hit = _OPAQUE[key] = [dr.opaque(Float, float(c)) for c in coeffs]
+        hit = _OPAQUE[key] = kernel_scalars(Float, coeffs)
     return hit
 
 

@@ -22,9 +22,8 @@ def aligned(a, dtype=np.float32):
 
 
 def kernel_scalars(values):
-    """Host scalars as kernel variables: one Float upload and a literal-index gather
-    per value (list of width-1 Floats)."""
+    """Host scalars as kernel variables of the variant's Float
+    (:func:`mi_shprod.forms.kernel_scalars`: one upload, a literal-index gather each)."""
     import mitsuba as mi
-    import drjit as dr
-    buf = mi.Float(aligned(np.asarray(values, dtype=np.float64).reshape(-1)))
-    return [dr.gather(mi.Float, buf, mi.UInt32(i)) for i in range(dr.width(buf))]
+    from ..forms import kernel_scalars as _scalars
+    return _scalars(mi.Float, values)
