@@ -394,8 +394,9 @@ def product_integral(*coeffs, t=None, method="sphgrid"):
     """
     if method not in _METHODS:
         raise ValueError(f"method: must be one of {', '.join(_METHODS)}, got {method!r}")
+    P = None
     if method != "sphgrid":
-        res = _gaunt_or_none(coeffs, method, t)
+        res, P = _gaunt_or_none(coeffs, method, t)
         if res is not None:
             return res
     _check_forms(coeffs, [f"coeffs[{i}]" for i in range(len(coeffs))])
@@ -403,7 +404,7 @@ def product_integral(*coeffs, t=None, method="sphgrid"):
         r = _chunked(product_integral, coeffs, dict(t=t))
         if r is not None:
             return r
-    P = prepare(coeffs)
+    P = P or prepare(coeffs)     # inputs already validated and converted by the Gaunt check
     if P.width == 0:
         kernel_grid(P.orders, 1, t)
         return _empty(P, 1, True)
@@ -424,14 +425,15 @@ from .crossover import METHODS as _METHODS, auto_method as _auto_method  # noqa:
 
 
 def _gaunt_or_none(coeffs, method, t):
-    """``method`` 'gaunt' / 'auto' of :func:`product_integral`: the Gaunt result, or None
-    where SphGrid computes it ('auto' chose it, or the bilinear form flagged a lane).
-    Three inputs with one broadcast: the bilinear form (up to :data:`bilinear.MAX_TERMS`)."""
+    """``method`` 'gaunt' / 'auto' of :func:`product_integral`: (the Gaunt result, or None
+    where SphGrid computes it ('auto' chose it, or the bilinear form flagged a lane); the
+    prepared inputs, for SphGrid to reuse, or None). Three inputs with one broadcast: the
+    bilinear form (up to :data:`bilinear.MAX_TERMS`)."""
     if method == "gaunt" and (len(coeffs) != 3 or t is not None):
         raise ValueError(f"method: 'gaunt' is the triple product integral (3 inputs, exact, no t); got "
                          f"{len(coeffs)} inputs{'' if t is None else f' and t={t}'}: use 'sphgrid' or 'auto'")
     if len(coeffs) != 3 or t is not None:
-        return None                          # 'auto' without a Gaunt counterpart
+        return None, None                    # 'auto' without a Gaunt counterpart
     _check_forms(coeffs, [f"coeffs[{i}]" for i in range(len(coeffs))])
     P = prepare(coeffs)
     if P.kind != "numpy":
@@ -446,13 +448,13 @@ def _gaunt_or_none(coeffs, method, t):
         import drjit as dr
         backend = "cuda" if dr.backend_v(P.Float) == dr.JitBackend.CUDA else "llvm"
         if _auto_method(P.orders, backend, broadcast=bcast) != "gaunt":
-            return None
+            return None, P
     if bcast:
-        return _bilinear(P)     # None on flagged lanes: SphGrid's dynamic-range handling
+        return _bilinear(P), P  # None on flagged lanes: SphGrid's dynamic-range handling
     from .baselines.recursive import gaunt_triple_integral
     out = gaunt_triple_integral(*coeffs)
     # the same result dtype as SphGrid's (float32 unless an input is float64)
-    return _cast(out, _np_dtype(P)) if isinstance(out, np.ndarray) else out
+    return (_cast(out, _np_dtype(P)) if isinstance(out, np.ndarray) else out), P
 
 
 def _bilinear(P):
