@@ -29,7 +29,7 @@ r"""The command line: ``python -m mi_shprod {render,demo,validate,relight,cache}
   precomputation and kernel compilation, is timed and reported on its own).
   ``--shading vertex`` shades per vertex (needs the integrator's ``shading``
   property). A scene without an envmap is a user error.
-* ``cache [--info | --clear] [--dir DIR]``: :func:`mi_shprod.prt.cache.command`
+* ``cache [--info | --clear] [--dir DIR]``: :func:`mi_shprod.diskcache.command`
   (``--info``, the default: directory, entries, size, cap, oldest / newest use;
   ``--clear``: deletes the cache's own entries only and prints them).
 
@@ -133,8 +133,8 @@ def write_images(img, path: str, aovs=()) -> tuple[str, str]:
 
 def parse_props(items) -> dict:
     """``--set NAME=VALUE`` items, typed by the property table
-    (:func:`mi_shprod.prt.properties.convert`)."""
-    from .prt.properties import convert
+    (:func:`mi_shprod.prt.plan.properties.convert`)."""
+    from .prt.plan.properties import convert
     out = {}
     for it in items or []:
         if "=" not in it:
@@ -176,7 +176,7 @@ def _integrator(scene, props: dict):
     else a new one with ``props`` (checked first, so a bad value is one clear line)."""
     import mitsuba as mi
     from .prt.integrator import integrator_class
-    from .prt.properties import Config
+    from .prt.plan.properties import Config
     own = scene.integrator()
     if isinstance(own, integrator_class()) and not props:
         return own
@@ -424,7 +424,7 @@ def relight_file(scene_path, out: str | None = None, frames: int = 72, rotate: f
     ax = [float(x) for x in axis]
     if len(ax) != 3 or not any(ax):
         raise UsageError(f"mi_shprod: --axis expects X,Y,Z (not all 0), got {axis!r}")
-    from .prt.properties import DEFAULTS as PROPS
+    from .prt.plan.properties import DEFAULTS as PROPS
     extra = {}
     if shading is not None:
         if "shading" in PROPS:
@@ -522,8 +522,8 @@ def relight_file(scene_path, out: str | None = None, frames: int = 72, rotate: f
 # cache
 
 def cache_command(clear: bool = False, directory: str | None = None, out_stream=None) -> dict:
-    """``python -m mi_shprod cache``: :func:`mi_shprod.prt.cache.command`, printed."""
-    from .prt.cache import command
+    """``python -m mi_shprod cache``: :func:`mi_shprod.diskcache.command`, printed."""
+    from .diskcache import command
     try:
         lines, result = command(clear, directory)
     except (ValueError, OSError) as ex:

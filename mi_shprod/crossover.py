@@ -45,7 +45,7 @@ so with a broadcast input ``auto`` picks the bilinear form up to n = 5 (n = 6 is
 
 The bilinear form's cost grows with the number of lighting channels, while SphGrid's
 channels share the grid work. So the ``shprt`` integrator (RGB) does not use it for
-``auto`` (``mi_shprod.prt.precompute._resolve_method``): a group with one lobe for all
+``auto`` (``mi_shprod.prt.plan.frame._resolve_method``): a group with one lobe for all
 channels runs one Gaunt product V ⊗ ρ and a dot per channel (the cost of a lane-wise
 Gaunt triple integral: the first table), and a group with per-channel lobes runs
 SphGrid. On ``scenes/scene_a_diffuse.xml`` (256x192, 4 spp, warm frames, best of 12;

@@ -18,7 +18,7 @@ Conventions (every module of mi_shprod follows these)
 * **Mitsuba directions** a world-space direction ``d = (x, y, z)`` is used as is:
   ``θ = acos(z)``, ``φ = atan2(y, x)``. SH coefficients of lighting, visibility
   and BRDFs are all expressed in *world* coordinates this way. (Mitsuba's
-  ``envmap`` is Y-up in its own local frame; :mod:`mi_shprod.prt.lighting` maps its
+  ``envmap`` is Y-up in its own local frame; :mod:`mi_shprod.prt.lighting.projection` maps its
   pixels through the emitter's ``to_world`` to world directions first.)
 * **Normalization** orthonormal: ``∫ y_i y_j dΩ = δ_ij``; so ``∫ F dΩ = 2 sqrt(π) f_0``
   and ``∫ F G dΩ = <f, g>`` (paper Eq. 7-8).

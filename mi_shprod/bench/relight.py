@@ -98,12 +98,12 @@ COLS = [("config", "config", None), ("vertices", "vertices", None), ("mode", "mo
 
 def has_shading_property() -> bool:
     """Whether this ``shprt`` has the ``shading`` (``pixel`` | ``vertex``) property."""
-    from ..prt.properties import DEFAULTS as PROPS
+    from ..prt.plan.properties import DEFAULTS as PROPS
     return "shading" in PROPS
 
 
 VERTEX_SKIP = ("skipped: this shprt has no 'shading' property (per-vertex shading not available yet; "
-               "'shading' not in mi_shprod.prt.properties.DEFAULTS)")
+               "'shading' not in mi_shprod.prt.plan.properties.DEFAULTS)")
 
 
 def mode_props(mode: str) -> dict:

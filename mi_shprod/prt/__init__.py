@@ -1,17 +1,18 @@
-"""The Mitsuba layer: the ``shprt`` PRT integrator and its precomputation.
+"""The Mitsuba layer: the ``shprt`` PRT integrator, in the stages a frame passes
+through. Everything that imports Mitsuba lives here; importing this package
+registers ``shprt`` for the active variant and for every variant set later.
 
-Everything that imports Mitsuba lives here. Importing this package registers
-``shprt`` for the active variant and for every variant set later.
+Each stage imports only the stages below it (``tests/tooling/test_layers.py``):
 
-| module | holds |
+| stage | holds |
 |---|---|
 | :mod:`.integrator` | the plugin class, its documentation, registration, render passes |
-| :mod:`.properties` | the one table of XML properties (name, type, default, parser, doc) |
-| :mod:`.precompute` | :class:`PRTScene`: lighting, BRDF orders, visibility, caps, groups |
-| :mod:`.shading` | shading camera rays with a PRTScene |
-| :mod:`.summary` | the summary table and warnings |
-| :mod:`.lighting`, :mod:`.visibility`, :mod:`.brdf`, :mod:`.orders` | the PRT components |
-| :mod:`.cache`, :mod:`.changes`, :mod:`.logs` | disk cache, O(1) change detection, messages |
+| :mod:`.transfer_io` | export / import of per-vertex transfer vectors |
+| :mod:`.shading` | a frame's plan turned into radiance: pixels, vertices, fields, direct terms, AOVs |
+| :mod:`.plan` | properties, order rules and caps, typed changes, the frame plan, the summary |
+| :mod:`.lighting` | emitters, SH projection and relighting, direct lights and suns |
+| :mod:`.transfer` | visibility, BSDF lobes, rigid poses, occlusion fields, cache keys |
+| :mod:`.common` | device uploads, messages, fingerprints, the energy rule, errors |
 """
 from . import integrator  # noqa: F401  (registers 'shprt')
 from .integrator import integrator_class, register  # noqa: F401

@@ -10,12 +10,13 @@ from __future__ import annotations
 import logging
 import time
 
-from .logs import warn
-from .orders import PropertyError  # noqa: F401  (re-exported: the error of bad properties)
-from .precompute import GradientError, PRTScene, SceneFingerprints  # noqa: F401
-from .properties import DEFAULTS, Config, doc_table  # noqa: F401
-from . import shading as _shading
-from .vertex_shading import VertexShader
+from .common.logs import warn
+from .plan.orders import PropertyError  # noqa: F401  (re-exported: the error of bad properties)
+from .plan.frame import GradientError, PRTScene, SceneFingerprints  # noqa: F401
+from .plan.properties import DEFAULTS, Config, doc_table  # noqa: F401
+from .shading import pixel as _shading
+from .shading.vertex import VertexShader
+from .passes import pass_seed, passes as render_passes
 
 log = logging.getLogger("mi_shprod")
 
@@ -38,7 +39,7 @@ included: compare against ``path`` with ``max_depth = 2``.
 
 Distant lighting only: an ``envmap``, ``constant`` or ``sunsky`` environment
 through SH, and what SH cannot carry shaded exactly at each hit with a shadow ray
-and ``bsdf.eval`` (``mi_shprod.prt.direct``): ``directional`` lights, ``sunsky``'s
+and ``bsdf.eval`` (``mi_shprod.prt.lighting.direct``): ``directional`` lights, ``sunsky``'s
 sun, an envmap's compact sun with ``sun_threshold``, and the mirror term of Dirac
 coatings such as ``plastic``'s. Point, spot and area lights and perfectly specular
 BSDFs raise an error naming them. Requires a JIT variant (``llvm_*`` or ``cuda_*``) in RGB or monochrome mode.
@@ -50,7 +51,7 @@ Changing the scene between frames the Mitsuba way (``params = mi.traverse(scene)
 ``params[...] = ...``, ``params.update()``) is noticed at O(1) cost per frame (see
 ``mi_shprod.changes``) and redoes only what depends on the change: the lighting
 for emitter parameters, one shape's BRDF for its BSDF parameters, visibility for
-geometry. Moving shapes: name them in ``dynamic`` (shadow fields, ``mi_shprod.prt.dynamic``).
+geometry. Moving shapes: name them in ``dynamic`` (shadow fields, ``mi_shprod.prt.plan.dynamic``).
 Each gets an occlusion field around its rest pose; the other shapes' visibility is
 precomputed against the static shapes only, and each frame the fields of the
 dynamic shapes in range join the product at their own orders (``oof_orders``):
@@ -155,7 +156,7 @@ def _define_class():
 
         @property
         def state(self):
-            """The current :class:`~mi_shprod.prt.precompute.PRTScene` (None before the first render)."""
+            """The current :class:`~mi_shprod.prt.plan.frame.PRTScene` (None before the first render)."""
             return self._state
 
         def summary(self) -> str:
@@ -178,7 +179,7 @@ def _define_class():
             before = self._state
             state = self.prepare_scene(scene)
             t1 = time.perf_counter()
-            passes = _passes(scene, sensor, spp, self.config.max_wavefront) if develop else [int(spp)]
+            passes = render_passes(scene, sensor, spp, self.config.max_wavefront) if develop else [int(spp)]
             self._in_render = True
             self._frame = state
             if state.dynamic is not None:
@@ -193,7 +194,7 @@ def _define_class():
                 else:
                     acc = None
                     for i, n in enumerate(passes):
-                        part = mi.SamplingIntegrator.render(self, scene, sensor, _pass_seed(seed, i), n,
+                        part = mi.SamplingIntegrator.render(self, scene, sensor, pass_seed(seed, i), n,
                                                             True, True)
                         acc = part * float(n) if acc is None else acc + part * float(n)
                         dr.eval(acc)
@@ -235,10 +236,10 @@ def _define_class():
             return L, valid, []
 
         def aov_names(self):
-            """The film channels of the ``aovs`` property (:mod:`mi_shprod.prt.aovs`):
+            """The film channels of the ``aovs`` property (:mod:`mi_shprod.prt.shading.aovs`):
             e.g. ``['visibility', 'transfer', 'orders.nL', 'orders.nV', 'orders.nrho']``;
             ``mi.render`` returns them after the R, G, B (, A) channels."""
-            from . import aovs as _aovs
+            from .shading import aovs as _aovs
             return _aovs.channel_names(self.config.aovs)
 
         def to_string(self):
@@ -247,27 +248,6 @@ def _define_class():
     SHPRTIntegrator.__name__ = "SHPRTIntegrator"
     SHPRTIntegrator.__qualname__ = "SHPRTIntegrator"
     return SHPRTIntegrator
-
-
-def _passes(scene, sensor, spp, max_wavefront) -> list:
-    """Samples per pixel of each pass: at most ``max_wavefront`` camera samples at once."""
-    s = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
-    spp = int(spp) if spp else int(s.sampler().sample_count())
-    if max_wavefront <= 0:
-        return [spp]
-    size = s.film().crop_size()
-    pixels = max(1, int(size[0]) * int(size[1]))
-    per = max(1, int(max_wavefront) // pixels)
-    if per >= spp:
-        return [spp]
-    n = -(-spp // per)
-    base, extra = divmod(spp, n)       # n near-equal passes
-    return [base + (1 if i < extra else 0) for i in range(n)]
-
-
-def _pass_seed(seed: int, i: int) -> int:
-    """Distinct, decorrelated seeds per pass (pass 0 keeps the caller's seed)."""
-    return int(seed) if i == 0 else (int(seed) * 0x9E3779B1 + i * 0x85EBCA6B) & 0x7FFFFFFF
 
 
 def _factory(props):

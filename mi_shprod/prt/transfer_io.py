@@ -2,12 +2,12 @@ r"""Export / import of per-vertex PRT transfer vectors (``.npz``), for use outsi
 Mitsuba (a game engine, numpy).
 
 After a render with ``shprt`` (``integrator.state`` is the frame's
-:class:`~mi_shprod.prt.precompute.PRTScene`), :func:`export_transfer` writes one
+:class:`~mi_shprod.prt.plan.frame.PRTScene`), :func:`export_transfer` writes one
 ``.npz`` holding, for every mesh whose visibility is per vertex (mode
 ``'vertex'``) or that nothing occludes (mode ``'none'``):
 
 * the vertex positions, the normals Mitsuba shades with (``flip_normals``
-  applied: :func:`mi_shprod.prt.visibility.mesh_vertex_data`) and the faces;
+  applied: :func:`mi_shprod.prt.transfer.visibility.mesh_vertex_data`) and the faces;
 * the visibility coefficients ``V_v`` at the shape's order ``n_V`` (``'none'``:
   the constant ``2√π e_0``, order 1);
 * the **diffuse transfer vector** at order ``p`` (default the lighting's ``n_L``)
@@ -62,8 +62,8 @@ import zlib
 
 import numpy as np
 
-from . import visibility as _vis
-from .brdf import diffuse_lobe
+from .transfer import visibility as _vis
+from .transfer.brdf import diffuse_lobe
 from ..product import product
 from ..sh import MAX_ORDER, SQRT4PI, check_order
 

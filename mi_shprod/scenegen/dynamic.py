@@ -334,7 +334,7 @@ def bounds(config) -> dict:
 
 def _asset_root(asset_dir):
     if asset_dir is None:
-        from ..prt.cache import cache_dir
+        from ..diskcache import cache_dir
         return os.path.join(cache_dir(), "scenegen")
     return os.path.abspath(os.path.expanduser(asset_dir))
 

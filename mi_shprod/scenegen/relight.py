@@ -34,7 +34,7 @@ function. Its emitter id is ``env`` (:data:`ENV_ID`); the relighting benchmark
 rotates it about the world z axis through ``mi.traverse(scene)['env.to_world']``.
 
 Assets (PLY meshes, the EXR map and its coefficients) are written once into
-``<cache>/scenegen/`` (``<cache>``: the disk cache directory, :func:`mi_shprod.prt.cache.cache_dir`;
+``<cache>/scenegen/`` (``<cache>``: the disk cache directory, :func:`mi_shprod.diskcache.cache_dir`;
 or ``asset_dir``), with file names that carry the generator parameters and
 :data:`GEN_VERSION`, atomically (temporary file + ``os.replace``), so concurrent
 runs and later runs share them. Nothing here touches ``scenes/assets/``.
@@ -171,7 +171,7 @@ def asset_paths(geometry: str, asset_dir: str | None = None) -> dict:
     'plane': PLY path, 'env': EXR path}`` (see the module docstring for where)."""
     geo = GEOMETRIES[geometry] if isinstance(geometry, str) else geometry
     if asset_dir is None:
-        from ..prt.cache import cache_dir
+        from ..diskcache import cache_dir
         asset_dir = os.path.join(cache_dir(), "scenegen")
     asset_dir = os.path.abspath(os.path.expanduser(asset_dir))
     os.makedirs(asset_dir, exist_ok=True)

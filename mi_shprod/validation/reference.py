@@ -21,9 +21,9 @@ How
 mean is the reference image and ``std / √k`` its per-pixel standard error of
 the mean (the noise of the reference itself): an :class:`Estimate`. Results are
 cached on disk in ``<cache_dir>/refs/<key>.npz`` (``cache_dir``: the argument,
-else :func:`mi_shprod.prt.cache.cache_dir`'s default, e.g. ``~/.cache/mi_shprod``;
+else :func:`mi_shprod.diskcache.cache_dir`'s default, e.g. ``~/.cache/mi_shprod``;
 loads mark the entry used and saves apply the cache's size cap and LRU
-eviction, :func:`~mi_shprod.prt.cache.enforce_cap`), where the key hashes the
+eviction, :func:`~mi_shprod.diskcache.enforce_cap`), where the key hashes the
 scene (:func:`~mi_shprod.validation.scenes.scene_key`: file contents, referenced
 files, load parameters; or a dict's values), ``spp``, the seeds, ``max_depth``,
 ``hide_emitters``, the variant and the Mitsuba version. A loaded ``mi.Scene`` is
@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from ..prt.cache import Hasher, cache_dir as _cache_dir, enforce_cap, touch
+from ..diskcache import Hasher, cache_dir as _cache_dir, enforce_cap, touch
 from .metrics import mask3
 from .scenes import FORMAT_VERSION, load_scene, scene_key
 

@@ -40,7 +40,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from ..prt.cache import Hasher
+from ..diskcache import Hasher
 
 FORMAT_VERSION = 1
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -124,8 +124,8 @@ def xml_defaults(path: str) -> dict:
 
 def prt_properties(path: str) -> dict:
     """The scene file's ``shprt`` properties (``<default name="shprt_NAME" value=...>``),
-    as a dict ``{NAME: value}`` typed by the property table (:func:`mi_shprod.prt.properties.convert`)."""
-    from ..prt.properties import DEFAULTS, convert
+    as a dict ``{NAME: value}`` typed by the property table (:func:`mi_shprod.prt.plan.properties.convert`)."""
+    from ..prt.plan.properties import DEFAULTS, convert
     out = {}
     for name, value in xml_defaults(path).items():
         if not name.startswith(PROP_PREFIX):

@@ -11,10 +11,10 @@ import mi_shprod  # noqa: F401  (registers 'shprt')
 import drjit as dr
 import mitsuba as mi
 
-from mi_shprod.prt import brdf as _brdf
+from mi_shprod.prt.transfer import brdf as _brdf
 from mi_shprod.prt import integrator as IG
-from mi_shprod.prt import visibility as _vis
-from mi_shprod.prt.orders import PropertyError
+from mi_shprod.prt.transfer import visibility as _vis
+from mi_shprod.prt.plan.orders import PropertyError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SPHERE_PLY = os.path.join(ROOT, "scenes", "assets", "sphere.ply")

@@ -8,8 +8,8 @@ import mi_shprod  # noqa: F401  (before drjit/mitsuba)
 import drjit as dr
 import mitsuba as mi
 
-from mi_shprod.prt import brdf as B
-from mi_shprod.prt import orders as O
+from mi_shprod.prt.transfer import brdf as B
+from mi_shprod.prt.common import spectra as O
 
 
 pytestmark = pytest.mark.usefixtures("mi_variant")

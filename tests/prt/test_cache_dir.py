@@ -1,13 +1,13 @@
 """The disk cache's location, size cap / LRU eviction and ``python -m mi_shprod cache``
-(:mod:`mi_shprod.prt.cache`). No rendering: entries are written through
-:class:`~mi_shprod.prt.cache.Cache` directly."""
+(:mod:`mi_shprod.diskcache`). No rendering: entries are written through
+:class:`~mi_shprod.diskcache.Cache` directly."""
 import os
 import subprocess
 import sys
 
 import numpy as np
 
-from mi_shprod.prt import cache as C
+from mi_shprod import diskcache as C
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 

@@ -11,8 +11,8 @@ import mi_shprod  # noqa: F401
 import mitsuba as mi
 
 from mi_shprod import validation as V
-from mi_shprod.prt import direct as DI
-from mi_shprod.prt import lighting as LG
+from mi_shprod.prt.lighting import direct as DI
+from mi_shprod.prt.lighting import projection as LG
 from mi_shprod.scenegen import envmaps as E
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

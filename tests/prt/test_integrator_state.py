@@ -16,8 +16,8 @@ import drjit as dr
 import mitsuba as mi
 
 from mi_shprod.prt import integrator as IG  # noqa: F401
-from mi_shprod.prt import precompute as PC
-from mi_shprod.prt import lighting as LG
+from mi_shprod.prt.plan import frame as PC
+from mi_shprod.prt.lighting import projection as LG
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ASSETS = os.path.join(ROOT, "scenes", "assets")

@@ -8,7 +8,7 @@ import pytest
 import mi_shprod  # noqa: F401
 import mitsuba as mi
 
-from mi_shprod.prt import lighting as LT
+from mi_shprod.prt.lighting import projection as LT
 
 ASSETS = os.path.join(os.path.dirname(__file__), "..", "..", "scenes", "assets")
 

@@ -7,8 +7,8 @@ import pytest
 import mi_shprod  # noqa: F401
 import mitsuba as mi
 
-from mi_shprod.prt import brdf as B
-from mi_shprod.prt import lighting as LG
+from mi_shprod.prt.transfer import brdf as B
+from mi_shprod.prt.lighting import projection as LG
 
 pytestmark = pytest.mark.usefixtures("mi_variant")
 

@@ -9,8 +9,8 @@ import pytest
 import mi_shprod  # noqa: F401
 import mitsuba as mi
 
-from mi_shprod.prt import lighting as LG
-from mi_shprod.prt import precompute as PC
+from mi_shprod.prt.lighting import projection as LG
+from mi_shprod.prt.plan import frame as PC
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SPHERE_PLY = os.path.join(ROOT, "scenes", "assets", "sphere.ply")

@@ -9,11 +9,11 @@ import pytest
 import mi_shprod  # noqa: F401
 import mitsuba as mi
 
-from mi_shprod.prt import dynamic as DY
-from mi_shprod.prt import oof as OF
-from mi_shprod.prt import rigid as RG
-from mi_shprod.prt import visibility as VI
-from mi_shprod.prt.orders import PropertyError
+from mi_shprod.prt.plan import dynamic as DY
+from mi_shprod.prt.transfer import oof as OF
+from mi_shprod.prt.transfer import rigid as RG
+from mi_shprod.prt.transfer import visibility as VI
+from mi_shprod.prt.plan.orders import PropertyError
 from mi_shprod.scenegen import meshes as M
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -281,7 +281,7 @@ def test_bad_dynamic_properties_name_the_problem():
     assert "'oof_orders' names shape 'knot', which is not dynamic" in _message(
         lambda: _render(scene, mi.load_dict(_props(dynamic="ball", oof_orders="knot:3"))))
     assert "static_shadows" in _message(lambda: mi.load_dict(_props(dynamic="ball", static_shadows="sometimes")))
-    from mi_shprod.prt.properties import Config
+    from mi_shprod.prt.plan.properties import Config
     with pytest.raises(PropertyError, match="'all' is not accepted"):
         Config(dynamic="all")
 

@@ -15,9 +15,9 @@ import mi_shprod  # noqa: F401  (registers 'shprt')
 import mitsuba as mi
 
 from mi_shprod.prt import transfer_io as TIO
-from mi_shprod.prt.brdf import diffuse_lobe
-from mi_shprod.prt.orders import clamped_cosine_zonal
-from mi_shprod.prt.visibility import mesh_vertex_data
+from mi_shprod.prt.transfer.brdf import diffuse_lobe
+from mi_shprod.prt.common.spectra import clamped_cosine_zonal
+from mi_shprod.prt.transfer.visibility import mesh_vertex_data
 from mi_shprod.quadrature import sphere_rule
 from mi_shprod.sh import SQRT4PI, eval_sh
 

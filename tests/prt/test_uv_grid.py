@@ -10,7 +10,7 @@ import pytest
 import mi_shprod  # noqa: F401
 import mitsuba as mi
 
-from mi_shprod.prt import visibility as VI
+from mi_shprod.prt.transfer import visibility as VI
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SPHERE_PLY = os.path.join(ROOT, "scenes", "assets", "sphere.ply")

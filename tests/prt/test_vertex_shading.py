@@ -13,9 +13,9 @@ import drjit as dr
 import mitsuba as mi
 
 from mi_shprod import validation as VV
-from mi_shprod.prt import shading as SH
-from mi_shprod.prt import vertex_shading as VS
-from mi_shprod.prt import visibility as VIS
+from mi_shprod.prt.shading import pixel as SH
+from mi_shprod.prt.shading import vertex as VS
+from mi_shprod.prt.transfer import visibility as VIS
 from mi_shprod.scenegen import meshes as MESH
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

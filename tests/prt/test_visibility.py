@@ -9,7 +9,7 @@ import mi_shprod  # noqa: F401
 import drjit as dr
 import mitsuba as mi
 
-from mi_shprod.prt import visibility as VZ
+from mi_shprod.prt.transfer import visibility as VZ
 
 ASSETS = os.path.join(os.path.dirname(__file__), "..", "..", "scenes", "assets")
 SPHERE_PLY = os.path.join(ASSETS, "sphere.ply")

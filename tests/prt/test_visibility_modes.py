@@ -23,7 +23,7 @@ import mi_shprod  # noqa: F401
 import drjit as dr
 import mitsuba as mi
 
-from mi_shprod.prt import visibility as VZ
+from mi_shprod.prt.transfer import visibility as VZ
 from mi_shprod import validation as VA
 from mi_shprod.scenegen import envmaps as E
 from mi_shprod.scenegen import meshes as M

@@ -11,13 +11,13 @@ import pytest
 import mi_shprod  # noqa: F401
 import mitsuba as mi
 
-from mi_shprod.prt.properties import DEFAULTS as PROPS
+from mi_shprod.prt.plan.properties import DEFAULTS as PROPS
 from mi_shprod.scenegen import relight as SR
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 HAS_SHADING = "shading" in PROPS
 NO_VERTEX = ("per-vertex shading not available yet: 'shading' is not a shprt property "
-             "(mi_shprod.prt.properties.DEFAULTS)")
+             "(mi_shprod.prt.plan.properties.DEFAULTS)")
 pytestmark = pytest.mark.usefixtures("mi_variant")
 
 

@@ -38,7 +38,7 @@ import drjit as dr
 import mitsuba as mi
 
 from mi_shprod import validation as V
-from mi_shprod.prt.orders import clamped_cosine_zonal
+from mi_shprod.prt.common.spectra import clamped_cosine_zonal
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ASSETS = os.path.join(ROOT, "scenes", "assets")
@@ -131,7 +131,7 @@ def test_constant_environment_on_convex_diffuse_is_albedo_times_radiance():
 def _lighting_tail(emitter, n):
     """Per channel ‖P_{≥n} L‖₂ of the emitter *as Mitsuba evaluates it* (its own
     projection's energy minus the energy of bands < n) and the coefficients < n."""
-    from mi_shprod.prt.lighting import project_envmap
+    from mi_shprod.prt.lighting.projection import project_envmap
     co, energy, _ = project_envmap(emitter, n)
     return np.sqrt(np.maximum(energy - np.sum(co ** 2, 1), 0.0)), co
 

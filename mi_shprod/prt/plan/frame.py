@@ -12,18 +12,21 @@ import time
 
 import numpy as np
 
-from . import brdf as _brdf
-from . import lighting as _lighting
+from ..transfer import brdf as _brdf
+from ..lighting import projection as _lighting
 from . import orders as _orders
-from . import rigid as _rigid
-from . import visibility as _vis
-from .device import aligned
-from .cache import Cache, Hasher, geometry_hashes, shape_geometry_hash
-from .changes import fingerprint
+from ..common import spectra as _spectra
+from ..transfer import rigid as _rigid
+from ..transfer import visibility as _vis
+from ..common.device import aligned
+from ...diskcache import Cache, Hasher
+from ..transfer.keys import geometry_hashes, shape_geometry_hash
+from ..common.fingerprints import fingerprint
 from .orders import PropertyError
 from .properties import Config
-from ..resolution import exact_resolution
-from ..sh import SQRT4PI
+from ...resolution import exact_resolution
+from ...sh import SQRT4PI
+from ..common.errors import GradientError, UnsupportedShapeError  # noqa: F401  (raised here)
 
 class SceneFingerprints:
     """What a frame's precomputation depends on, read in O(1) per object
@@ -60,12 +63,8 @@ class SceneFingerprints:
                 "BSDF parameters (e.g. a diffuse reflectance) do receive gradients through shprt.")
 
 
-class UnsupportedShapeError(ValueError):
-    """A shape kind the PRT precomputation cannot handle (e.g. a shapegroup instance)."""
 
 
-class GradientError(RuntimeError):
-    """A gradient-enabled parameter that the PRT integrator cannot differentiate."""
 
 
 class ShapeEntry:
@@ -114,7 +113,7 @@ class Group:
         # exact groups pass t=None: the core then picks an even N_phi (>= t), which
         # is as exact and lets the kernel use its 4-fold phi symmetry
         self.t_arg = None if self.t == self.t_exact else self.t
-        from ..product import kernel_grid
+        from ...product import kernel_grid
         self.shape_grid = kernel_grid(orders, 1, self.t_arg)
         self.rule = None
         self.method = None          # set by PRTScene: the method its products use
@@ -440,7 +439,7 @@ class PRTScene:
         if not occluded:
             e.vis_raw = _vis.ShapeVisibility("none", 1, seconds=secs, cached=cached)
             return
-        n, cap, reached = (_orders.visibility_order(coeffs, cfg.tolerance, cfg.max_order)
+        n, cap, reached = (_spectra.visibility_order(coeffs, cfg.tolerance, cfg.max_order)
                            if auto else (order, 1.0, True))
         if grid:
             e.vis_raw = _vis.ShapeVisibility("uvgrid", n, coeffs=coeffs, rule=rule, seconds=secs, cached=cached,
@@ -483,7 +482,7 @@ def _resolve_method(cfg, orders, per_channel=False):
     if per_channel:
         return "sphgrid"
     import mitsuba as mi
-    from ..crossover import auto_method
+    from ...crossover import auto_method
     return auto_method(orders, "cuda" if mi.variant().startswith("cuda") else "llvm", cfg.grid_t)
 
 
@@ -537,7 +536,7 @@ def _progress_bar():
 
 
 
-from . import shading as _shading  # noqa: E402  (they use the classes above)
+from ..shading import pixel as _shading  # noqa: E402  (they use the classes above)
 from . import summary as _summary  # noqa: E402
-from . import vertex_shading as _vertex_shading  # noqa: E402
+from ..shading import vertex as _vertex_shading  # noqa: E402
 from . import dynamic as _dynamic  # noqa: E402

@@ -1,4 +1,5 @@
-"""On-disk cache of precomputed PRT vectors (``.npz`` files).
+"""On-disk cache of precomputed vectors (``.npz`` files): PRT visibility and fields,
+the validation's references, the scene generator's keys (:class:`Hasher`).
 
 Location (:func:`cache_dir`): the integrator's ``cache_dir`` property, else
 ``$MI_SHPROD_CACHE``, else ``$XDG_CACHE_HOME/mi_shprod`` where ``XDG_CACHE_HOME``
@@ -54,7 +55,9 @@ MB = 1 << 20
 REFS = "refs"                        # sub-folder of the validation's references
 _ENTRY = re.compile(r"^[0-9a-f]{64}\.npz$")
 _PREFIX = re.compile(r"^[0-9a-f]{2}$")
-log = logging.getLogger("mi_shprod")
+# "mi_shprod.cache": the Mitsuba layer forwards its warnings to Mitsuba's logger
+# (mi_shprod.prt.common.logs); without it they reach Python's logging as usual
+log = logging.getLogger("mi_shprod.cache")
 
 
 def default_cache_dir() -> str:
@@ -269,38 +272,6 @@ class Hasher:
         return self.h.hexdigest()
 
 
-def shape_geometry_hash(shape) -> str:
-    """Hash of one shape's geometry: its plugin class, id, orientation flag and its
-    own traversed parameters (mesh buffers, ``to_world`` of analytic shapes; not
-    those of its BSDF or emitter)."""
-    import mitsuba as mi
-    import drjit as dr
-    from .changes import NESTED
-    h = Hasher("shape-geometry")
-    flipped = bool(shape.has_flipped_normals()) if shape.is_mesh() else False
-    h.update((shape.id(), shape.class_name(), flipped))
-    params = mi.traverse(shape)
-    for k in sorted(params.keys()):
-        if k.startswith(NESTED):
-            continue
-        v = params[k]
-        if hasattr(v, "matrix"):
-            v = v.matrix
-        if dr.is_array_v(v):
-            v = np.asarray(dr.detach(v))
-        h.update((k, v))
-    return h.hexdigest()
-
-
-def geometry_hashes(scene):
-    """``(scene hash, [per-shape hashes])``. The scene hash covers every shape's
-    geometry and does not depend on the order of ``scene.shapes()`` (which
-    ``mi.load_dict`` does not keep from one load to the next). O(scene size):
-    computed only when :mod:`mi_shprod.prt.changes` saw the geometry change."""
-    shapes = [shape_geometry_hash(s) for s in scene.shapes()]
-    return Hasher("scene-geometry", sorted(shapes)).hexdigest(), shapes
-
-
 class Cache:
     """A directory of ``<key>.npz`` entries; ``enabled=False`` makes every call a no-op."""
 
@@ -320,9 +291,8 @@ class Cache:
 
     def _disable(self, why: str):
         self.enabled = False
-        from .logs import warn
-        warn(f"shprt: {why}; rendering without the disk cache (set the 'cache_dir' property "
-             f"or ${ENV_VAR} to a writable directory, or cache=false)")
+        log.warning("shprt: %s; rendering without the disk cache (set the 'cache_dir' property "
+                    "or $%s to a writable directory, or cache=false)", why, ENV_VAR)
 
     def path(self, k: str) -> str:
         return os.path.join(self.dir, k[:2], k + ".npz")

@@ -33,7 +33,7 @@ def warnings(self) -> list:
 
 
 def summary(self) -> str:
-    """The summary table of a :class:`~mi_shprod.prt.precompute.PRTScene`."""
+    """The summary table of a :class:`~mi_shprod.prt.plan.frame.PRTScene`."""
     L = self.lighting
     cfg = self.config
     lines = [

@@ -60,9 +60,9 @@ import math
 
 import numpy as np
 
-from ..quadrature import sphere_rule
-from .device import aligned
-from ..sh import SQRT4PI, eval_sh
+from ...quadrature import sphere_rule
+from ..common.device import aligned
+from ...sh import SQRT4PI, eval_sh
 
 # Mitsuba shapes (``shape.class_name()``) whose visibility is computed at the shading
 # points: analytic shapes and the few-vertex built-in meshes (rectangle: 4, cube: 24).

@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..common.errors import NonRigidError  # noqa: F401  (raised here)
+
 RIGID_TOLERANCE = 1e-4
 
 
-class NonRigidError(ValueError):
-    """A dynamic shape changed in a way that is not a rigid motion of its rest pose."""
 
 
 class Pose:

@@ -35,7 +35,7 @@ BSDFs made only of Dirac lobes (``dielectric``, ``conductor``,
 ``thindielectric``, ...) are not low-frequency and raise :class:`BSDFError`
 naming the shape and the BSDF. ``plastic`` (a Dirac coating over a diffuse base)
 is accepted: its diffuse base is projected, and its coating's mirror reflection
-of the environment is shaded exactly at each hit (:mod:`mi_shprod.prt.direct`).
+of the environment is shaded exactly at each hit (:mod:`mi_shprod.prt.lighting.direct`).
 """
 from __future__ import annotations
 
@@ -43,13 +43,12 @@ import math
 
 import numpy as np
 
-from .orders import clamped_cosine_zonal, order_from_spectrum, band_energy, diffuse_order
-from ..quadrature import gauss_legendre_01, sphere_rule
-from ..sh import eval_sh
+from ..common.spectra import clamped_cosine_zonal, order_from_spectrum, band_energy, diffuse_order
+from ...quadrature import gauss_legendre_01, sphere_rule
+from ...sh import eval_sh
+from ..common.errors import BSDFError  # noqa: F401  (raised here)
 
 
-class BSDFError(ValueError):
-    """A shape's BSDF cannot be represented by a low-order SH lobe."""
 
 
 def bsdf_class(bsdf) -> str:
@@ -228,7 +227,7 @@ def project_lobe(si, n: int, samples: float = 1.0, kappa: float = 0.0, bsdf=None
     Float, UInt32 = mi.Float, mi.UInt32
     d, wt, _ = lobe_rule(n, kappa, samples)
     K = d.shape[0]
-    from .device import aligned
+    from ..common.device import aligned
     tx, ty, tz, tw = (Float(aligned(a)) for a in (d[:, 0], d[:, 1], d[:, 2], wt))
     ctx = mi.BSDFContext()
     b = si.bsdf() if bsdf is None else bsdf

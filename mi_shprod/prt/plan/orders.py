@@ -1,48 +1,28 @@
-r"""SH order selection for the ``shprt`` integrator ("model only what a scene requires").
-
-Every component of the PRT integrand ``L(ω) V(x, ω) ρ(x, ω_o, ω)`` gets its own
-SH order: the lighting once per scene, visibility and BRDF per shape. An order
-is either given (an integer ``>= 1``) or ``auto``: the smallest order ``n``
-whose projection captures ``1 - tolerance`` of the component's energy,
-
-    Σ_{l < n} Σ_m f_lm²  >=  (1 - tolerance) · ∫ F² dΩ,
-
-where ``∫ F² dΩ`` is the component's *total* energy (not only of its
-truncation at the largest order considered; when even ``max_order`` does not
-capture enough, ``max_order`` is used and the summary says so):
-
-* lighting: its SH power spectrum (summed over the RGB channels); the total
-  energy is integrated with the same quadrature that projects it;
-* BRDF: the projected lobe ``f · max(0, n·ω)``; for ``diffuse`` the closed-form
-  clamped-cosine spectrum (tolerance 0.01 gives order 3), otherwise lobes of the
-  shape's BSDF at a few viewing elevations;
-* visibility: the transfer spectrum, i.e. the spectrum of the binary visibility
-  function summed over the shape's vertices. Since ``V² = V``, its total energy is
-  ``∫ V dΩ = 2√π v_00`` exactly, so the residual at order 1 is the mean occluded
-  fraction. A shape nothing occludes gets order 1 and no precomputation.
-
-This module also parses the integrator's order properties.
+r"""The orders of a frame's components: the order properties (``parse_order``,
+``parse_overrides``, ...) and the one pure function :func:`orders_for` that turns
+the chosen orders of the lighting, each shape's visibility and BRDF (and the
+dynamic shapes' fields) into the orders a frame integrates with: the per-shape
+overrides, the global properties, ``auto`' (:mod:`mi_shprod.prt.common.spectra`)
+and the exact caps between them, each written once.
 """
 from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..quadrature import gauss_legendre_01
-from ..sh import MAX_ORDER, SQRT4PI, legendre_table
+from ...sh import MAX_ORDER
+from ..common.errors import PropertyError  # noqa: F401  (raised here)
 
 
-class PropertyError(ValueError):
-    """A bad value of an XML property of the ``shprt`` integrator."""
 
 
-# Largest SH order the integrator accepts for any component. Measured on the
-# 2-core development machine: a first render with light, visibility and BRDF all
-# at order 16 takes 3.3 s, 24: 7.8 s, 32: 20 s (mostly kernel compilation, 0.4 GB);
-# beyond that compile time and per-vertex memory (n² floats per vertex) grow
-# steeply, so larger orders are refused rather than left to run for minutes.
+# Largest SH order the integrator accepts for any component: beyond it compile
+# time and per-vertex memory (n² floats per vertex) grow steeply (first-render
+# times per order: docs/bench/README.md), so larger orders are refused rather
+# than left to run for minutes.
 PRT_MAX_ORDER = 32
 
 
@@ -163,62 +143,100 @@ def parse_id_list(value, name: str):
 
 
 # ---------------------------------------------------------------------------
-# spectra and the energy rule
+# the orders of a frame: overrides, auto, caps
 
-def band_energy(coeffs) -> np.ndarray:
-    """Per-band energy Σ_m f_lm² summed over every leading axis: float64 [n]."""
-    c = np.asarray(coeffs, dtype=np.float64)
-    n = int(round(math.sqrt(c.shape[-1])))
-    sq = (c.reshape(-1, c.shape[-1]) ** 2).sum(0)
-    return np.array([sq[l * l:(l + 1) * (l + 1)].sum() for l in range(n)])
+SHAPE, GLOBAL, AUTO_SOURCE = "shape", "global", "auto"
 
 
-def order_from_spectrum(bands, total, tolerance: float, max_order: int):
-    """Smallest n <= len(bands) with Σ_{l<n} bands >= (1 - tol)·total.
+def requested(overrides: dict, global_order, sid: str):
+    """The order asked for one shape's component and where it comes from:
+    ``(order or None for auto, source)``, ``source`` one of ``'shape'`` (a
+    per-shape override such as ``visibility_orders = "teapot:7"``, which may itself
+    say ``auto``), ``'global'`` (the global property) or ``'auto'``.
 
-    Returns ``(n, captured_fraction, reached)``; when no n qualifies, ``n`` is
-    ``min(max_order, len(bands))`` and ``reached`` is False.
+    The one lookup of the per-shape override tables (``brdf_orders``,
+    ``visibility_orders``, ``oof_orders``): an override wins over the global
+    property; orders with source ``'auto'`` or ``'global'`` may be lowered by the
+    exact caps of :func:`orders_for`, per-shape ones are kept as given."""
+    if sid and sid in overrides:
+        order = overrides[sid]
+        return order, (SHAPE if order is not None else AUTO_SOURCE)
+    return global_order, (GLOBAL if global_order is not None else AUTO_SOURCE)
+
+
+@dataclass(frozen=True)
+class Request:
+    """One component's order as chosen (explicit, or ``auto``'s result) and whether
+    the exact caps may lower it (``auto`` and global-property orders)."""
+    order: int
+    cappable: bool
+
+
+@dataclass(frozen=True)
+class ShapeRequest:
+    """A shape's requested orders: ``visibility`` (None where V ≡ 1), ``brdf``, and
+    ``extra`` = Σ (n_j − 1) over the further inputs that may multiply its product
+    (other dynamic shapes' fields, the static-shadow lattice): each raises the caps."""
+    visibility: Request | None
+    brdf: Request
+    extra: int = 0
+
+
+@dataclass(frozen=True)
+class ShapeOrders:
+    """A shape's orders this frame: ``n_V`` (1 where V ≡ 1), ``n_rho``, and whether
+    each was lowered by a cap."""
+    n_V: int
+    n_rho: int
+    vis_capped: bool = False
+    brdf_capped: bool = False
+
+
+@dataclass(frozen=True)
+class FrameOrders:
+    """The orders a frame integrates with: ``n_L`` (and whether it was capped) and
+    :class:`ShapeOrders` per shape, in the order of the requests."""
+    n_L: int
+    light_capped: bool
+    shapes: tuple
+
+
+def orders_for(light: Request, shapes) -> FrameOrders:
+    r"""The frame's orders from the requested ones, with every exact cap applied once.
+
+    ∫ L V ρ Π_j F_j dΩ = ⟨L·ρ·Π_j F_j, V⟩, and a product of functions of orders
+    n_1..n_k has order Σ n_i − k + 1, so bands of V at or above
+    n_L + n_ρ − 1 + extra integrate to zero against the other factors (``extra`` =
+    Σ_j (n_j − 1)): capping there is exact, not an approximation. In this order:
+
+    1. n_V ← min(n_V, n_L + n_ρ − 1 + extra)            (cappable visibility)
+    2. n_ρ ← min(n_ρ, n_L + n_V − 1 + extra)            (cappable BRDF; n_V after 1.)
+    3. n_L ← min(n_L, max over shapes of n_V + n_ρ − 1 + extra)  (cappable lighting)
+
+    ``light``: the lighting's :class:`Request` (cappable when ``light_order`` is
+    ``auto`` and the lighting is not constant); ``shapes``: :class:`ShapeRequest`
+    per shape. Caps apply to ``auto`` and global-property orders only: raising the
+    global ``visibility_order`` for one glossy object does not make a diffuse
+    ground pay for bands it cannot use, while a per-shape override is kept as given.
     """
-    bands = np.asarray(bands, dtype=np.float64)
-    nmax = min(int(max_order), bands.size)
-    total = float(total)
-    if not total > 0:
-        return 1, 1.0, True
-    cum = np.cumsum(bands[:nmax])
-    for n in range(1, nmax + 1):
-        if cum[n - 1] >= (1.0 - tolerance) * total * (1 - 1e-12):
-            return n, float(cum[n - 1] / total), True
-    return nmax, float(cum[nmax - 1] / total), False
-
-
-def clamped_cosine_zonal(n: int) -> np.ndarray:
-    r"""Zonal SH coefficients c_l = ∫ max(0, cos θ) y_l^0 dΩ, l < n (float64).
-
-    Computed by Gauss–Legendre on [0, 1] with n + 1 nodes: the integrand
-    ``2π x K_l P_l(x)`` is a polynomial of degree ``l + 1 <= n``, so this is exact.
-    ``c_0 = √π/2``, ``c_1 = √(π/3)``, ``c_2 = √(5π)/8``, ``c_l = 0`` for odd l > 1.
-    """
-    x01, w01 = gauss_legendre_01(n + 1)
-    C = legendre_table(n, np.ascontiguousarray(x01, dtype=np.float64).tobytes())
-    c = np.array([2 * math.pi * np.sum(w01 * x01 * C[:, l, 0]) for l in range(n)])
-    c[3::2] = 0.0  # exact zeros (odd l > 1), not quadrature round-off
-    return c
-
-
-CLAMPED_COSINE_ENERGY = 2.0 * math.pi / 3.0   # ∫ max(0, cos θ)² dΩ
-
-
-def diffuse_order(tolerance: float, max_order: int):
-    """``auto`` BRDF order of a diffuse BSDF (clamped-cosine spectrum)."""
-    c = clamped_cosine_zonal(max(int(max_order), 1))
-    return order_from_spectrum(c ** 2, CLAMPED_COSINE_ENERGY, tolerance, max_order)
-
-
-def visibility_order(coeffs, tolerance: float, max_order: int):
-    """``auto`` visibility order from per-point coefficients [P, n²] of binary V.
-
-    The total energy of each point's V is ``2√π v_00`` (since V² = V).
-    """
-    c = np.asarray(coeffs, dtype=np.float64)
-    total = float(np.sum(SQRT4PI * c[:, 0]))
-    return order_from_spectrum(band_energy(c), total, tolerance, max_order)
+    n_L = int(light.order)
+    out = []
+    for s in shapes:
+        n_rho = int(s.brdf.order)
+        n_V, v_cap = 1, False
+        if s.visibility is not None:
+            n_V = int(s.visibility.order)
+            cap = n_L + n_rho - 1 + s.extra
+            if s.visibility.cappable and n_V > cap:
+                n_V, v_cap = cap, True
+        b_cap = False
+        cap = n_L + n_V - 1 + s.extra
+        if s.brdf.cappable and n_rho > cap:
+            n_rho, b_cap = cap, True
+        out.append(ShapeOrders(n_V, n_rho, v_cap, b_cap))
+    l_cap = False
+    if light.cappable and out:
+        cap = max(o.n_V + o.n_rho - 1 + s.extra for o, s in zip(out, shapes))
+        if n_L > cap:
+            n_L, l_cap = cap, True
+    return FrameOrders(n_L, l_cap, tuple(out))

@@ -12,11 +12,10 @@ import re
 
 import numpy as np
 
-from ..quadrature import product_directions
+from ...quadrature import product_directions
+from ..common.errors import LightingError  # noqa: F401  (raised here)
 
 
-class LightingError(ValueError):
-    """The scene's emitters cannot be represented as SH distant lighting."""
 
 
 def emitter_class(emitter) -> str:

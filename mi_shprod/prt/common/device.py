@@ -17,7 +17,7 @@ import numpy as np
 
 def aligned(a, dtype=np.float32):
     """A 64-byte aligned contiguous numpy array of ``dtype`` (``a`` itself when it is one)."""
-    from ..forms import _aligned
+    from ...forms import _aligned
     return _aligned(np.asarray(a), dtype)
 
 
@@ -25,5 +25,5 @@ def kernel_scalars(values):
     """Host scalars as kernel variables of the variant's Float
     (:func:`mi_shprod.forms.kernel_scalars`: one upload, a literal-index gather each)."""
     import mitsuba as mi
-    from ..forms import kernel_scalars as _scalars
+    from ...forms import kernel_scalars as _scalars
     return _scalars(mi.Float, values)

@@ -2,7 +2,7 @@ r"""Exact direct terms beside the SH product: what is not low-frequency.
 
 A real sky is a soft dome plus a sun a fraction of a degree wide; projected to SH
 the sun needs orders far beyond any ``max_order`` (it rings instead). As in PRT
-practice the two are split (:func:`mi_shprod.prt.lighting.project_lighting`):
+practice the two are split (:func:`mi_shprod.prt.lighting.projection.project_lighting`):
 
 * ``directional`` emitters: a direct light each (direction and irradiance from
   ``emitter.sample_direction``).
@@ -256,7 +256,7 @@ def shade(state, scene, si, active):
         return out
     ctx = mi.BSDFContext()
     bsdf = si.bsdf()
-    from .device import kernel_scalars
+    from ..common.device import kernel_scalars
     for dl in lights:
         g = kernel_scalars(np.concatenate([dl.direction, dl.irradiance[:state.channels]]))
         d = mi.Vector3f(*g[:3])

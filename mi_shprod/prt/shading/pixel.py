@@ -1,4 +1,4 @@
-r"""Shading camera rays with a precomputed :class:`~mi_shprod.prt.precompute.PRTScene`:
+r"""Shading camera rays with a precomputed :class:`~mi_shprod.prt.plan.frame.PRTScene`:
 gather each group's shading points, their visibility (interpolated per vertex or
 cast at render time), BRDF lobe and the lighting, and integrate the product
 ``∫ L V ρ dω`` per channel with the group's method and grid.
@@ -6,7 +6,7 @@ cast at render time), BRDF lobe and the lighting, and integrate the product
 With ``shading = 'vertex'`` the groups whose site is 'vertex' were shaded at their
 mesh vertices before the frame (:mod:`.vertex_shading`); camera hits on them only
 interpolate those colours (``vertex``: the frame's
-:class:`~mi_shprod.prt.vertex_shading.VertexFrame`). :func:`_shade_lanes` is the one
+:class:`~mi_shprod.prt.shading.vertex.VertexFrame`). :func:`_shade_lanes` is the one
 BRDF-and-product step both sites use.
 
 (``self`` is the PRTScene throughout.)
@@ -17,9 +17,9 @@ import math
 
 import numpy as np
 
-from . import brdf as _brdf
-from . import visibility as _vis
-from ..sh import SQRT4PI
+from ..transfer import brdf as _brdf
+from ..transfer import visibility as _vis
+from ...sh import SQRT4PI
 
 
 def shade(self, scene, ray, active=True, vertex=None, aovs=None):
@@ -29,7 +29,7 @@ def shade(self, scene, ray, active=True, vertex=None, aovs=None):
     group is then shaded at the hits (also the vertex-site groups, e.g. when
     ``sample()`` is called outside ``render()``).
 
-    ``aovs``: None, or an :class:`~mi_shprod.prt.aovs.AOVSink` that receives every
+    ``aovs``: None, or an :class:`~mi_shprod.prt.shading.aovs.AOVSink` that receives every
     group's shading points and their visibility lanes (also those of the
     vertex-site groups, whose colours are interpolated: their V is interpolated
     at the hits for it); see :func:`shade_with_aovs`. The radiance is the same."""
@@ -78,7 +78,7 @@ def shade(self, scene, ray, active=True, vertex=None, aovs=None):
             dr.eval(result)
     if self.lighting.direct or any(e.brdf.dirac for e in self.entries):
         # what SH does not carry (a sun, directional lights, Dirac coatings): exact, per hit
-        from . import direct as _direct
+        from ..lighting import direct as _direct
         result = result + _direct.shade(self, scene, si, valid)
         dr.eval(result)
     return result, valid
@@ -110,9 +110,9 @@ def _shade_group(self, g, scene, si, uv):
 def shade_points(self, g, si, V):
     """Exitant radiance of group ``g`` at ``si`` with its visibility ``V``, the one
     entry point of both sites: with dynamic shapes in the scene, their fields join
-    the product (:func:`mi_shprod.prt.dynamic.shade`)."""
+    the product (:func:`mi_shprod.prt.plan.dynamic.shade`)."""
     if self.dynamic is not None:
-        from . import dynamic as _dynamic
+        from ..plan import dynamic as _dynamic
         return _dynamic.shade(self, g, si, V, _shade_lanes)
     return _shade_lanes(self, g, si, V)
 
@@ -161,7 +161,7 @@ def _integrals(self, g, V, lobes, shared, extra=()):
     inputs, and for more the traditional pairwise Gaunt products truncated to the
     largest input order (as ``recursive``)."""
     import drjit as dr
-    from ..product import product_integral, product_integral_channels
+    from ...product import product_integral, product_integral_channels
     method = g.method or self.config.method
     if extra and self.config.method == "auto":
         method = "sphgrid"                 # more than three inputs: no Gaunt counterpart
@@ -178,12 +178,12 @@ def _integrals(self, g, V, lobes, shared, extra=()):
             res = product_integral_channels(L, *lane, t=t, per_channel=lobes[:C])
         dr.eval(res)
         return res
-    from .. import baselines as _bl
+    from ... import baselines as _bl
     Vin = lane if lane else [np.array([SQRT4PI])]
     if method == "gaunt" and len(Vin) == 1 and shared:
         # one Gaunt product V ⊗ ρ to the lighting's order, shared by the channels, then
         # one dot per channel (the lighting as kernel variables: relit frames compile nothing)
-        from .device import kernel_scalars
+        from ..common.device import kernel_scalars
         n_L = int(round(math.sqrt(L.shape[1])))
         nV = int(round(math.sqrt(len(Vin[0]))))
         q = min(n_L, nV + g.n_rho - 1)
@@ -211,9 +211,9 @@ def _integrals(self, g, V, lobes, shared, extra=()):
 
 
 def shade_with_aovs(self, scene, ray, active=True, vertex=None, names=()):
-    """:func:`shade` plus the AOVs ``names`` (see :mod:`mi_shprod.prt.aovs`):
+    """:func:`shade` plus the AOVs ``names`` (see :mod:`mi_shprod.prt.shading.aovs`):
     ``(radiance, hit mask, [Float per channel])``, the channels in the order of
-    :func:`mi_shprod.prt.aovs.channel_names`. The AOVs reuse each group's
+    :func:`mi_shprod.prt.shading.aovs.channel_names`. The AOVs reuse each group's
     visibility lanes of the shading (no extra ray); with no names, the result is
     :func:`shade`'s and an empty list."""
     import drjit as dr

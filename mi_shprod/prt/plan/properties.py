@@ -12,9 +12,47 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from . import aovs as _aovs
 from . import orders as _o
 from .orders import PropertyError
+
+
+# AOVs (mi_shprod.prt.shading.aovs computes them): name -> its film channels, in output order
+CHANNELS = {
+    "visibility": ("visibility",),
+    "transfer": ("transfer",),
+    "orders": ("orders.nL", "orders.nV", "orders.nrho"),
+}
+NAMES = tuple(CHANNELS)
+
+
+def parse_aovs(value, name: str = "aovs") -> tuple:
+    """The ``aovs`` property: ``"visibility, transfer"`` -> ``('visibility', 'transfer')``
+    (in the given order; ``""`` -> ``()``); unknown or repeated names are errors
+    naming the property and the accepted names."""
+    accepted = ", ".join(NAMES)
+    if value is None:
+        return ()
+    if not isinstance(value, str):
+        raise PropertyError(f"shprt: property '{name}' must be a comma-separated string of AOV "
+                            f"names (accepted: {accepted}), got {value!r}")
+    out = []
+    for item in value.replace(";", ",").split(","):
+        item = item.strip()
+        if not item:
+            continue
+        if item not in CHANNELS:
+            raise PropertyError(f"shprt: property '{name}': unknown AOV {item!r} (accepted: "
+                                f"{accepted}; comma separated)")
+        if item in out:
+            raise PropertyError(f"shprt: property '{name}': AOV {item!r} is given twice")
+        out.append(item)
+    return tuple(out)
+
+
+def channel_names(aovs) -> list:
+    """The film channels of the AOVs ``aovs`` (names from :func:`parse_aovs`), in order."""
+    return [c for a in aovs for c in CHANNELS[a]]
+
 
 
 @dataclass(frozen=True)
@@ -138,7 +176,7 @@ TABLE = (
          "``pixel``"),
     Prop("dynamic", "|string|", "", _dynamic_ids,
          "Shape ids (comma separated) that may move rigidly between frames (shadow fields, "
-         "Zhou et al. 2005; see ``mi_shprod.prt.dynamic``). Each gets an object occlusion "
+         "Zhou et al. 2005; see ``mi_shprod.prt.plan.dynamic``). Each gets an object occlusion "
          "field (OOF) precomputed once around its rest pose; every other shape's visibility "
          "is precomputed against the static shapes only, and at render time the OOFs of "
          "the dynamic shapes in range multiply in: ∫ L ρ V_self Π_j V_j dω, a product of "
@@ -202,13 +240,13 @@ TABLE = (
          "Ringing control for the truncated lighting: ``none`` (the exact truncation), "
          "``hann`` or ``lanczos`` (per-band factors σ_l that taper bands toward n_L, "
          "trading sharpness for less overshoot around compact bright sources; see "
-         "``mi_shprod.prt.lighting.band_window``).", "``none``"),
+         "``mi_shprod.prt.lighting.projection.band_window``).", "``none``"),
     Prop("sun_threshold", "|float|", 0.0, _float_in(0.0, float("inf")),
          "Pull the brightest compact lobe (a sun) out of an ``envmap`` and shade it exactly "
          "(a shadow ray and ``bsdf.eval`` per shading point) instead of through SH, where it "
          "would ring: pixels brighter than ``sun_threshold`` × the map's median luminance, "
          "connected to the brightest one and within 10° of their centre "
-         "(``mi_shprod.prt.direct``); 0 keeps the whole map in SH. ``directional`` lights and "
+         "(``mi_shprod.prt.lighting.direct``); 0 keeps the whole map in SH. ``directional`` lights and "
          "``sunsky``'s sun are always shaded exactly.", "0 (off)"),
     Prop("clamp_negative", "|bool|", True, _bool,
          "Clamp the exitant radiance at zero. A truncated SH product can be negative "
@@ -233,7 +271,7 @@ TABLE = (
          "Show a progress bar for long precomputations.", "|true|"),
     Prop("hide_emitters", "|bool|", False, _bool,
          "Hide directly visible emitters (the background envmap).", "|false|"),
-    Prop("aovs", "|string|", "", _aovs.parse,
+    Prop("aovs", "|string|", "", parse_aovs,
          "Optional per-pixel outputs (AOVs), comma separated, added to the film after "
          "the R, G, B (, A) channels in the order given: ``visibility`` (channel "
          "``visibility``: V's DC term as the unoccluded fraction v_00/(2√π) of the "
@@ -249,7 +287,7 @@ TABLE = (
          "``shading = 'vertex'``; render-time V at the hit; no extra ray). With "
          "``dynamic`` shapes they report V_self only: the occlusion fields of dynamic "
          "shapes and the ``static_shadows`` lattice are not included. Example: "
-         "``\"visibility, transfer, orders\"`` (see ``mi_shprod.prt.aovs``).", "none"),
+         "``\"visibility, transfer, orders\"`` (see ``mi_shprod.prt.shading.aovs``).", "none"),
 )
 BY_NAME = {p.name: p for p in TABLE}
 DEFAULTS = {p.name: p.default for p in TABLE}

@@ -18,7 +18,7 @@ corner from it):
 * on each sphere, directions at the centres of an ``N_θ × N_φ`` latitude-longitude
   grid (``N_θ = oof_directions``, ``N_φ = 2 N_θ``) in the rest frame's axes.
 * at every sample point, the shape's own order-n visibility (only this shape in
-  the scene; full sphere, :func:`~mi_shprod.prt.visibility.project_points` with
+  the scene; full sphere, :func:`~mi_shprod.prt.transfer.visibility.project_points` with
   the integrator's ``visibility_samples`` rule). Points inside the shape see it in
   every direction (V = 0): interpolation toward them darkens points within a
   shell spacing of the surface, like the field of any tabulated occluder.
@@ -44,8 +44,8 @@ import time
 
 import numpy as np
 
-from ..sh import SQRT4PI
-from .device import aligned, kernel_scalars
+from ...sh import SQRT4PI
+from ..common.device import aligned, kernel_scalars
 
 # defaults of the sampling rule (the integrator's properties override them)
 SHELLS = 16
@@ -153,8 +153,8 @@ def compute_table(shape, grid: FieldGrid, order: int, rule, eps: float, progress
 
 def build(shape, name, order, grid: FieldGrid, rule, eps, cache, key_parts, progress=None):
     """The shape's OcclusionField, from the disk cache when an identical one is there."""
-    from .cache import Hasher
-    from .orders import PropertyError
+    from ...diskcache import Hasher
+    from ..common.errors import PropertyError
     if grid.size * order * order >= 1 << 31:
         raise PropertyError(
             f"shprt: the occlusion field of '{name}' would hold {grid.size} points × {order * order} "
@@ -265,7 +265,7 @@ def lookup(field: OcclusionField, pose, p, order=None, rotate=True):
 
 def rotate_lanes(coeffs, pose):
     """Coefficients (list of n² Floats, rest axes) rotated into world axes by the pose's R."""
-    from ..rotation import sh_rotate
+    from ...rotation import sh_rotate
     if len(coeffs) == 1:
         return coeffs
     R, _, _ = _pose_vars(pose)

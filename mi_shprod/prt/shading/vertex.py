@@ -8,7 +8,7 @@ call reuses it) the exitant radiance
 is computed at every vertex v of the meshes shaded per vertex (:func:`site`), and
 every camera sample that hits such a mesh interpolates the three vertex colours of
 its triangle with the hit's barycentrics (``PreliminaryIntersection.prim_uv``, the
-same interpolation :func:`mi_shprod.prt.visibility.interpolate` does for
+same interpolation :func:`mi_shprod.prt.transfer.visibility.interpolate` does for
 visibility). The frame's product count is the number of vertices, independent of
 pixels × spp.
 
@@ -19,14 +19,14 @@ At a vertex
 * ρ_v: the BRDF lobe at a ``SurfaceInteraction`` built at the vertex: ``p`` = the
   vertex position, ``n`` and the shading frame from the vertex normal (the normal
   Mitsuba shades with, negated for ``flip_normals``:
-  :func:`mi_shprod.prt.visibility.mesh_vertex_data`; the frame's tangent from the
+  :func:`mi_shprod.prt.transfer.visibility.mesh_vertex_data`; the frame's tangent from the
   mesh's uv parametrization when it has texture coordinates, else
   ``Frame3f(n)``), ``wi`` toward the camera (the sensor's position, the
   translation of its ``world_transform()``; for an orthographic sensor its
   backward view direction), ``uv`` the vertex texture coordinates (else 0) and
   ``si.shape`` the shape, so textured and spatially varying BSDFs evaluate.
   Diffuse lobes come in closed form from the normal, others are projected from
-  ``bsdf.eval`` (:func:`mi_shprod.prt.shading._shade_lanes`, the one step the pixel
+  ``bsdf.eval`` (:func:`mi_shprod.prt.shading.pixel._shade_lanes`, the one step the pixel
   path uses too, with the group's method and grid; negatives clamped likewise).
   Two-sided BSDFs shade the side facing the camera; a vertex facing away from the
   camera has radiance 0 for one-sided BSDFs (as Mitsuba's BSDFs evaluate), so
@@ -35,7 +35,7 @@ At a vertex
 Reuse between ``render()`` calls
 --------------------------------
 The colours are recomputed on every ``render()`` call unless *nothing* they depend
-on changed: the same :class:`~mi_shprod.prt.precompute.PRTScene` object (the
+on changed: the same :class:`~mi_shprod.prt.plan.frame.PRTScene` object (the
 integrator keeps it only while no shape, BSDF or emitter parameter changed), the
 same sensor object with the same ``world_transform()``, and no gradients enabled
 on a BSDF parameter of a vertex-shaded shape (their derivatives must flow through
@@ -52,8 +52,8 @@ import time
 
 import numpy as np
 
-from . import visibility as _vis
-from .device import aligned
+from ..transfer import visibility as _vis
+from ..common.device import aligned
 
 SITES = ("pixel", "vertex")
 
@@ -98,7 +98,7 @@ class Camera:
         """Unit world directions from the points ``p`` (Point3f) toward the camera."""
         import mitsuba as mi
         import drjit as dr
-        from .device import kernel_scalars    # variables, not literals: a moved camera compiles nothing
+        from ..common.device import kernel_scalars    # variables, not literals: a moved camera compiles nothing
         if self.orthographic:
             return dr.zeros(mi.Vector3f, dr.width(p)) + mi.Vector3f(*kernel_scalars(self.direction))
         return dr.normalize(mi.Point3f(*kernel_scalars(self.position)) - p)
@@ -308,7 +308,7 @@ def _shade_vertices(state, g, geo, V, cam):
     """Exitant radiance (Spectrum, width = the group's vertex count) at the vertices."""
     import mitsuba as mi
     import drjit as dr
-    from . import shading as _shading
+    from . import pixel as _shading
     M = geo.count
     chunk = g.chunk_lanes(state.channels)
     out = None

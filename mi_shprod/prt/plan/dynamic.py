@@ -37,7 +37,7 @@ error or (``nonrigid = recompute``) recomputes that shape from its new geometry,
 with a warning. A shape *not* named ``dynamic`` that moves makes every static
 visibility be recomputed (correct, slow), as without dynamic shapes.
 
-(``state`` is the frame's :class:`~mi_shprod.prt.precompute.PRTScene` throughout.)
+(``state`` is the frame's :class:`~mi_shprod.prt.plan.frame.PRTScene` throughout.)
 """
 from __future__ import annotations
 
@@ -45,12 +45,12 @@ import time
 
 import numpy as np
 
-from . import oof as _oof
-from . import rigid as _rigid
-from . import visibility as _vis
-from .device import aligned, kernel_scalars
-from .visibility import sub_scene  # noqa: F401  (re-exported)
-from .logs import warn
+from ..transfer import oof as _oof
+from ..transfer import rigid as _rigid
+from ..transfer import visibility as _vis
+from ..common.device import aligned, kernel_scalars
+from ..transfer.visibility import sub_scene  # noqa: F401  (re-exported)
+from ..common.logs import warn
 
 
 class DynamicShape:
@@ -146,7 +146,7 @@ def field_order(state, e):
 
 def build_field(state, d, progress=None):
     """Compute (or load) dynamic shape ``d``'s occlusion field in its rest pose."""
-    from . import orders as _orders
+    from ..common import spectra as _spectra
     cfg = state.config
     e = d.entry
     order = field_order(state, e)
@@ -160,7 +160,7 @@ def build_field(state, d, progress=None):
     if order is None:
         t = d.field.table
         occl = t[t[:, 0] < 0.999 * t[:, 0].max()] if t.size else t
-        n, _, _ = _orders.visibility_order(occl if len(occl) else t[:1], cfg.tolerance, cfg.max_order)
+        n, _, _ = _spectra.visibility_order(occl if len(occl) else t[:1], cfg.tolerance, cfg.max_order)
         d.field = _oof.OcclusionField(e.name, n, grid, np.ascontiguousarray(t[:, :n * n]), d.field.time,
                                       d.field.cached)
 
@@ -168,7 +168,7 @@ def build_field(state, d, progress=None):
 def static_lattice(state, d):
     """This frame's static-shadow term of ``d`` (``static_shadows = lattice``): the
     static scene's visibility at the 3×3×3 cell centres of its moved bounding cube."""
-    from . import orders as _orders
+    from ..common import spectra as _spectra
     cfg = state.config
     if cfg.static_shadows != "lattice" or d.field is None:
         d.static_term = None
@@ -190,7 +190,7 @@ def static_lattice(state, d):
         d.static_term = None
         d.static_order = 1
         return
-    n = explicit if explicit is not None else _orders.visibility_order(coeffs, cfg.tolerance, cfg.max_order)[0]
+    n = explicit if explicit is not None else _spectra.visibility_order(coeffs, cfg.tolerance, cfg.max_order)[0]
     d.static_order = n
     step = 2.0 / 3.0 * half
     d.static_term = (n, _vis.to_buffers(coeffs[:, :n * n]), c, step,

@@ -4,7 +4,7 @@ The ``aovs`` property names a comma-separated list of
 
 * ``visibility`` (channel ``visibility``): V's DC term as the unoccluded fraction of
   the sphere, ``v_00 / (2√π)`` (``∫ V dΩ = 2√π v_00``), in [0, 1]; 1 where V ≡ 1.
-  V is the one-sided visibility of :mod:`mi_shprod.prt.visibility`: directions
+  V is the one-sided visibility of :mod:`mi_shprod.prt.transfer.visibility`: directions
   below the shading normal's horizon count as unoccluded, so a one-sided surface
   reads at least 0.5 (its upper hemisphere's unoccluded fraction is
   ``2·visibility − 1``); two-sided shapes carry both hemispheres.
@@ -12,7 +12,7 @@ The ``aovs`` property names a comma-separated list of
   ``T = ∫ V(ω) max(0, n·ω) dω / π`` (1 for an unoccluded point, the ambient
   occlusion a diffuse surface sees), from V's coefficients v (order n_V) and the
   clamped-cosine lobe ρ = max(0, n·ω)/π in world SH
-  (:func:`mi_shprod.prt.brdf.diffuse_lobe`, already divided by π):
+  (:func:`mi_shprod.prt.transfer.brdf.diffuse_lobe`, already divided by π):
   ``T = Σ_{i < n_V²} v_i ρ_i``, the inner product truncated to the common order
   n_V (ρ is taken at order n_V: exactly ⟨P_{n_V} V, ρ⟩; with the group's n_ρ ≥ n_V
   this is what the shading product sees of V against a diffuse lobe). The normal
@@ -40,51 +40,15 @@ against itself, rotated by its pose): the occlusion fields of the other dynamic
 shapes and the ``static_shadows`` lattice are not included.
 
 This module holds the logic (names, parsing, the values at a group's shading
-points); :func:`mi_shprod.prt.shading.shade_with_aovs` calls it per group.
+points); :func:`mi_shprod.prt.shading.pixel.shade_with_aovs` calls it per group.
 """
 from __future__ import annotations
 
 import math
 
-from ..sh import SQRT4PI
-from .orders import PropertyError
+from ...sh import SQRT4PI
 
-# AOV name -> its channels (in output order)
-CHANNELS = {
-    "visibility": ("visibility",),
-    "transfer": ("transfer",),
-    "orders": ("orders.nL", "orders.nV", "orders.nrho"),
-}
-NAMES = tuple(CHANNELS)
-
-
-def parse(value, name: str = "aovs") -> tuple:
-    """The ``aovs`` property: ``"visibility, transfer"`` -> ``('visibility', 'transfer')``
-    (in the given order; ``""`` -> ``()``); unknown or repeated names are errors
-    naming the property and the accepted names."""
-    accepted = ", ".join(NAMES)
-    if value is None:
-        return ()
-    if not isinstance(value, str):
-        raise PropertyError(f"shprt: property '{name}' must be a comma-separated string of AOV "
-                            f"names (accepted: {accepted}), got {value!r}")
-    out = []
-    for item in value.replace(";", ",").split(","):
-        item = item.strip()
-        if not item:
-            continue
-        if item not in CHANNELS:
-            raise PropertyError(f"shprt: property '{name}': unknown AOV {item!r} (accepted: "
-                                f"{accepted}; comma separated)")
-        if item in out:
-            raise PropertyError(f"shprt: property '{name}': AOV {item!r} is given twice")
-        out.append(item)
-    return tuple(out)
-
-
-def channel_names(aovs) -> list:
-    """The film channels of the AOVs ``aovs`` (names from :func:`parse`), in order."""
-    return [c for a in aovs for c in CHANNELS[a]]
+from ..plan.properties import CHANNELS, NAMES, channel_names  # noqa: F401  (the AOV names)
 
 
 class AOVSink:
@@ -134,7 +98,7 @@ def transfer(state, g, si, V):
     """``Σ_{i<n_V²} v_i ρ_i`` with ρ the clamped-cosine lobe max(0, n·ω)/π at the
     shading normal (negated for two-sided members seen from the back)."""
     import drjit as dr
-    from .brdf import diffuse_lobe
+    from ..transfer.brdf import diffuse_lobe
     V = world_visibility(state, g, V)
     n = int(round(math.sqrt(len(V))))
     lobe = diffuse_lobe(n, normal(g, si))
@@ -165,12 +129,12 @@ def normal(g, si):
 def world_visibility(state, g, V):
     """V in world axes: a dynamic shape's precomputed V_self (per vertex, or on its
     (u, v) grid) lives in its rest axes and is rotated by its pose (as
-    :func:`mi_shprod.prt.dynamic.shade` does); render-time V is cast in world axes."""
+    :func:`mi_shprod.prt.plan.dynamic.shade` does); render-time V is cast in world axes."""
     dyn = getattr(state, "dynamic", None)
     if dyn is None or not g.dynamic or g.vmode not in ("vertex", "uvgrid"):
         return V
     own = dyn.shapes.get(g.members[0].index)
     if own is None:
         return V
-    from . import oof as _oof
+    from ..transfer import oof as _oof
     return _oof.rotate_lanes(V, own.pose)

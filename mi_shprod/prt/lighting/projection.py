@@ -34,9 +34,9 @@ import numpy as np
 # emitter access lives in .emitters; these names stay importable from here
 from .emitters import (_SUPPORTED, LightingError, _eval_env, _frame_map, _local_dirs, _scale_of,  # noqa: F401
                        _to_world_matrix, emitter_class, emitter_label, environment_emitter, scene_emitters)
-from .orders import order_from_spectrum, band_energy
-from ..quadrature import gauss_legendre_01, sphere_rule
-from ..sh import SQRT4PI, eval_sh
+from ..common.spectra import order_from_spectrum, band_energy
+from ...quadrature import gauss_legendre_01, sphere_rule
+from ...sh import SQRT4PI, eval_sh
 
 
 def envmap_quadrature(H: int, W: int, q: int = 3):
@@ -81,7 +81,7 @@ class Lighting:
         self.quadrature = quadrature
         self.time = seconds
         self.capped = False
-        self.direct = []        # DirectLight list (mi_shprod.prt.direct): shaded exactly
+        self.direct = []        # DirectLight list (mi_shprod.prt.lighting.direct): shaded exactly
         self.split_note = ""    # how an envmap's sun was (or was not) split off
 
     @property
@@ -204,7 +204,7 @@ def _project(emitter, n, th, wth, ph, wph, R, chunk):
     World coefficients follow exactly by the per-band rotation D_l of
     G = to_world · A (A: SH-frame coordinates -> envmap local frame).
     """
-    from ..sh import legendre_table
+    from ...sh import legendre_table
     rows = max(1, chunk // ph.size)
     ms = np.arange(n)
     cos_t = np.cos(np.outer(ph, ms)) * wph[:, None]       # [Nφ, n]
@@ -367,7 +367,7 @@ def relight(prev: Lighting, emitter, changed) -> Lighting | None:
     band onto itself, so order, captured energy and spectrum are unchanged); a new
     ``scale`` s multiplies the coefficients by s / s_old.
     """
-    from ..rotation import sh_rotation
+    from ...rotation import sh_rotation
     if prev.kind != "envmap" or not set(changed) <= {"to_world", "scale"} or prev.emitter is not emitter:
         return None
     old_T, old_s = getattr(prev, "to_world", None), getattr(prev, "scale", None)

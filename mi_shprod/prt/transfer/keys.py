@@ -1,0 +1,40 @@
+r"""Content keys of precomputed transfer: hashes of shape geometry for the disk cache
+(:mod:`mi_shprod.diskcache`). O(scene size), so computed only when the O(1)
+fingerprints (:mod:`mi_shprod.prt.common.fingerprints`) saw geometry change."""
+from __future__ import annotations
+
+import numpy as np
+
+from ...diskcache import Hasher
+
+
+def shape_geometry_hash(shape) -> str:
+    """Hash of one shape's geometry: its plugin class, id, orientation flag and its
+    own traversed parameters (mesh buffers, ``to_world`` of analytic shapes; not
+    those of its BSDF or emitter)."""
+    import mitsuba as mi
+    import drjit as dr
+    from ..common.fingerprints import NESTED
+    h = Hasher("shape-geometry")
+    flipped = bool(shape.has_flipped_normals()) if shape.is_mesh() else False
+    h.update((shape.id(), shape.class_name(), flipped))
+    params = mi.traverse(shape)
+    for k in sorted(params.keys()):
+        if k.startswith(NESTED):
+            continue
+        v = params[k]
+        if hasattr(v, "matrix"):
+            v = v.matrix
+        if dr.is_array_v(v):
+            v = np.asarray(dr.detach(v))
+        h.update((k, v))
+    return h.hexdigest()
+
+
+def geometry_hashes(scene):
+    """``(scene hash, [per-shape hashes])``. The scene hash covers every shape's
+    geometry and does not depend on the order of ``scene.shapes()`` (which
+    ``mi.load_dict`` does not keep from one load to the next). O(scene size):
+    computed only when :mod:`mi_shprod.prt.common.fingerprints` saw the geometry change."""
+    shapes = [shape_geometry_hash(s) for s in scene.shapes()]
+    return Hasher("scene-geometry", sorted(shapes)).hexdigest(), shapes
