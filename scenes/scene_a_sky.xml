@@ -10,6 +10,9 @@
     <default name="resy" value="192"/>
     <default name="integrator" value="shprt"/>
     <default name="envmap" value="assets/env_sky.exr"/>
+    <!-- the envmap is painted in world axes (z up, identity to_world): `python -m mi_shprod relight`
+         turns it about world z (its default is the envmap's own up axis, local +y) -->
+    <default name="relight_axis" value="0, 0, 1"/>
 
     <integrator type="$integrator"/>
 

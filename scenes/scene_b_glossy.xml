@@ -11,6 +11,9 @@
     <default name="resy" value="192"/>
     <default name="integrator" value="shprt"/>
     <default name="envmap" value="assets/env_bl7.exr"/>
+    <!-- the envmap is painted in world axes (z up, identity to_world): `python -m mi_shprod relight`
+         turns it about world z (its default is the envmap's own up axis, local +y) -->
+    <default name="relight_axis" value="0, 0, 1"/>
     <!-- shprt-only properties (Mitsuba ignores unused defaults; mi_shprod.validate.prt_integrator
          reads every "shprt_<property>" default): the glossy teapot gets a high BRDF order, the
          diffuse sphere order 3 (paper Fig. 1(a)) -->

@@ -12,6 +12,9 @@
     <default name="resy" value="192"/>
     <default name="integrator" value="shprt"/>
     <default name="envmap" value="assets/env_bl9_top.exr"/>
+    <!-- the envmap is painted in world axes (z up, identity to_world): `python -m mi_shprod relight`
+         turns it about world z (its default is the envmap's own up axis, local +y) -->
+    <default name="relight_axis" value="0, 0, 1"/>
     <!-- shprt-only properties (Mitsuba ignores unused defaults; mi_shprod.validate.prt_integrator
          reads every "shprt_<property>" default): visibility orders 3, 5 and 9 (paper Fig. 11);
          'auto' would give all three the same order -->

@@ -10,13 +10,13 @@ from __future__ import annotations
 import logging
 import time
 
-from .common.logs import warn
-from .plan.orders import PropertyError  # noqa: F401  (re-exported: the error of bad properties)
-from .plan.frame import GradientError, PRTScene, SceneFingerprints  # noqa: F401
-from .plan.properties import DEFAULTS, Config, doc_table  # noqa: F401
-from .shading import pixel as _shading
-from .shading.vertex import VertexShader
+from .common.errors import GradientError, PropertyError  # noqa: F401  (re-exported)
+from .common.logs import error, warn
 from .passes import pass_seed, passes as render_passes
+from .plan.frame import FramePlan, SceneFingerprints, update  # noqa: F401
+from .plan.properties import DEFAULTS, Config, channel_names, doc_table  # noqa: F401
+from .shading.pixel import Shader, shade_with_aovs
+from .shading.vertex import VertexShader
 
 log = logging.getLogger("mi_shprod")
 
@@ -123,41 +123,44 @@ def _define_class():
                 props = mi.Properties("shprt")
             super().__init__(props)
             _check_variant(mi.variant())
-            self.config = Config.from_props(props)
-            self._state = None
-            self._frame = None
-            self._fps = None
-            self._vertex = VertexShader()   # shading='vertex': per-vertex colours per frame
-            self._vframe = None
-            self._in_render = False
+            self.config = Config.from_props(props)   # the XML properties, parsed once
+            self._aov_channels = channel_names(self.config.aovs)
+            self.plan = None            # FramePlan of the last frame (None before the first)
+            self.changes = None         # Changes that led to it
+            self.shader = None          # Shader of self.plan
+            self._vertex = VertexShader()   # shading='vertex': per-vertex colours across frames
+            self._vframe = None         # this render() call's VertexFrame (or None)
+            self._in_render = False     # the C++ render re-enters render() through this override
+            self._warned = set()        # causes already warned about (once per cause)
             self.timings = {}
-            self.last_summary = ""
 
-        # -- precomputation (once per scene; the parts a change touches are redone)
+        # -- the frame plan (once per scene; what a change touches is redone)
         def prepare_scene(self, scene):
-            """Precompute (or fetch) everything for ``scene``; returns the PRTScene.
+            """The plan of ``scene`` for this frame (:func:`~mi_shprod.prt.plan.frame.update`).
 
-            Change detection costs O(1) per object (:mod:`mi_shprod.changes`); when
-            something changed, only what depends on it is recomputed.
-            """
+            Change detection costs O(1) per object (:mod:`mi_shprod.prt.common.fingerprints`);
+            when something changed, only what depends on it is recomputed, and
+            ``self.changes`` says what."""
             fps = SceneFingerprints(scene)
             fps.check_gradients(scene)
-            self._fps = fps
-            prev = self._state
-            if prev is not None and prev.fps == fps:
-                return prev
-            state = PRTScene(self.config, scene, fps, previous=prev)
-            self._state = state
-            self.last_summary = state.summary()
-            log.info("%s", self.last_summary)
-            for w in state.warnings:
-                warn("shprt: " + w)
-            return state
+            plan, changes = update(self.plan, fps, self.config, scene)
+            self.changes = changes
+            if plan is self.plan:
+                return plan
+            self.plan, self.shader = plan, Shader(plan)
+            if log.isEnabledFor(logging.INFO):
+                log.info("%s", plan.summary())
+            for cause, text in plan.warnings:       # once per cause, not per frame
+                if cause not in self._warned:
+                    self._warned.add(cause)
+                    warn("shprt: " + text)
+            return plan
 
         @property
         def state(self):
-            """The current :class:`~mi_shprod.prt.plan.frame.PRTScene` (None before the first render)."""
-            return self._state
+            """The current :class:`~mi_shprod.prt.plan.frame.FramePlan` (None before the
+            first render); the same object as :attr:`plan`."""
+            return self.plan
 
         def summary(self) -> str:
             """What ``shprt`` chose for the last precomputation, in words: orders, grids,
@@ -165,7 +168,12 @@ def _define_class():
             text the CLI prints). ``timings`` holds the last render's stage times
             (``prepare``, ``shading``, ``total``, ``passes``, ``precomputed`` and
             ``precompute.*``)."""
-            return self.last_summary
+            return self.plan.summary() if self.plan is not None else ""
+
+        @property
+        def last_summary(self) -> str:
+            """:meth:`summary` (the text of the last frame's plan)."""
+            return self.summary()
 
         @property
         def vertex_frame(self):
@@ -175,20 +183,32 @@ def _define_class():
         def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
             if self._in_render:   # the C++ render re-enters through this override
                 return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
+            try:
+                return self._render(scene, sensor, seed, spp, develop, evaluate)
+            except Exception as ex:
+                # mi.render wraps this exception in drjit.custom(...): say the real one
+                error(f"shprt: {type(ex).__name__}: {ex}")
+                raise
+
+        def _render(self, scene, sensor, seed, spp, develop, evaluate):
             t0 = time.perf_counter()
-            before = self._state
-            state = self.prepare_scene(scene)
+            before = self.plan
+            # 1. this frame's plan (reused as it is when nothing changed)
+            plan = self.prepare_scene(scene)
+            shader = self.shader
+            if shader.fields is not None:
+                shader.fields.lanes_by_k = {}
             t1 = time.perf_counter()
+            # 2. the passes: at most max_wavefront camera samples at once, each its own seed
             passes = render_passes(scene, sensor, spp, self.config.max_wavefront) if develop else [int(spp)]
             self._in_render = True
-            self._frame = state
-            if state.dynamic is not None:
-                state.dynamic.lanes_by_k = {}
+            vf = None
             try:
-                # shading='vertex': the vertex colours once for the whole call (all passes)
-                vf = self._vertex.prepare(state, scene, sensor, self._fps) \
+                # 3. shading='vertex': the vertex colours once for the whole call (all passes)
+                vf = self._vertex.prepare(shader, scene, sensor, plan.fps) \
                     if self.config.shading == "vertex" else None
                 self._vframe = vf
+                # 4. the camera samples (sample() below), pass by pass
                 if len(passes) == 1:
                     img = mi.SamplingIntegrator.render(self, scene, sensor, seed, passes[0], develop, evaluate)
                 else:
@@ -205,42 +225,44 @@ def _define_class():
                 dr.sync_thread()
             finally:
                 self._in_render = False
-                self._frame = None
                 self._vframe = None
             t2 = time.perf_counter()
+            # 5. what this call did
+            fresh = plan is not before
             self.timings = {"prepare": t1 - t0, "shading": t2 - t1, "total": t2 - t0,
-                            "passes": len(passes), "precomputed": state is not before}
-            if state.dynamic is not None:
+                            "passes": len(passes), "precomputed": fresh}
+            if plan.dynamic is not None:
                 # shading lanes per number of product inputs k (vertex-site lanes only
                 # when the vertex colours were recomputed this call)
-                self.timings["lanes_by_k"] = dict(sorted(state.dynamic.lanes_by_k.items()))
-                self.timings["moved"] = [d.name for d in state.dynamic.shapes.values() if d.moved] \
-                    if state is not before else []
+                self.timings["lanes_by_k"] = dict(sorted(shader.fields.lanes_by_k.items()))
+                self.timings["moved"] = [d.name for d in plan.dynamic.shapes.values() if d.moved] \
+                    if fresh else []
             if vf is not None:
                 self.timings.update({"vertex": vf.seconds, "vertex_lanes": 0 if vf.reused else vf.lanes,
                                      "vertex_reused": vf.reused})
-            # this frame's precomputation: zeros when nothing changed (the state is reused)
-            self.timings.update({f"precompute.{k}": (v if state is not before else 0.0)
-                                 for k, v in state.timings.items()})
+            # this frame's precomputation: zeros when nothing changed (the plan is reused)
+            self.timings.update({f"precompute.{k}": (v if fresh else 0.0) for k, v in plan.timings.items()})
             return img
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
-            state = self._frame if self._frame is not None else self.prepare_scene(scene)
-            if self.config.aovs:   # the AOV channels of aov_names(), in that order
-                return _shading.shade_with_aovs(state, scene, ray, active, vertex=self._vframe,
-                                                names=self.config.aovs)
-            if self._vframe is not None:
-                L, valid = _shading.shade(state, scene, ray, active, vertex=self._vframe)
-            else:   # shading='pixel', or sample() called outside render(): per hit
-                L, valid = state.shade(scene, ray, active)
+            # the frame's shader: render() prepared it; called on its own, prepare now
+            shader = self.shader if self._in_render else None
+            if shader is None:
+                self.prepare_scene(scene)
+                shader = self.shader
+            # the radiance of the camera rays' first hits (and the AOVs of aov_names())
+            if self.config.aovs:
+                return shade_with_aovs(shader, scene, ray, active, vertex=self._vframe,
+                                       names=self.config.aovs)
+            # shading='vertex': hits on vertex-shaded shapes interpolate the frame's colours
+            L, valid = shader.radiance(scene, ray, active, vertex=self._vframe)
             return L, valid, []
 
         def aov_names(self):
             """The film channels of the ``aovs`` property (:mod:`mi_shprod.prt.shading.aovs`):
             e.g. ``['visibility', 'transfer', 'orders.nL', 'orders.nV', 'orders.nrho']``;
             ``mi.render`` returns them after the R, G, B (, A) channels."""
-            from .shading import aovs as _aovs
-            return _aovs.channel_names(self.config.aovs)
+            return self._aov_channels
 
         def to_string(self):
             return f"SHPRTIntegrator[{self.config!r}]"

@@ -67,12 +67,12 @@ def product_work(integrator, smap: ShapeMap, spp: int) -> dict:
     per_shape = {}
     for e in st.entries:
         n = float(smap.fractions[e.index].sum() * spp) if e.index < len(smap.fractions) else 0.0
-        nt, nph = e.group.shape_grid
+        nt, nph = st.group_of(e).shape_grid
         nv = e.vis.order if e.vis.mode != "none" else 0
         c = (nv * nv if nv else 0) + e.brdf_order ** 2
         g_pts += n * nt * nph
         coeffs += n * c
-        per_shape[e.name] = {"samples": n, "grid": (nt, nph), "t": e.group.t, "n_V": e.vis.order,
+        per_shape[e.name] = {"samples": n, "grid": (nt, nph), "t": st.group_of(e).t, "n_V": e.vis.order,
                              "n_rho": e.brdf_order}
     return {"grid_points": g_pts, "coefficients": coeffs, "shapes": per_shape}
 
@@ -107,5 +107,5 @@ def contact_pixels(integrator, smap: ShapeMap, threshold: float = 0.5) -> np.nda
 def orders_of(integrator) -> dict:
     """``{shape: (n_L, n_V, n_ρ, t)}`` of a rendered integrator."""
     st = integrator.state
-    return {e.name: (st.lighting.order, e.vis.order if e.vis.mode != "none" else 1, e.brdf_order, e.group.t)
+    return {e.name: (st.lighting.order, e.vis.order if e.vis.mode != "none" else 1, e.brdf_order, st.group_of(e).t)
             for e in st.entries}

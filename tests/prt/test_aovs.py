@@ -123,7 +123,7 @@ def test_orders_are_the_groups_orders(setup):
     assert ball.sum() > 10 and floor.sum() > 100
     rows = {ln.split()[0]: ln.split() for ln in integ.summary().splitlines()
             if ln.strip().split(" ")[0] in ("ball", "floor")}
-    groups = {e.name: e.group for e in integ.state.entries}
+    groups = {e.name: integ.state.group_of(e) for e in integ.state.entries}
     for name, m in (("floor", floor), ("ball", ball)):
         g = groups[name]
         want = (g.n_L, g.n_V, g.n_rho)

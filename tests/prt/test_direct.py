@@ -79,7 +79,7 @@ def test_envmap_sun_detection_finds_the_disk_and_its_irradiance():
     dirs = (np.cos(R)[..., None] * s + np.sin(R)[..., None] * (np.cos(P)[..., None] * u
                                                                + np.sin(P)[..., None] * v)).reshape(-1, 3)
     wts = (wr[:, None] * np.full(400, 2 * math.pi / 400)).reshape(-1)
-    expect = (LG._eval_env(em, dirs) - LG._eval_env(sub, dirs)) @ wts
+    expect = (LG.eval_radiance(em, dirs) - LG.eval_radiance(sub, dirs)) @ wts
     np.testing.assert_allclose(light.irradiance, expect, rtol=0.02)
     # the filled map has no sun left: its brightest pixel is sky
     assert np.array(mi.traverse(sub)["data"]).max() < 5.0
@@ -147,7 +147,7 @@ def test_directional_only_scene_and_relit_sun(tmp_path):
     params["env.to_world"] = mi.Transform4f().rotate([0, 0, 1], 50) @ params["env.to_world"]
     params.update()
     relit = np.array(mi.render(scene, integrator=integ, spp=1))
-    assert "lighting (rotated/scaled)" in integ.state.reused
+    assert integ.state.changes.lighting.relit
     fresh_integ = mi.load_dict({"type": "shprt", "cache": False, "progress": False, "sun_threshold": 50.0,
                                 "light_order": 8, "visibility_order": 6})
     fresh = np.array(mi.render(scene, integrator=fresh_integ, spp=1))

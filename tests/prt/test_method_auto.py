@@ -29,7 +29,7 @@ def test_auto_method_per_group_matches_sphgrid():
              "brdf_orders": "ball:8"}
     auto = mi.load_dict({**props, "method": "auto"})
     img = np.array(mi.render(scene, integrator=auto, spp=2))
-    methods = {e.name: e.group.method for e in auto.state.entries}
+    methods = {e.name: auto.state.group_of(e).method for e in auto.state.entries}
     assert methods == {"floor": "gaunt", "ball": "sphgrid"}, methods
     assert "Gaunt (exact)" in auto.summary()
     ref = np.array(mi.render(scene, integrator=mi.load_dict({**props, "method": "sphgrid"}), spp=2))

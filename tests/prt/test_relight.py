@@ -9,6 +9,8 @@ import pytest
 import mi_shprod  # noqa: F401
 import mitsuba as mi
 
+from mi_shprod.prt.plan.changes import Lighting
+
 from mi_shprod.prt.lighting import projection as LG
 from mi_shprod.prt.plan import frame as PC
 
@@ -60,8 +62,8 @@ def test_rotated_or_rescaled_envmap_is_relit_without_reprojection(change, monkey
         params["env.scale"] = 1.7
     params.update()
     img = _render(scene, integ)
-    assert calls == [] and "lighting (rotated/scaled)" in integ.state.reused
-    assert "visibility" in integ.state.reused
+    assert calls == [] and integ.state.changes.lighting.relit
+    assert integ.state.changes.visibility_reused
     monkeypatch.undo()
     fresh = _render(scene, _shprt())
     np.testing.assert_allclose(img, fresh, rtol=1e-4, atol=1e-5 * fresh.max())
@@ -79,7 +81,7 @@ def test_swapped_bitmap_reprojects_only_the_lighting():
     params["env.data"] = mi.TensorXf(np.ascontiguousarray(np.array(params["env.data"])[::-1]))
     params.update()
     img = _render(scene, integ)
-    assert "visibility" in integ.state.reused and not any("lighting" in r for r in integ.state.reused)
+    assert integ.state.changes.visibility_reused and integ.state.changes.lighting == Lighting.REPROJECTED
     np.testing.assert_allclose(img, _render(scene, _shprt()), rtol=1e-4, atol=1e-5 * img.max())
 
 
@@ -118,4 +120,4 @@ def test_relit_frames_reuse_the_compiled_kernels(method):
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert not missed, missed
-    assert {e.group.method for e in integ.state.entries} == {method}
+    assert {integ.state.group_of(e).method for e in integ.state.entries} == {method}

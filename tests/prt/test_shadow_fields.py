@@ -89,7 +89,7 @@ def test_field_lookup_matches_direct_casting_and_moves_with_its_pose():
     dist = r * np.exp(rng.uniform(np.log(1.3), np.log(6.0), 300))
     P = c + d * dist[:, None]
     Nz = np.tile([0.0, 0.0, 1.0], (len(P), 1))
-    direct, _ = VI.project_points(DY.sub_scene([mesh]), P, Nz, n, rule, 1e-5, two_sided=True)
+    direct, _ = VI.project_points(VI.sub_scene([mesh]), P, Nz, n, rule, 1e-5, two_sided=True)
 
     def look(points, pose):
         out = OF.lookup(field, pose, mi.Point3f(*(np.ascontiguousarray(points[:, j], np.float32) for j in range(3))))
@@ -110,7 +110,7 @@ def test_field_lookup_matches_direct_casting_and_moves_with_its_pose():
     params["vertex_positions"] = mi.Float(np.ascontiguousarray(moved.reshape(-1), dtype=np.float32))
     params.update()
     Pm = pose.apply(P)
-    direct_m, _ = VI.project_points(DY.sub_scene([mesh]), Pm, Nz, n, rule, 1e-5, two_sided=True)
+    direct_m, _ = VI.project_points(VI.sub_scene([mesh]), Pm, Nz, n, rule, 1e-5, two_sided=True)
     got_m = look(Pm, pose)
     err_m = np.linalg.norm(got_m - direct_m, axis=1) / (2 * np.sqrt(np.pi))
     assert np.median(err_m) < 0.02 and err_m.max() < 0.15, (np.median(err_m), err_m.max())
@@ -196,7 +196,7 @@ def test_moved_frames_cast_no_receiver_rays_and_match_a_fresh_static_precomputat
         # only the static-shadow lattices (27 points per moved shape) were cast
         assert casts and all(c == 27 for c in casts), casts
         assert integ.timings["precomputed"] and set(integ.timings["moved"]) <= {"ball", "knot"}
-        assert "visibility" in integ.state.reused
+        assert integ.state.changes.visibility_reused
         assert max(integ.timings["lanes_by_k"]) >= 4        # L, ρ, V and at least one field
         monkeypatch.undo()
         fresh = _render(scene, mi.load_dict(_props(shading=shading)))
@@ -257,7 +257,7 @@ def test_a_moved_static_shape_is_recomputed_and_methods_agree():
     _render(scene, integ)
     _move(scene, "knot", _rot([0, 0, 1], 20), np.array([-0.3, 0.2, 0.0]), _rest(scene, "knot"))
     img = _render(scene, integ)
-    assert "visibility" not in integ.state.reused
+    assert not integ.state.changes.visibility_reused
     fresh = _render(scene, mi.load_dict(_props(shading="vertex")))
     assert _rel(img, fresh) < 0.02
     _move(scene, "ball", _rot([1, 0, 0], 50), np.array([0.4, 0.0, 0.1]), _rest(scene, "ball"))

@@ -124,7 +124,7 @@ def vertex_check(integ, scene, name, camera, count=400):
                    mi.Vector3f(*[np.ascontiguousarray(d[:, j], f32) for j in range(3)]))
     si = scene.ray_intersect(ray)
     reach = np.asarray(si.is_valid()) & (np.abs(np.asarray(si.t) - dist) < 1e-4)
-    L, _ = SH.shade(integ.state, scene, ray)            # the pixel path (vertex=None)
+    L, _ = integ.shader.radiance(scene, ray)            # the pixel path (vertex=None)
     L = np.asarray(L, dtype=np.float64).T
     assert reach.sum() > 0.5 * len(sel)
     c = col[sel][reach]
@@ -132,17 +132,17 @@ def vertex_check(integ, scene, name, camera, count=400):
 
 
 class LaneRecorder:
-    """Records the lane count of every product (``shading._integrals`` call)."""
+    """Records the lane count of every product (``Shader._integrals`` call)."""
 
     def __init__(self, monkeypatch):
         self.calls = []
-        orig = SH._integrals
+        orig = SH.Shader._integrals
 
-        def rec(state, g, V, lobes, shared, extra=()):
+        def rec(shader, g, V, lobes, shared, extra=()):
             arrays = list(V or []) + [x for lobe in lobes for x in lobe]
             self.calls.append((g.site, tuple(e.name for e in g.members), max(dr.width(x) for x in arrays)))
-            return orig(state, g, V, lobes, shared, extra)
-        monkeypatch.setattr(SH, "_integrals", rec)
+            return orig(shader, g, V, lobes, shared, extra)
+        monkeypatch.setattr(SH.Shader, "_integrals", rec)
 
     def take(self):
         out, self.calls = self.calls, []

@@ -53,10 +53,10 @@ def test_relit_frames_match_path_as_well_as_the_unchanged_frame():
         ref = V.reference(scene, spp=128, seeds=4, cache=False)
         results[state] = V.compare(img, ref, mask)
         if state != "unchanged":
-            reused = integ.state.reused
-            assert "visibility" in reused
+            changes = integ.state.changes
+            assert changes.visibility_reused
             if state.startswith("rotated"):
-                assert "lighting (rotated/scaled)" in reused
+                assert changes.lighting.relit
     base = results["unchanged"]
     for state, m in results.items():
         # excess = rel. MSE / the noise of both estimates (1 = nothing but noise)

@@ -81,7 +81,7 @@ def test_moved_shapes_match_path_like_a_static_precomputation_and_improve_with_o
         static = V.compare(V.prt_estimate(scene, _props(), spp=4, seeds=range(2)), ref, mask)
         for n in orders:
             est = V.prt_estimate(scene, dyn[n], spp=4, seeds=range(2))
-            assert dyn[n].state.dynamic is not None and "visibility" in dyn[n].state.reused or frame == 0
+            assert dyn[n].state.dynamic is not None and dyn[n].state.changes.visibility_reused or frame == 0
             results[(frame, n)] = V.compare(est, ref, mask)
         results[(frame, "static")] = static
         top = results[(frame, orders[-1])]

@@ -22,14 +22,14 @@ spherical grid of those orders (``grid_t`` an approximate one):
   its own), looked up at x in j's rest frame and rotated to world by j's pose.
   Shading points beyond j's field (``oof_extent`` bounding radii) skip it: lanes
   are split by the set of fields they are in range of, and each set is integrated
-  with only its inputs (:func:`shade`), so a lane far from every dynamic shape
-  pays what static PRT pays.
+  with only its inputs (:mod:`mi_shprod.prt.shading.fields`), so a lane far from
+  every dynamic shape pays what static PRT pays.
 
 Frames
 ------
 A change of a dynamic shape's geometry is recognised by its fingerprint
-(:mod:`.changes`, O(1)); its pose is recovered from the new geometry
-(:mod:`.rigid`): least squares over the vertex positions for meshes, the ratio of
+(:mod:`mi_shprod.prt.common.fingerprints`, O(1)); its pose is recovered from the
+new geometry (:mod:`mi_shprod.prt.transfer.rigid`): least squares over the vertex positions for meshes, the ratio of
 ``to_world`` matrices for analytic shapes. Nothing else is recomputed: no ray is
 re-cast for the receivers (the lattice of ``static_shadows`` casts 27 points per
 moved shape), the per-vertex colours are re-shaded. A non-rigid change is an
@@ -37,7 +37,8 @@ error or (``nonrigid = recompute``) recomputes that shape from its new geometry,
 with a warning. A shape *not* named ``dynamic`` that moves makes every static
 visibility be recomputed (correct, slow), as without dynamic shapes.
 
-(``state`` is the frame's :class:`~mi_shprod.prt.plan.frame.PRTScene` throughout.)
+This module builds the dynamic part of a frame's plan; the shading reads it
+(:mod:`mi_shprod.prt.shading.fields`).
 """
 from __future__ import annotations
 
@@ -48,8 +49,9 @@ import numpy as np
 from ..transfer import oof as _oof
 from ..transfer import rigid as _rigid
 from ..transfer import visibility as _vis
-from ..common.device import aligned, kernel_scalars
-from ..transfer.visibility import sub_scene  # noqa: F401  (re-exported)
+from . import orders as _orders
+from ..common import spectra as _spectra
+from ..common.device import kernel_scalars
 from ..common.logs import warn
 
 
@@ -76,13 +78,12 @@ class DynamicShape:
 
 
 class DynamicState:
-    """The dynamic part of a frame: :class:`DynamicShape` per dynamic entry (by
-    entry index), the static-only scene, and the per-frame lane statistics."""
+    """The dynamic part of a frame: :class:`DynamicShape` per dynamic shape (by
+    shape index) and the static-only scene; ``time``: this frame's seconds."""
 
     def __init__(self):
         self.shapes = {}
         self.static_scene = None
-        self.lanes_by_k = {}
         self.time = 0.0
 
     def others(self, entry):
@@ -92,28 +93,29 @@ class DynamicState:
 
 # ---------------------------------------------------------------------------- precompute
 
-def setup(state, scene, prev, same_shapes):
-    """Build or carry over ``state.dynamic`` (called by PRTScene before visibility).
+def setup(cfg, scene, bases, prev, fps, same_shapes):
+    """The dynamic part of this frame, carried over from ``prev`` (a FramePlan or None).
 
-    Returns ``(static_same, recompute)``: whether the static shapes' geometry is
-    unchanged since ``prev`` (their visibility can be reused) and the set of
-    dynamic entry indices whose visibility and field must be (re)computed."""
-    cfg = state.config
+    ``bases``: the frame's :class:`~mi_shprod.prt.plan.frame.ShapeBase` s. Returns
+    ``(state, static_same, recompute, notes)``: the :class:`DynamicState`, whether the
+    static shapes' geometry is unchanged since ``prev`` (their visibility can be
+    reused), the indices of the dynamic shapes whose visibility and field must be
+    (re)computed, and ``(cause, text)`` warnings of this frame."""
     dyn = DynamicState()
-    state.dynamic = dyn
-    pd = prev.dynamic if prev is not None and getattr(prev, "dynamic", None) is not None else None
-    statics = [e for e in state.entries if not e.dynamic]
+    notes = []
+    pd = prev.dynamic if prev is not None else None
+    statics = [b for b in bases if not b.dynamic]
     static_same = (same_shapes and pd is not None
-                   and all(prev.fps.geometry[e.index] == state.fps.geometry[e.index] for e in statics))
-    dyn.static_scene = pd.static_scene if static_same else sub_scene([e.shape for e in statics])
+                   and all(prev.fps.geometry[b.index] == fps.geometry[b.index] for b in statics))
+    dyn.static_scene = pd.static_scene if static_same else _vis.sub_scene([b.shape for b in statics])
     recompute = set()
-    for e in state.entries:
+    for e in bases:
         if not e.dynamic:
             continue
         old = pd.shapes.get(e.index) if (pd is not None and same_shapes) else None
         if old is not None:
             d = old.frame_copy(e)
-            if prev.fps.geometry[e.index] == state.fps.geometry[e.index]:
+            if prev.fps.geometry[e.index] == fps.geometry[e.index]:
                 d.moved = False
                 dyn.shapes[e.index] = d
                 continue
@@ -127,35 +129,37 @@ def setup(state, scene, prev, same_shapes):
                     raise
                 warn(f"{ex}; recomputing its occlusion field and visibility from its new geometry "
                      "(nonrigid='recompute')")
-                state.warnings_extra.append(f"dynamic shape '{e.name}' changed non-rigidly: recomputed")
+                notes.append((("nonrigid", e.name), f"dynamic shape '{e.name}' changed non-rigidly: recomputed"))
         kind, rest = _rigid.rest_geometry(e.shape)
         d = DynamicShape(e, kind, rest, None)
         d.moved = True
         dyn.shapes[e.index] = d
         recompute.add(e.index)
-    return static_same, recompute
+    return dyn, static_same, recompute, notes
 
 
-def field_order(state, e):
-    cfg = state.config
-    sid = e.shape.id()
-    if sid in cfg.oof_orders:
-        return cfg.oof_orders[sid]
-    return cfg.visibility_order
+def field_order(cfg, base):
+    """The occlusion field's requested order (None: auto): ``oof_orders`` for the
+    shape, else the global ``visibility_order``."""
+    return _orders.requested(cfg.oof_orders, cfg.visibility_order, base.shape.id())[0]
 
 
-def build_field(state, d, progress=None):
+def lattice_order(cfg, base):
+    """The static-shadow lattice's requested order (None: auto): the shape's
+    ``visibility_orders`` entry, else the global ``visibility_order``."""
+    return _orders.requested(cfg.visibility_orders, cfg.visibility_order, base.shape.id())[0]
+
+
+def build_field(cfg, d, eps, cache, progress=None):
     """Compute (or load) dynamic shape ``d``'s occlusion field in its rest pose."""
-    from ..common import spectra as _spectra
-    cfg = state.config
     e = d.entry
-    order = field_order(state, e)
+    order = field_order(cfg, e)
     d.oof_auto = order is None
     n_pre = cfg.max_order if order is None else order
     c, r = _oof.bounding_sphere(d.rest) if d.kind == "mesh" else _oof.shape_bounds(e.shape)
     grid = _oof.FieldGrid(c, r, cfg.oof_shells, cfg.oof_directions, cfg.oof_inner, cfg.oof_extent)
     rule = _vis.SphereRule(n_pre, cfg.visibility_samples)
-    d.field = _oof.build(e.shape, e.name, n_pre, grid, rule, state.eps, state.cache,
+    d.field = _oof.build(e.shape, e.name, n_pre, grid, rule, eps, cache,
                          (d.rest_hash or "", e.cls), progress=progress)
     if order is None:
         t = d.field.table
@@ -165,129 +169,61 @@ def build_field(state, d, progress=None):
                                       d.field.cached)
 
 
-def static_lattice(state, d):
+LATTICE_STEPS = (-2.0 / 3.0, 0.0, 2.0 / 3.0)   # node offsets per axis, in units of the half size
+
+
+def lattice_nodes(center, half):
+    """The 27 nodes of the static-shadow lattice around a moved field of bounding
+    half size ``half``: the centres of the 3×3×3 cells of the cube [c − half, c + half]³,
+    x-major (node (i, j, k) at index 9 i + 3 j + k), and the node spacing."""
+    k = np.asarray(LATTICE_STEPS) * half
+    nodes = np.stack(np.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3) + np.asarray(center)
+    return nodes, (LATTICE_STEPS[1] - LATTICE_STEPS[0]) * half
+
+
+def static_lattice(cfg, static_scene, eps, d):
     """This frame's static-shadow term of ``d`` (``static_shadows = lattice``): the
     static scene's visibility at the 3×3×3 cell centres of its moved bounding cube."""
-    from ..common import spectra as _spectra
-    cfg = state.config
     if cfg.static_shadows != "lattice" or d.field is None:
         d.static_term = None
         return
     c = d.pose.apply(d.field.grid.center)
     half = d.field.grid.radius
-    k = np.array([-2.0 / 3.0, 0.0, 2.0 / 3.0]) * half
-    nodes = np.stack(np.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3) + c
-    sid = d.entry.shape.id()
-    explicit = cfg.visibility_orders.get(sid, cfg.visibility_order) if sid in cfg.visibility_orders \
-        else cfg.visibility_order
+    nodes, step = lattice_nodes(c, half)
+    explicit = lattice_order(cfg, d.entry)
     n_pre = cfg.max_order if explicit is None else explicit
     rule = _vis.SphereRule(n_pre, cfg.visibility_samples)
     Nn = np.zeros_like(nodes)
     Nn[:, 2] = 1.0
-    coeffs, hits = _vis.project_points(state.dynamic.static_scene, nodes, Nn, n_pre, rule, state.eps,
-                                       two_sided=True)
+    coeffs, hits = _vis.project_points(static_scene, nodes, Nn, n_pre, rule, eps, two_sided=True)
     if hits == 0:
         d.static_term = None
         d.static_order = 1
         return
     n = explicit if explicit is not None else _spectra.visibility_order(coeffs, cfg.tolerance, cfg.max_order)[0]
     d.static_order = n
-    step = 2.0 / 3.0 * half
     d.static_term = (n, _vis.to_buffers(coeffs[:, :n * n]), c, step,
                      kernel_scalars(np.concatenate([c, [1.0 / step]])))
 
 
-def frame_fields(state, static_same):
+def frame_fields(cfg, dyn, eps, static_same):
     """Per-frame work: the static-shadow lattices of the shapes that moved (all of
     them when the static shapes changed)."""
     t0 = time.perf_counter()
-    for d in state.dynamic.shapes.values():
+    for d in dyn.shapes.values():
         if d.moved or not static_same:
-            static_lattice(state, d)
-    state.dynamic.time = time.perf_counter() - t0
+            static_lattice(cfg, dyn.static_scene, eps, d)
+    dyn.time = time.perf_counter() - t0
 
 
-def extra_orders(state, e) -> int:
-    """Σ (n_j − 1) of the inputs that may multiply ``e``'s product besides L, ρ, V_self:
-    what the exact caps of :meth:`PRTScene._apply_caps` must add."""
-    dyn = getattr(state, "dynamic", None)
+def extra_orders(cfg, dyn, base) -> int:
+    """Σ (n_j − 1) of the inputs that may multiply a shape's product besides L, ρ,
+    V_self: what the exact caps of :func:`~mi_shprod.prt.plan.orders.orders_for`
+    must add (the other dynamic shapes' fields; the static-shadow lattice of a
+    dynamic shape, at most ``max_order``)."""
     if dyn is None:
         return 0
-    extra = sum(d.field.order - 1 for d in dyn.others(e))
-    if e.dynamic and state.config.static_shadows == "lattice":
-        extra += state.config.max_order - 1
+    extra = sum(d.field.order - 1 for d in dyn.others(base))
+    if base.dynamic and cfg.static_shadows == "lattice":
+        extra += cfg.max_order - 1
     return extra
-
-
-# ---------------------------------------------------------------------------- render time
-
-def _lattice_lanes(term, p):
-    """Trilinear interpolation of the 27 lattice nodes at world points ``p``."""
-    import mitsuba as mi
-    import drjit as dr
-    n, bufs, c, step = term[:4]
-    # the lattice's place and size as kernel variables: a new pose compiles nothing
-    g = term[4]
-    x = (mi.Vector3f(p) - mi.Vector3f(*g[:3])) * g[3] + 1.0
-    x = dr.clip(x, 0.0, 2.0)
-    i0 = [dr.minimum(mi.UInt32(dr.floor(x[j])), 1) for j in range(3)]
-    w = [x[j] - mi.Float(i0[j]) for j in range(3)]
-    idx, wts = [], []
-    for a in (0, 1):
-        wa = w[0] if a else 1.0 - w[0]
-        for b in (0, 1):
-            wb = w[1] if b else 1.0 - w[1]
-            for cc in (0, 1):
-                wc = w[2] if cc else 1.0 - w[2]
-                idx.append(((i0[0] + a) * 3 + (i0[1] + b)) * 3 + (i0[2] + cc))
-                wts.append(wa * wb * wc)
-    return _vis.blend(bufs, idx, wts)
-
-
-def shade(state, g, si, V, shade_lanes):
-    """Exitant radiance of group ``g`` at the points ``si`` with the dynamic inputs:
-    ``shade_lanes(state, g, si, V, extra)`` per set of fields in range."""
-    import mitsuba as mi
-    import drjit as dr
-    dyn = state.dynamic
-    own = dyn.shapes.get(g.members[0].index) if g.dynamic else None
-    base = []
-    if own is not None:
-        if V is not None and g.vmode in ("vertex", "uvgrid"):
-            V = _oof.rotate_lanes(V, own.pose)
-        if own.static_term is not None:
-            base.append(_lattice_lanes(own.static_term, si.p))
-    others = dyn.others(g.members[0]) if g.dynamic else [d for d in dyn.shapes.values() if d.field is not None]
-    M = dr.width(si)
-    if not others:
-        _count(dyn, 2 + (V is not None) + len(base), M)
-        return shade_lanes(state, g, si, V, base)
-    code = mi.UInt32(0)
-    for j, d in enumerate(others):
-        code |= dr.select(_oof.in_range(d.field, d.pose, si.p), mi.UInt32(1 << j), mi.UInt32(0))
-    codes = np.asarray(code, dtype=np.uint32)
-    if codes.shape[0] != M:
-        codes = np.broadcast_to(codes, (M,))
-    present = np.unique(codes)
-    if len(present) == 1:
-        c = int(present[0])
-        extra = [_oof.lookup(d.field, d.pose, si.p) for j, d in enumerate(others) if c >> j & 1]
-        _count(dyn, 2 + (V is not None) + len(base) + len(extra), M)
-        return shade_lanes(state, g, si, V, base + extra)
-    out = dr.zeros(mi.Spectrum, M)
-    for c in present.tolist():
-        sel = np.flatnonzero(codes == c).astype(np.uint32)
-        idx = mi.UInt32(aligned(sel, np.uint32))
-        sig = dr.gather(type(si), si, idx)
-        Vg = None if V is None else [dr.gather(mi.Float, v, idx) for v in V]
-        bg = [[dr.gather(mi.Float, v, idx) for v in b] for b in base]
-        extra = [_oof.lookup(d.field, d.pose, sig.p) for j, d in enumerate(others) if c >> j & 1]
-        _count(dyn, 2 + (Vg is not None) + len(bg) + len(extra), len(sel))
-        col = shade_lanes(state, g, sig, Vg, bg + extra)
-        dr.scatter(out, col, idx)
-        dr.eval(out)
-    return out
-
-
-def _count(dyn, k, lanes):
-    dyn.lanes_by_k[k] = dyn.lanes_by_k.get(k, 0) + int(lanes)

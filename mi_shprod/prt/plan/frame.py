@@ -1,37 +1,69 @@
-r"""Per-scene precomputation of the ``shprt`` integrator: lighting, per-shape BRDF
-orders and visibility, the exact caps between them, and the groups of shading
-points that share orders (each group on its own exact grid).
+r"""The frame plan: everything one frame of ``shprt`` shades with, built from the
+previous frame's plan and what changed.
 
-A :class:`PRTScene` is built per frame from the previous one: what did not
-change (:class:`SceneFingerprints`, O(1) per object) is reused.
+    plan, changes = update(previous_plan, fingerprints, config, scene)
+
+A :class:`FramePlan` holds immutable records: the lighting, one
+:class:`ShapePlan` per shape (its BRDF record, its visibility and this frame's
+orders), the :class:`GroupPlan` s of shading points that share orders (each on
+its own exact grid), the dynamic shapes' fields and poses and the direct terms.
+What did not change since ``previous_plan`` (:class:`SceneFingerprints`, O(1)
+per object) is reused *by reference*: the same lighting projection, the same
+BRDF record, the same visibility data; :class:`~mi_shprod.prt.plan.changes.Changes`
+says what was redone. When nothing changed, ``update`` returns the previous plan
+itself, so ``plan is previous_plan`` is the test of a frame with no precomputation.
+
+The steps of :func:`update`, each a function below:
+
+1. lighting: reused, relit (an envmap's rotation / scale: the coefficients are
+   rotated and rescaled, no re-projection) or projected (:func:`_lighting`);
+2. shapes: ids, names and which are dynamic, checked against the properties;
+3. BRDFs: a record per shape, recomputed only where its BSDF changed (:func:`_brdf`);
+4. visibility: per shape, recomputed only where geometry changed; with dynamic
+   shapes, the static shapes' against the static scene only (:func:`_visibility`);
+5. orders: every override and cap once, :func:`mi_shprod.prt.plan.orders.orders_for`;
+6. groups: shading points sharing (visibility mode, orders, BRDF path, site);
+7. dynamic shapes: their static-shadow lattices where they moved
+   (:mod:`mi_shprod.prt.plan.dynamic`);
+8. warnings: situations a user cannot see in the image (:func:`.summary.warnings`).
 """
 from __future__ import annotations
 
 import copy
 import time
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
 
 import numpy as np
 
-from ..transfer import brdf as _brdf
-from ..lighting import projection as _lighting
+from . import dynamic as _dynamic
 from . import orders as _orders
+from . import summary as _summary
+from .records import (BRDFRecord, GroupPlan, ShapeBase, ShapePlan, VisibilityRecord,  # noqa: F401
+                      VisibilityView)
+from .changes import Changes, Lighting as LightingChange
+from .orders import PropertyError, Request, ShapeRequest, requested
+from .properties import Config
 from ..common import spectra as _spectra
+from ..common.device import aligned
+from ..common.errors import GradientError, LightingError, UnsupportedShapeError  # noqa: F401
+from ..common.fingerprints import fingerprint
+from ..lighting import projection as _lighting
+from ..transfer import brdf as _brdf
 from ..transfer import rigid as _rigid
 from ..transfer import visibility as _vis
-from ..common.device import aligned
-from ...diskcache import Cache, Hasher
 from ..transfer.keys import geometry_hashes, shape_geometry_hash
-from ..common.fingerprints import fingerprint
-from .orders import PropertyError
-from .properties import Config
+from ...diskcache import Cache, Hasher
 from ...resolution import exact_resolution
 from ...sh import SQRT4PI
-from ..common.errors import GradientError, UnsupportedShapeError  # noqa: F401  (raised here)
+
+PROBE_POINTS = 1024   # points sampled on a render-time-visibility shape to decide occlusion / auto n_V
+
 
 class SceneFingerprints:
-    """What a frame's precomputation depends on, read in O(1) per object
-    (:mod:`mi_shprod.changes`): the shapes (identity and geometry), their BSDFs
-    and the emitters."""
+    """What a frame's plan depends on, read in O(1) per object
+    (:mod:`mi_shprod.prt.common.fingerprints`): the shapes (identity and geometry),
+    their BSDFs and the emitters."""
 
     def __init__(self, scene):
         shapes = list(scene.shapes())
@@ -63,410 +95,444 @@ class SceneFingerprints:
                 "BSDF parameters (e.g. a diffuse reflectance) do receive gradients through shprt.")
 
 
+@dataclass(frozen=True, eq=False)
+class FramePlan:
+    """Everything one frame shades with (module docstring). ``lighting_raw``: the
+    projection as computed (shared across frames while the emitters do not change
+    beyond a rotation / scale); ``lighting``: this frame's view of it (its order
+    after caps); ``light``: the coefficients the products use [C, n_L²];
+    ``shapes``: :class:`ShapePlan` per shape in scene order; ``groups``: key →
+    :class:`GroupPlan`; ``dynamic``: the dynamic shapes' state or None;
+    ``warnings``: ``(cause, text)`` pairs (``notes``: those about this frame only,
+    e.g. a non-rigid rebuild); ``changes``: what this frame redid."""
+    config: Config
+    fps: SceneFingerprints
+    cache: Cache
+    channels: int
+    lighting_raw: object
+    lighting: object
+    light: np.ndarray
+    shapes: tuple
+    groups: MappingProxyType
+    dynamic: object
+    geometry_hash: str
+    shape_hashes: tuple
+    eps: float
+    changes: Changes
+    warnings: tuple
+    notes: tuple = ()
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def entries(self):
+        """The shapes (:class:`ShapePlan`), in scene order."""
+        return self.shapes
+
+    @property
+    def env(self):
+        """The environment emitter (None without one)."""
+        return self.lighting.emitter
+
+    def group_of(self, shape) -> GroupPlan:
+        """The group a :class:`ShapePlan` belongs to."""
+        return self.groups[shape.group_key]
+
+    def warning_texts(self) -> list:
+        return [w for _, w in self.warnings]
+
+    def summary(self) -> str:
+        """The table of per-shape orders, grids and times (:func:`.summary.summary`),
+        made once per plan on request."""
+        text = self.__dict__.get("_summary_text")
+        if text is None:
+            text = _summary.summary(self)
+            object.__setattr__(self, "_summary_text", text)
+        return text
 
 
+# ---------------------------------------------------------------------------- update
+
+class _Build:
+    """The mutable state of one :func:`update` call (never seen outside it)."""
+
+    def __init__(self, cfg, scene, cache, previous):
+        self.cfg, self.scene, self.cache, self.prev = cfg, scene, cache, previous
+        self.timings = {}
+        self.notes = []                  # extra warnings of this frame: (cause, text)
+        self.geometry_hash = None
+        self.shape_hashes = None
+        self.eps = None
 
 
-class ShapeEntry:
-    def __init__(self, index, shape, name):
-        self.index = index
-        self.shape = shape
-        self.name = name
-        self.cls = _vis.shape_class(shape)
-        self.brdf = None           # BRDFInfo
-        self.brdf_order_raw = None # the order as chosen (auto or explicit), before caps
-        self.brdf_order = None     # after caps
-        self.brdf_reached = True
-        self.kappa = 0.0
-        self.vis_raw = None        # ShapeVisibility as computed (shared across frames)
-        self.vis = None            # this frame's copy (order after caps)
-        self.vis_auto = False
-        self.brdf_auto = False
-        self.vis_global = False    # order from the global property (capped like auto)
-        self.brdf_global = False
-        self.brdf_capped = False
-        self.ptr = None
-        self.group = None
-        self.site = "pixel"        # where it is shaded: 'pixel' (camera hits) or 'vertex'
-        self.dynamic = False       # named by the 'dynamic' property (moves rigidly; has an OOF)
+def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, scene):
+    """This frame's :class:`FramePlan` and the :class:`~.changes.Changes` that led to it.
+
+    ``previous``: the last frame's plan (or None). Returns ``(previous, Changes())``
+    when nothing changed; otherwise a new plan that shares every record whose inputs
+    did not change."""
+    import mitsuba as mi
+    import drjit as dr
+    if previous is not None and previous.fps.scene is not fps.scene:
+        previous = None
+    if previous is not None and previous.fps == fps:
+        return previous, Changes()
+    t0 = time.perf_counter()
+    cfg = config
+    b = _Build(cfg, scene, previous.cache if previous is not None else Cache(cfg.cache_dir, cfg.cache),
+               previous)
+    prev = previous
+    channels = max(1, dr.size_v(mi.Spectrum))
+
+    # 1. lighting
+    lighting_raw, light_change = _frame_lighting(b, prev, fps)
+
+    # 2. shapes
+    bases = _shape_bases(scene, cfg)
+    same_shapes = prev is not None and prev.fps.shape_ptrs == fps.shape_ptrs
+
+    # 3. BRDFs (classification errors first: they are cheap)
+    t1 = time.perf_counter()
+    brdfs, brdf_changed = [], set()
+    for base in bases:
+        old = prev.shapes[base.index] if same_shapes else None
+        if old is not None and prev.fps.bsdfs[base.index] == fps.bsdfs[base.index]:
+            brdfs.append(old.brdf_record)
+            continue
+        brdfs.append(_brdf_record(cfg, base))
+        brdf_changed.add(base.name)
+    b.timings["brdf"] = time.perf_counter() - t1
+
+    # 4. visibility (and the dynamic shapes' state)
+    t2 = time.perf_counter()
+    vis, vis_changed, dyn, same_geometry, rebuilt, moved = _visibility_all(b, prev, fps, bases, brdfs,
+                                                                         same_shapes)
+    b.timings["visibility"] = time.perf_counter() - t2
+
+    # 5. orders: overrides, auto and the exact caps, once
+    light_req = Request(lighting_raw.order, cfg.light_order is None
+                        and lighting_raw.kind not in ("constant", "none"))
+    extra = [_dynamic.extra_orders(cfg, dyn, base) for base in bases] if dyn is not None else [0] * len(bases)
+    reqs = [ShapeRequest(None if v.data.mode == "none" else Request(v.data.order, v.source != _orders.SHAPE),
+                         Request(r.order, r.source != _orders.SHAPE), x)
+            for v, r, x in zip(vis, brdfs, extra)]
+    fo = _orders.orders_for(light_req, reqs)
+    lighting = copy.copy(lighting_raw)          # this frame's view: its order after caps
+    lighting.order, lighting.capped = fo.n_L, fo.light_capped
+    light = lighting.truncated(window=cfg.light_window)
+
+    # 6. groups: the previous frame's, by reference, when every record and order is the same
+    if _same_shapes_and_orders(prev, same_shapes, brdfs, vis, fo, dyn):
+        shapes, groups = list(prev.shapes), dict(prev.groups)
+    else:
+        shapes, groups = _groups(cfg, scene, bases, brdfs, vis, fo, dyn, lighting)
+
+    # 7. dynamic shapes: the static-shadow lattices of those that moved
+    if dyn is not None:
+        _dynamic.frame_fields(cfg, dyn, b.eps, same_geometry)
+        b.timings["fields"] = dyn.time
+    b.timings["lighting"] = lighting_raw.time if light_change != LightingChange.NONE else 0.0
+    b.timings["precompute"] = time.perf_counter() - t0
+
+    changes = Changes(first=prev is None, lighting=light_change, brdfs=frozenset(brdf_changed),
+                      visibility=frozenset(vis_changed), moved=frozenset(moved),
+                      rebuilt=frozenset(rebuilt))
+    plan = FramePlan(config=cfg, fps=fps, cache=b.cache, channels=channels, lighting_raw=lighting_raw,
+                     lighting=lighting, light=light, shapes=tuple(shapes),
+                     groups=MappingProxyType(groups), dynamic=dyn, geometry_hash=b.geometry_hash,
+                     shape_hashes=tuple(b.shape_hashes), eps=b.eps, changes=changes, warnings=(),
+                     timings=b.timings)
+    # 8. warnings (the previous frame's when nothing they read changed)
+    if (prev is not None and shapes == list(prev.shapes) and lighting.order == prev.lighting.order
+            and lighting.captured == prev.lighting.captured and lighting.reached == prev.lighting.reached):
+        warnings = tuple(w for w in prev.warnings if w not in prev.notes)
+    else:
+        warnings = tuple(_summary.warnings(plan))
+    plan = replace(plan, warnings=warnings + tuple(b.notes), notes=tuple(b.notes))
+    return plan, changes
 
 
-class Group:
-    """Shading points of shapes sharing (visibility mode, n_V, n_ρ, BRDF path, site).
+def _same_shapes_and_orders(prev, same_shapes, brdfs, vis, fo, dyn) -> bool:
+    """Whether this frame's shapes and groups are the previous frame's: the same
+    records (by reference), orders and lighting order, and the same static scene."""
+    if prev is None or not same_shapes or fo.n_L != prev.lighting.order:
+        return False
+    if (dyn is None) != (prev.dynamic is None):
+        return False
+    if dyn is not None and dyn.static_scene is not prev.dynamic.static_scene:
+        return False
+    return all(e.brdf_record is r and e.vis_record is v and e.orders == o
+               for e, r, v, o in zip(prev.shapes, brdfs, vis, fo.shapes))
 
-    ``site``: 'pixel' (the group's points are camera hits) or 'vertex' (its points are
-    the members' mesh vertices, shaded once per frame: :mod:`.vertex_shading`)."""
 
-    def __init__(self, key, n_L, n_V, n_rho, vmode, kind, gray, kappa, grid_t, two_sided=False,
-                 site="pixel", dynamic=False, cast_scene=None):
-        self.key = key
-        self.site = site
-        self.dynamic = dynamic          # the group of one dynamic shape (its own group)
-        self.cast_scene = cast_scene    # scene the render-time visibility rays are cast in
-        self.n_L, self.n_V, self.n_rho = n_L, n_V, n_rho
-        self.vmode, self.kind, self.gray, self.kappa = vmode, kind, gray, kappa
-        self.two_sided = two_sided
-        self.members = []
-        orders = [n_L, n_rho] + ([n_V] if vmode != "none" else [])
-        self.t_exact = exact_resolution(orders, 1)
-        self.t = self.t_exact if grid_t is None else grid_t
+def _frame_lighting(b, prev, fps):
+    """The lighting as projected (not capped) and how it came from the previous
+    frame: reused when no emitter changed, rotated/scaled when only the envmap's
+    ``to_world`` / ``scale`` did (no re-projection), else projected."""
+    cfg = b.cfg
+    if prev is not None and prev.fps.emitters == fps.emitters:
+        return prev.lighting_raw, LightingChange.NONE
+    if prev is not None and len(prev.fps.emitters) == len(fps.emitters) == 1:
+        changed = prev.fps.emitters[0].changed(fps.emitters[0])
+        L = _lighting.relight(prev.lighting_raw, prev.lighting_raw.emitter, changed)
+        if L is not None:
+            how = LightingChange.NONE
+            if "to_world" in changed:
+                how |= LightingChange.ROTATED
+            if "scale" in changed:
+                how |= LightingChange.SCALED
+            return L, how
+    L = _lighting.project_lighting(b.scene, cfg.light_order, cfg.tolerance, cfg.max_order, cfg.sun_threshold)
+    return L, LightingChange.REPROJECTED
+
+
+def _shape_bases(scene, cfg) -> list:
+    """The shapes' identities, checked: no area lights or instances, every shape id
+    the properties name exists, ``oof_orders`` names only dynamic shapes."""
+    import mitsuba as mi
+    shapes = list(scene.shapes())
+    if not shapes:
+        raise ValueError("shprt: the scene has no shapes")
+    bases, seen = [], {}
+    for i, s in enumerate(shapes):
+        sid = s.id()
+        cls = _vis.shape_class(s)
+        name = sid if sid else f"<unnamed {i}: {cls}>"
+        if s.is_emitter():
+            raise LightingError(
+                f"shprt: shape '{name}' is an area light; only distant lighting (envmap, "
+                "constant) is supported")
+        if s.class_name() == "Instance":
+            raise UnsupportedShapeError(
+                f"shprt: shape '{name}' is an instance of a shapegroup; instancing is not supported "
+                "(visibility and BRDFs are precomputed per shape, and an instance has no geometry of "
+                "its own to sample): give each copy its own shape (e.g. the same mesh file loaded "
+                "with its own to_world), or render with Mitsuba's 'path' or 'direct' integrator")
+        bases.append(ShapeBase(i, s, name, cls, mi.ShapePtr(s), bool(sid) and sid in cfg.dynamic))
+        if sid:
+            seen[sid] = bases[-1]
+    ids = sorted(seen)
+    named = [(prop, sid) for prop, table in (("brdf_orders", cfg.brdf_orders),
+                                             ("visibility_orders", cfg.visibility_orders))
+             for sid in table]
+    if cfg.pixel_visibility is not True:
+        named += [("pixel_visibility", sid) for sid in sorted(cfg.pixel_visibility)]
+    named += [("dynamic", sid) for sid in sorted(cfg.dynamic)]
+    named += [("oof_orders", sid) for sid in sorted(cfg.oof_orders)]
+    for prop, sid in named:
+        if sid not in seen:
+            raise PropertyError(
+                f"shprt: property '{prop}' names shape id '{sid}', which is not in the scene "
+                f"(shape ids: {', '.join(ids) if ids else 'none'}). Note that Mitsuba merges meshes "
+                "sharing a BSDF when it loads a scene: keep ids with mi.load_file(path, "
+                "optimize=False) or mi.load_dict(scene_dict, optimize=False).")
+    for sid in cfg.oof_orders:
+        if sid not in cfg.dynamic:
+            raise PropertyError(f"shprt: property 'oof_orders' names shape '{sid}', which is not "
+                                f"dynamic (dynamic: {', '.join(sorted(cfg.dynamic)) or 'none'}); only "
+                                "dynamic shapes have occlusion fields")
+    return bases
+
+
+def _brdf_record(cfg, base) -> BRDFRecord:
+    """Classify the shape's BSDF and choose its order (auto: the lobe's spectrum)."""
+    bsdf = base.shape.bsdf()
+    info = _brdf.classify(bsdf, base.name)
+    order, source = requested(cfg.brdf_orders, cfg.brdf_order, base.shape.id())
+    kappa = _brdf.kappa_for_width(_brdf.lobe_width(bsdf)) if info.kind == "projected" else 0.0
+    reached = True
+    if order is None:
+        order, _, reached = _brdf.lobe_spectrum_order(bsdf, info, cfg.tolerance, cfg.max_order, kappa=kappa)
+    return BRDFRecord(info, kappa, order, source, reached)
+
+
+def _visibility_all(b, prev, fps, bases, brdfs, same_shapes):
+    """Every shape's :class:`VisibilityRecord`: reused where no geometry it depends
+    on changed (and it is shaded from the same side(s)), else computed or loaded.
+    With dynamic shapes: the static shapes' against the static scene, a dynamic
+    shape's against itself in its rest pose (and its field), carried by its motion.
+
+    Returns ``(records, names recomputed, dynamic state, static geometry unchanged,
+    names rebuilt, names moved)``."""
+    cfg = b.cfg
+    same_geometry = same_shapes and prev.fps.geometry == fps.geometry
+    dyn, recompute, rebuilt, moved = None, set(), set(), set()
+    if cfg.dynamic:
+        dyn, static_same, recompute, notes = _dynamic.setup(cfg, b.scene, bases, prev, fps, same_shapes)
+        b.notes += notes
+        same_geometry = static_same
+        rebuilt = {bases[i].name for i in recompute if prev is not None and prev.dynamic is not None
+                   and i in prev.dynamic.shapes}
+        moved = {d.name for d in dyn.shapes.values() if d.moved and d.entry.index not in recompute}
+    if same_geometry:
+        b.geometry_hash, b.shape_hashes, b.eps = prev.geometry_hash, list(prev.shape_hashes), prev.eps
+    else:
+        b.geometry_hash, b.shape_hashes = geometry_hashes(b.scene)
+        b.eps = cfg.ray_offset if cfg.ray_offset > 0 else _vis.default_eps(b.scene)
+    progress = _progress_bar() if cfg.dynamic and cfg.progress else None
+
+    def static_hash():
+        # keys of the static shapes' entries: the static geometry only (a moved
+        # dynamic shape does not invalidate them); of a dynamic one: its own
+        return Hasher("static", *sorted(b.shape_hashes[x.index] for x in bases if not x.dynamic)).hexdigest()
+    out, changed = [], set()
+    for base, br in zip(bases, brdfs):
+        old = prev.shapes[base.index] if same_geometry and base.index not in recompute else None
+        if cfg.dynamic and base.dynamic and base.index not in recompute:
+            old = prev.shapes[base.index]       # carried by its motion (setup() checked it)
+        if old is not None and old.brdf.two_sided == br.info.two_sided:
+            out.append(old.vis_record)
+            continue
+        changed.add(base.name)
+        if not cfg.dynamic:
+            out.append(_visibility(b, b.scene, base, br))
+        elif not base.dynamic:
+            out.append(_visibility(b, dyn.static_scene, base, br, scope=static_hash()))
+        else:                                   # a dynamic shape's rest pose: its geometry now
+            d = dyn.shapes[base.index]
+            d.kind, d.rest = _rigid.rest_geometry(base.shape)
+            d.pose, d.moved = _rigid.Pose(), True
+            d.rest_hash = shape_geometry_hash(base.shape)
+            b.shape_hashes = [d.rest_hash if i == base.index else h for i, h in enumerate(b.shape_hashes)]
+            out.append(_visibility(b, _vis.sub_scene([base.shape]), base, br,
+                                   scope=Hasher("self", d.rest_hash).hexdigest()))
+            _dynamic.build_field(cfg, d, b.eps, b.cache, progress)
+    return out, changed, dyn, same_geometry, rebuilt, moved
+
+
+def _visibility(b, scene, base, br, scope=None) -> VisibilityRecord:
+    """Compute (or load from the disk cache) one shape's visibility.
+
+    ``scene``: the scene its rays are cast in; ``scope``: the hash of that scene's
+    geometry in the cache key (default: the whole scene's)."""
+    cfg = b.cfg
+    sid = base.shape.id()
+    order, source = requested(cfg.visibility_orders, cfg.visibility_order, sid)
+    auto = order is None
+    n_pre = cfg.max_order if auto else order
+    named = cfg.pixel_visibility is True or bool(sid and sid in cfg.pixel_visibility)
+    pixel = (not _vis.uses_vertices(base.shape)) or named
+    two = bool(br.info.two_sided)
+    # analytic receivers: tabulated on their (u, v) grid unless named for render time
+    grid = cfg.analytic_grid if (pixel and not named and cfg.analytic_grid > 0
+                                 and base.cls in _vis.UV_GRID_CLASSES) else 0
+    mode = "uvgrid" if grid else ("pixel" if pixel else "vertex")
+    # what the entry holds: render-time shapes store the occlusion probe, plus
+    # its coefficients only when they choose an auto order
+    holds = f"uvgrid {grid} coeffs" if grid else \
+        (("probe+coeffs" if auto else "probe") if pixel else "vertex coeffs")
+    t0 = time.perf_counter()
+    rule = _vis.SphereRule(n_pre, cfg.visibility_samples)
+    P, F = None, None
+    if grid:
+        P, Nn = _vis.uv_grid_points(base.shape, grid)
+        if P is None:                       # no usable (u, v) grid: render time
+            grid, mode = 0, "pixel"
+            holds = "probe+coeffs" if auto else "probe"
+    if P is None and pixel:
+        P, Nn = _vis.sample_shape_points(base.shape, PROBE_POINTS)
+    elif P is None:
+        P, Nn, F = _vis.mesh_vertex_data(base.shape)
+    needs_coeffs = holds != "probe"
+    # keyed by the shape's own geometry, not its index: mi.load_dict does not keep
+    # the order of scene.shapes() from one load to the next
+    key = Hasher("visibility", scope or b.geometry_hash, b.shape_hashes[base.index], sid, base.cls, mode,
+                 holds, two, n_pre, rule.n_theta, rule.n_phi, float(b.eps)).hexdigest()
+    expect = {"kind": "visibility", "shape": base.name, "mode": mode, "holds": holds,
+              "two_sided": two, "order": n_pre, "rule": [rule.n_theta, rule.n_phi],
+              "rows": int(P.shape[0]), "dtype": "float32"}
+    hit = b.cache.load(key, expect, _visibility_check(n_pre, int(P.shape[0]), needs_coeffs))
+    progress = _progress_bar() if cfg.progress else None
+    if hit is not None:
+        coeffs, occluded = hit[0]["coeffs"], bool(hit[1]["occluded"])
+    else:
+        occluded = _vis.probe_occluded(scene, P, Nn, b.eps, two_sided=two)
+        coeffs = np.zeros((0, n_pre * n_pre), np.float32)
+        if occluded and needs_coeffs:
+            coeffs, _ = _vis.project_points(scene, P, Nn, n_pre, rule, b.eps,
+                                            progress=None if mode == "pixel" else progress,
+                                            desc=f"visibility {base.name}", two_sided=two)
+        b.cache.save(key, {"coeffs": np.ascontiguousarray(coeffs, dtype=np.float32)},
+                     dict(expect, occluded=bool(occluded)))
+    secs = time.perf_counter() - t0
+    cached = hit is not None
+    if not occluded:
+        return VisibilityRecord(_vis.ShapeVisibility("none", 1, seconds=secs, cached=cached), source)
+    n, cap, reached = (_spectra.visibility_order(coeffs, cfg.tolerance, cfg.max_order)
+                       if auto else (order, 1.0, True))
+    if grid:
+        return VisibilityRecord(_vis.ShapeVisibility(
+            "uvgrid", n, coeffs=coeffs, rule=rule, seconds=secs, cached=cached, captured=cap,
+            reached=reached, grid=grid, occluded_fraction=_vis.occluded_fraction(coeffs)), source)
+    if pixel:
+        return VisibilityRecord(_vis.ShapeVisibility(
+            "pixel", n, seconds=secs, cached=cached, captured=cap, reached=reached,
+            occluded_fraction=_vis.occluded_fraction(coeffs) if coeffs.size else 0.0), source)
+    import mitsuba as mi
+    return VisibilityRecord(_vis.ShapeVisibility(
+        "vertex", n, coeffs=coeffs, faces=mi.UInt32(aligned(F.reshape(-1), np.uint32)), rule=rule,
+        seconds=secs, cached=cached, captured=cap, reached=reached,
+        occluded_fraction=_vis.occluded_fraction(coeffs)), source)
+
+
+def site(cfg, base, vis_mode) -> str:
+    """Where a shape is shaded this frame: 'vertex' when ``shading = 'vertex'`` and
+    its visibility is per vertex (mode 'vertex', or 'none' for a mesh whose
+    visibility would have been per vertex), else 'pixel' (analytic and few-vertex
+    shapes, and shapes named by ``pixel_visibility``)."""
+    if cfg.shading != "vertex":
+        return "pixel"
+    if vis_mode == "vertex":
+        return "vertex"
+    shape = base.shape
+    if vis_mode != "none" or not _vis.uses_vertices(shape) or shape.vertex_count() == 0:
+        return "pixel"
+    sid = shape.id()
+    named = cfg.pixel_visibility is True or (sid and sid in cfg.pixel_visibility)
+    return "pixel" if named else "vertex"
+
+
+def _groups(cfg, scene, bases, brdfs, vis, fo, dyn, lighting):
+    """The shapes' :class:`ShapePlan` s and the groups of shading points sharing
+    (visibility mode, n_V, n_ρ, BRDF path, gray, κ, sides, site[, dynamic shape])."""
+    from ...product import kernel_grid
+    shapes, members, first = [], {}, {}
+    for base, br, vr, o in zip(bases, brdfs, vis, fo.shapes):
+        view = VisibilityView(vr.data, o.n_V if vr.data.mode != "none" else vr.data.order, o.vis_capped)
+        vmode = vr.data.mode
+        kappa = round(br.kappa, 2) if br.info.kind == "projected" else 0.0
+        two = bool(br.info.two_sided) if vmode == "pixel" else False
+        where = site(cfg, base, vmode)
+        key = (vmode, o.n_V, o.n_rho, br.info.kind, br.info.gray, kappa, two, where)
+        if cfg.dynamic:     # a dynamic shape is its own group (its pose, its fields)
+            key += (("dynamic", base.index) if base.dynamic else ("static",),)
+        sp = ShapePlan(base, br, vr, view, o, where, key)
+        shapes.append(sp)
+        members.setdefault(key, []).append(sp)
+        first.setdefault(key, (base, br, vmode, o, kappa, two, where))
+    groups = {}
+    for key, ms in members.items():
+        base, br, vmode, o, kappa, two, where = first[key]
+        nV = o.n_V
+        cast_scene = scene
+        if cfg.dynamic:
+            cast_scene = _vis.sub_scene([base.shape]) if base.dynamic and vmode == "pixel" else dyn.static_scene
+        orders = [lighting.order, o.n_rho] + ([nV] if vmode != "none" else [])
+        t_exact = exact_resolution(orders, 1)
+        t = t_exact if cfg.grid_t is None else cfg.grid_t
         # exact groups pass t=None: the core then picks an even N_phi (>= t), which
         # is as exact and lets the kernel use its 4-fold phi symmetry
-        self.t_arg = None if self.t == self.t_exact else self.t
-        from ...product import kernel_grid
-        self.shape_grid = kernel_grid(orders, 1, self.t_arg)
-        self.rule = None
-        self.method = None          # set by PRTScene: the method its products use
-
-    def chunk_lanes(self, channels: int, budget_floats: int = 1 << 26) -> int:
-        """Lanes shaded at once: bounds the per-lane state (SH vectors, grid rows)."""
-        per_lane = self.n_V ** 2 + (channels if self.kind == "projected" and not self.gray else 1) \
-            * self.n_rho ** 2 + 2 * self.shape_grid[1] + 64
-        return int(max(1 << 14, min(1 << 24, budget_floats // per_lane)))
-
-    def describe_grid(self):
-        if self.method == "gaunt":
-            return "Gaunt (exact)"
-        nt, nph = self.shape_grid
-        return f"t={self.t}: {nt}x{nph}" + ("" if self.t == self.t_exact else f" (exact t={self.t_exact})")
-
-
-PROBE_POINTS = 1024   # points sampled on a render-time-visibility shape to decide occlusion / auto n_V
-
-
-class PRTScene:
-    """Everything precomputed for one scene: lighting, per-shape orders/visibility, groups.
-
-    ``previous``: the PRTScene of the last frame; parts whose inputs did not change
-    (``fps`` against ``previous.fps``) are reused: the lighting when no emitter
-    changed, a shape's BRDF when its BSDF did not, all visibility when no geometry
-    did (and the shape's shaded side(s) are the same).
-    """
-
-    def __init__(self, config: Config, scene, fps: SceneFingerprints | None = None, previous=None):
-        import mitsuba as mi
-        import drjit as dr
-        self.config = config
-        self.fps = fps if fps is not None else SceneFingerprints(scene)
-        self.timings = {}
-        self.warnings = []
-        self.warnings_extra = []
-        self.reused = []
-        self.dynamic = None
-        t0 = time.perf_counter()
-        cfg = config
-        self.cache = previous.cache if previous is not None else Cache(cfg.cache_dir, cfg.cache)
-        self.channels = max(1, dr.size_v(mi.Spectrum))
-        prev = previous
-        if prev is not None and prev.fps.scene is not self.fps.scene:
-            prev = None
-
-        # -- lighting: reused when no emitter changed, rotated/scaled when only the
-        # envmap's to_world/scale did (no re-projection), else projected
-        self.lighting = None
-        if prev is not None and prev.fps.emitters == self.fps.emitters:
-            self.lighting = copy.copy(prev.lighting)
-            self.reused.append("lighting")
-        elif prev is not None and len(prev.fps.emitters) == len(self.fps.emitters) == 1:
-            base = copy.copy(prev.lighting)
-            base.order = prev.light_order_raw
-            self.lighting = _lighting.relight(base, prev.lighting.emitter,
-                                              prev.fps.emitters[0].changed(self.fps.emitters[0]))
-            if self.lighting is not None:
-                self.reused.append("lighting (rotated/scaled)")
-        if self.lighting is None:
-            self.lighting = _lighting.project_lighting(scene, cfg.light_order, cfg.tolerance, cfg.max_order,
-                                                       cfg.sun_threshold)
-        else:
-            self.lighting.order, self.lighting.capped = prev.light_order_raw, False
-        self.timings["lighting"] = self.lighting.time if "lighting" not in self.reused else 0.0
-        self.light_order_raw = self.lighting.order
-        self.env = self.lighting.emitter
-
-        # -- shapes
-        shapes = list(scene.shapes())
-        if not shapes:
-            raise ValueError("shprt: the scene has no shapes")
-        self.entries = []
-        seen = {}
-        for i, s in enumerate(shapes):
-            sid = s.id()
-            name = sid if sid else f"<unnamed {i}: {_vis.shape_class(s)}>"
-            e = ShapeEntry(i, s, name)
-            e.ptr = mi.ShapePtr(s)
-            self.entries.append(e)
-            if sid:
-                seen[sid] = e
-            if s.is_emitter():
-                raise _lighting.LightingError(
-                    f"shprt: shape '{name}' is an area light; only distant lighting (envmap, "
-                    "constant) is supported")
-            if s.class_name() == "Instance":
-                raise UnsupportedShapeError(
-                    f"shprt: shape '{name}' is an instance of a shapegroup; instancing is not supported "
-                    "(visibility and BRDFs are precomputed per shape, and an instance has no geometry of "
-                    "its own to sample): give each copy its own shape (e.g. the same mesh file loaded "
-                    "with its own to_world), or render with Mitsuba's 'path' or 'direct' integrator")
-        ids = sorted(seen)
-        named = [(prop, sid) for prop, table in (("brdf_orders", cfg.brdf_orders),
-                                                 ("visibility_orders", cfg.visibility_orders))
-                 for sid in table]
-        if cfg.pixel_visibility is not True:
-            named += [("pixel_visibility", sid) for sid in sorted(cfg.pixel_visibility)]
-        named += [("dynamic", sid) for sid in sorted(cfg.dynamic)]
-        named += [("oof_orders", sid) for sid in sorted(cfg.oof_orders)]
-        for prop, sid in named:
-            if sid not in seen:
-                raise PropertyError(
-                    f"shprt: property '{prop}' names shape id '{sid}', which is not in the scene "
-                    f"(shape ids: {', '.join(ids) if ids else 'none'}). Note that Mitsuba merges meshes "
-                    "sharing a BSDF when it loads a scene: keep ids with mi.load_file(path, "
-                    "optimize=False) or mi.load_dict(scene_dict, optimize=False).")
-        for sid in cfg.oof_orders:
-            if sid not in cfg.dynamic:
-                raise PropertyError(f"shprt: property 'oof_orders' names shape '{sid}', which is not "
-                                    f"dynamic (dynamic: {', '.join(sorted(cfg.dynamic)) or 'none'}); only "
-                                    "dynamic shapes have occlusion fields")
-        for e in self.entries:
-            e.dynamic = bool(e.shape.id()) and e.shape.id() in cfg.dynamic
-        same_shapes = prev is not None and prev.fps.shape_ptrs == self.fps.shape_ptrs
-
-        # -- BRDFs (classification errors first: they are cheap); redone per changed BSDF
-        t1 = time.perf_counter()
-        for e in self.entries:
-            old = prev.entries[e.index] if same_shapes else None
-            if old is not None and prev.fps.bsdfs[e.index] == self.fps.bsdfs[e.index]:
-                for f in ("brdf", "kappa", "brdf_auto", "brdf_global", "brdf_order_raw", "brdf_reached"):
-                    setattr(e, f, getattr(old, f))
-                continue
-            e.brdf = _brdf.classify(e.shape.bsdf(), e.name)
-            self._brdf_order(e)
-            if old is not None:
-                self.reused.append(f"BRDF of '{e.name}' recomputed")
-        for e in self.entries:
-            e.brdf_order = e.brdf_order_raw
-        self.timings["brdf"] = time.perf_counter() - t1
-
-        # -- visibility (recomputed when any geometry changed; with dynamic shapes,
-        # when a static shape's did, and per dynamic shape when it moved non-rigidly)
-        t2 = time.perf_counter()
-        same_geometry = same_shapes and prev.fps.geometry == self.fps.geometry
-        recompute = set()
-        if cfg.dynamic:
-            static_same, recompute = _dynamic.setup(self, scene, prev, same_shapes)
-            same_geometry = static_same
-        if same_geometry:
-            self.geometry_hash, self.shape_hashes, self.eps = prev.geometry_hash, prev.shape_hashes, prev.eps
-        else:
-            self.geometry_hash, self.shape_hashes = geometry_hashes(scene)
-            self.eps = cfg.ray_offset if cfg.ray_offset > 0 else _vis.default_eps(scene)
-        if cfg.dynamic:
-            # keys of the static shapes' entries: the static geometry only (a moved
-            # dynamic shape does not invalidate them); of a dynamic one: its own
-            static_hash = Hasher("static", *sorted(self.shape_hashes[e.index] for e in self.entries
-                                                   if not e.dynamic)).hexdigest()
-            progress = _progress_bar() if cfg.progress else None
-        for e in self.entries:
-            old = prev.entries[e.index] if same_geometry and e.index not in recompute else None
-            if cfg.dynamic and e.dynamic and e.index not in recompute:
-                old = prev.entries[e.index]     # carried by its motion (setup() checked it)
-            if old is not None and old.brdf.two_sided == e.brdf.two_sided:
-                e.vis_raw, e.vis_auto, e.vis_global = old.vis_raw, old.vis_auto, old.vis_global
-            elif not cfg.dynamic:
-                self._visibility(scene, e)
-            elif not e.dynamic:
-                self._visibility(self.dynamic.static_scene, e, scope=static_hash)
-            else:                               # a dynamic shape's rest pose: its geometry now
-                d = self.dynamic.shapes[e.index]
-                d.kind, d.rest = _rigid.rest_geometry(e.shape)
-                d.pose, d.moved = _rigid.Pose(), True
-                d.rest_hash = shape_geometry_hash(e.shape)
-                self.shape_hashes = [d.rest_hash if i == e.index else h
-                                     for i, h in enumerate(self.shape_hashes)]
-                self._visibility(_vis.sub_scene([e.shape]), e, scope=Hasher("self", d.rest_hash).hexdigest())
-                _dynamic.build_field(self, d, progress)
-            e.vis = _frame_view(e.vis_raw)
-        if same_geometry:
-            self.reused.append("visibility")
-        self._apply_caps()
-        for e in self.entries:
-            _attach_buffers(e.vis, e.vis_raw)
-        self.light = self.lighting.truncated(window=cfg.light_window)
-        self.timings["visibility"] = time.perf_counter() - t2
-
-        # -- groups
-        self.groups = {}
-        for e in self.entries:
-            vmode = e.vis.mode
-            nV = e.vis.order if vmode != "none" else 1
-            kappa = round(e.kappa, 2) if e.brdf.kind == "projected" else 0.0
-            two = bool(e.brdf.two_sided) if vmode == "pixel" else False
-            e.site = _vertex_shading.site(cfg, e)
-            key = (vmode, nV, e.brdf_order, e.brdf.kind, e.brdf.gray, kappa, two, e.site)
-            cast_scene = scene
-            if cfg.dynamic:     # a dynamic shape is its own group (its pose, its fields)
-                key += (("dynamic", e.index) if e.dynamic else ("static",),)
-                cast_scene = _vis.sub_scene([e.shape]) if e.dynamic and vmode == "pixel" \
-                    else self.dynamic.static_scene
-            g = self.groups.get(key)
-            if g is None:
-                g = Group(key, self.lighting.order, nV, e.brdf_order, vmode, e.brdf.kind,
-                          e.brdf.gray, kappa, cfg.grid_t, two, site=e.site, dynamic=e.dynamic,
-                          cast_scene=cast_scene)
-                if vmode == "pixel":
-                    g.rule = _vis.SphereRule(nV, cfg.pixel_visibility_samples)
-                g.method = _resolve_method(cfg, [g.n_L, g.n_rho] + ([nV] if vmode != "none" else [1]),
-                                           per_channel=e.brdf.kind == "projected" and not e.brdf.gray)
-                self.groups[key] = g
-            g.members.append(e)
-            e.group = g
-        if cfg.dynamic:
-            _dynamic.frame_fields(self, same_geometry)
-            self.timings["fields"] = self.dynamic.time
-        self.warnings = _summary.warnings(self) + self.warnings_extra
-        self.timings["precompute"] = time.perf_counter() - t0
-
-    # .....................................................................
-    def _apply_caps(self):
-        """Cap orders where higher bands cannot change the result.
-
-        ∫ L V ρ dΩ = ⟨L·ρ, V⟩ and L·ρ has order n_L + n_ρ - 1, so bands of V at or
-        above it integrate to zero: n_V is capped at n_L + n_ρ - 1 (exact, not an
-        approximation); then n_ρ at n_L + n_V - 1, and an auto n_L at max over shapes
-        of n_V + n_ρ - 1. This applies to ``auto`` orders and to orders given by the
-        *global* properties (``visibility_order``, ``brdf_order``: raising them for
-        one glossy object does not make a diffuse ground pay for bands it cannot
-        use); per-shape overrides (``visibility_orders``, ``brdf_orders``) are kept
-        as given.
-        """
-        cfg = self.config
-        L = self.lighting
-        # with dynamic shapes, the other factors also include the fields (and the
-        # static-shadow term) that may multiply in: their orders raise each cap
-        extra = {e.index: _dynamic.extra_orders(self, e) for e in self.entries}
-        for e in self.entries:
-            v = e.vis
-            if (e.vis_auto or e.vis_global) and v.mode != "none":
-                cap = L.order + e.brdf_order - 1 + extra[e.index]
-                if v.order > cap:
-                    v.order, v.capped = cap, True
-        for e in self.entries:
-            if e.brdf_auto or e.brdf_global:
-                nV = e.vis.order if e.vis.mode != "none" else 1
-                cap = L.order + nV - 1 + extra[e.index]
-                if e.brdf_order > cap:
-                    e.brdf_order, e.brdf_capped = cap, True
-        if cfg.light_order is None and L.kind not in ("constant", "none"):
-            cap = max((e.vis.order if e.vis.mode != "none" else 1) + e.brdf_order - 1 + extra[e.index]
-                      for e in self.entries)
-            if L.order > cap:
-                L.order, L.capped = cap, True
-
-    def _brdf_order(self, e: ShapeEntry):
-        cfg = self.config
-        order = cfg.brdf_orders.get(e.shape.id(), cfg.brdf_order) if e.shape.id() in cfg.brdf_orders \
-            else cfg.brdf_order
-        e.kappa = 0.0
-        if e.brdf.kind == "projected":
-            e.kappa = _brdf.kappa_for_width(_brdf.lobe_width(e.shape.bsdf()))
-        e.brdf_auto = order is None
-        e.brdf_global = order is not None and e.shape.id() not in cfg.brdf_orders
-        if order is None:
-            e.brdf_order_raw, _, e.brdf_reached = _brdf.lobe_spectrum_order(
-                e.shape.bsdf(), e.brdf, cfg.tolerance, cfg.max_order, kappa=e.kappa)
-        else:
-            e.brdf_order_raw, e.brdf_reached = order, True
-
-    def _visibility(self, scene, e: ShapeEntry, scope=None):
-        """Compute (or load from the disk cache) the shape's visibility: ``e.vis_raw``.
-
-        ``scene``: the scene its rays are cast in; ``scope``: the hash of that
-        scene's geometry in the cache key (default: the whole scene's)."""
-        cfg = self.config
-        sid = e.shape.id()
-        order = cfg.visibility_orders[sid] if sid in cfg.visibility_orders else cfg.visibility_order
-        auto = order is None
-        e.vis_auto = auto
-        e.vis_global = not auto and sid not in cfg.visibility_orders
-        n_pre = cfg.max_order if auto else order
-        pixel = (not _vis.uses_vertices(e.shape)) or cfg.pixel_visibility is True \
-            or (sid and sid in cfg.pixel_visibility)
-        two = bool(e.brdf.two_sided)
-        # analytic receivers: tabulated on their (u, v) grid unless named for render time
-        named = cfg.pixel_visibility is True or (sid and sid in cfg.pixel_visibility)
-        grid = cfg.analytic_grid if (pixel and not named and cfg.analytic_grid > 0
-                                     and e.cls in _vis.UV_GRID_CLASSES) else 0
-        mode = "uvgrid" if grid else ("pixel" if pixel else "vertex")
-        # what the entry holds: render-time shapes store the occlusion probe, plus
-        # its coefficients only when they choose an auto order
-        holds = f"uvgrid {grid} coeffs" if grid else \
-            (("probe+coeffs" if auto else "probe") if pixel else "vertex coeffs")
-        t0 = time.perf_counter()
-        rule = _vis.SphereRule(n_pre, cfg.visibility_samples)
-        P, F = None, None
-        if grid:
-            P, Nn = _vis.uv_grid_points(e.shape, grid)
-            if P is None:                       # no usable (u, v) grid: render time
-                grid, mode = 0, "pixel"
-                holds = "probe+coeffs" if auto else "probe"
-        if P is None and pixel:
-            P, Nn = _vis.sample_shape_points(e.shape, PROBE_POINTS)
-        elif P is None:
-            P, Nn, F = _vis.mesh_vertex_data(e.shape)
-        needs_coeffs = holds != "probe"
-        # keyed by the shape's own geometry, not its index: mi.load_dict does not keep
-        # the order of scene.shapes() from one load to the next
-        key = Hasher("visibility", scope or self.geometry_hash, self.shape_hashes[e.index], sid, e.cls, mode, holds, two,
-                     n_pre, rule.n_theta, rule.n_phi, float(self.eps)).hexdigest()
-        expect = {"kind": "visibility", "shape": e.name, "mode": mode, "holds": holds,
-                  "two_sided": two, "order": n_pre, "rule": [rule.n_theta, rule.n_phi],
-                  "rows": int(P.shape[0]), "dtype": "float32"}
-        hit = self.cache.load(key, expect, _visibility_check(n_pre, int(P.shape[0]), needs_coeffs))
-        progress = _progress_bar() if cfg.progress else None
-        if hit is not None:
-            coeffs, occluded = hit[0]["coeffs"], bool(hit[1]["occluded"])
-        else:
-            occluded = _vis.probe_occluded(scene, P, Nn, self.eps, two_sided=two)
-            coeffs = np.zeros((0, n_pre * n_pre), np.float32)
-            if occluded and needs_coeffs:
-                coeffs, _ = _vis.project_points(scene, P, Nn, n_pre, rule, self.eps,
-                                                progress=None if mode == "pixel" else progress,
-                                                desc=f"visibility {e.name}", two_sided=two)
-            self.cache.save(key, {"coeffs": np.ascontiguousarray(coeffs, dtype=np.float32)},
-                            dict(expect, occluded=bool(occluded)))
-        secs = time.perf_counter() - t0
-        cached = hit is not None
-        if not occluded:
-            e.vis_raw = _vis.ShapeVisibility("none", 1, seconds=secs, cached=cached)
-            return
-        n, cap, reached = (_spectra.visibility_order(coeffs, cfg.tolerance, cfg.max_order)
-                           if auto else (order, 1.0, True))
-        if grid:
-            e.vis_raw = _vis.ShapeVisibility("uvgrid", n, coeffs=coeffs, rule=rule, seconds=secs, cached=cached,
-                                             captured=cap, reached=reached, grid=grid,
-                                             occluded_fraction=_vis.occluded_fraction(coeffs))
-            return
-        if pixel:
-            e.vis_raw = _vis.ShapeVisibility(
-                "pixel", n, seconds=secs, cached=cached, captured=cap, reached=reached,
-                occluded_fraction=_vis.occluded_fraction(coeffs) if coeffs.size else 0.0)
-            return
-        import mitsuba as mi
-        e.vis_raw = _vis.ShapeVisibility("vertex", n, coeffs=coeffs,
-                                         faces=mi.UInt32(aligned(F.reshape(-1), np.uint32)),
-                                         rule=rule, seconds=secs, cached=cached,
-                                         captured=cap, reached=reached,
-                                         occluded_fraction=_vis.occluded_fraction(coeffs))
-
-    # .....................................................................
-    # .....................................................................
-    def summary(self) -> str:
-        """The table of per-shape orders, grids and times (:func:`summary.summary`)."""
-        return _summary.summary(self)
-
-    def shade(self, scene, ray, active=True):
-        """Radiance of camera rays and the hit mask (:func:`shading.shade`)."""
-        return _shading.shade(self, scene, ray, active)
+        t_arg = None if t == t_exact else t
+        per_channel = br.info.kind == "projected" and not br.info.gray
+        method = _resolve_method(cfg, [lighting.order, o.n_rho] + ([nV] if vmode != "none" else [1]),
+                                 per_channel=per_channel)
+        groups[key] = GroupPlan(
+            key=key, n_L=lighting.order, n_V=nV, n_rho=o.n_rho, vmode=vmode, kind=br.info.kind,
+            gray=br.info.gray, kappa=kappa, two_sided=two, site=where, dynamic=base.dynamic,
+            cast_scene=cast_scene, members=tuple(ms), t=t, t_exact=t_exact, t_arg=t_arg,
+            shape_grid=kernel_grid(orders, 1, t_arg),
+            rule=_vis.SphereRule(nV, cfg.pixel_visibility_samples) if vmode == "pixel" else None,
+            method=method)
+    return shapes, groups
 
 
 def _resolve_method(cfg, orders, per_channel=False):
@@ -484,26 +550,6 @@ def _resolve_method(cfg, orders, per_channel=False):
     import mitsuba as mi
     from ...crossover import auto_method
     return auto_method(orders, "cuda" if mi.variant().startswith("cuda") else "llvm", cfg.grid_t)
-
-
-def _frame_view(raw):
-    """This frame's copy of a shape's visibility: caps change ``order`` on the copy."""
-    v = copy.copy(raw)
-    v.capped = False
-    v.buffers = None
-    return v
-
-
-def _attach_buffers(v, raw):
-    """Per-vertex (or uv-grid) buffers at the frame's order, uploaded once per (shape, order)."""
-    if v.mode not in ("vertex", "uvgrid"):
-        return
-    store = raw.__dict__.setdefault("_buffers_by_order", {})
-    if v.order not in store:
-        store.clear()                  # one order at a time: no stale uploads kept
-        v.buffers = None
-        store[v.order] = v.buffers_for_render()
-    v.buffers = store[v.order]
 
 
 def _visibility_check(n_pre, rows, needs_coeffs):
@@ -533,10 +579,3 @@ def _progress_bar():
     except ImportError:  # pragma: no cover
         return None
     return tqdm
-
-
-
-from ..shading import pixel as _shading  # noqa: E402  (they use the classes above)
-from . import summary as _summary  # noqa: E402
-from ..shading import vertex as _vertex_shading  # noqa: E402
-from . import dynamic as _dynamic  # noqa: E402

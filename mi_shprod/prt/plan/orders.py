@@ -7,7 +7,6 @@ and the exact caps between them, each written once.
 """
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass
 

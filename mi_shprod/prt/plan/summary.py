@@ -5,35 +5,38 @@ from __future__ import annotations
 
 
 def warnings(self) -> list:
-    """Situations a user cannot see in the image, surfaced as warnings."""
+    """Situations a user cannot see in the image, as ``(cause, text)`` pairs: the
+    integrator warns once per cause (a relit frame with the same cause says nothing
+    new), so the cause names what would have to change for the warning to differ."""
     cfg = self.config
     L = self.lighting
     w = []
     if cfg.light_order is None and not L.reached:
-        w.append(f"lighting order n_L={L.order} captures {100 * L.captured:.1f}% of the lighting's "
+        w.append((("lighting-energy", L.kind, L.order), f"lighting order n_L={L.order} captures {100 * L.captured:.1f}% of the lighting's "
                  f"energy, less than the {100 * (1 - cfg.tolerance):.1f}% that tolerance={cfg.tolerance} "
                  "asks (a compact bright source such as a sun?): expect ringing"
                  + ("" if cfg.light_window != "none" else "; light_window='hann' reduces it")
                  + ("; sun_threshold (e.g. 50) shades a sun exactly instead" if L.kind == "envmap"
                     and cfg.sun_threshold == 0 else "")
-                 + ("" if cfg.clamp_negative else ", and negative radiance since clamp_negative is off"))
+                 + ("" if cfg.clamp_negative else ", and negative radiance since clamp_negative is off")))
     for e in self.entries:
         lim = [x for x, hit in (("n_rho", e.brdf_auto and not e.brdf_reached and not e.brdf_capped),
                                 ("n_V", e.vis_auto and not e.vis.reached and not e.vis.capped)) if hit]
         if lim:
-            w.append(f"shape '{e.name}': auto {' and '.join(lim)} limited by max_order={cfg.max_order} "
-                     "(tolerance not reached)")
+            w.append((("max-order", e.name, tuple(lim)),
+                      f"shape '{e.name}': auto {' and '.join(lim)} limited by max_order={cfg.max_order} "
+                      "(tolerance not reached)"))
     if cfg.grid_t is not None:
         low = sorted({g.t_exact for g in self.groups.values() if 2 * g.t < g.t_exact})
         if low:
-            w.append(f"grid_t={cfg.grid_t} is far below the exact bound (t={', '.join(map(str, low))} "
+            w.append((("grid-t", tuple(low)), f"grid_t={cfg.grid_t} is far below the exact bound (t={', '.join(map(str, low))} "
                      "for these orders): the approximate products will be far from exact; use "
-                     "grid_t='exact' or a t near the bound")
+                     "grid_t='exact' or a t near the bound"))
     return w
 
 
 def summary(self) -> str:
-    """The summary table of a :class:`~mi_shprod.prt.plan.frame.PRTScene`."""
+    """The summary table of a :class:`~mi_shprod.prt.plan.frame.FramePlan`."""
     L = self.lighting
     cfg = self.config
     lines = [
@@ -73,7 +76,7 @@ def summary(self) -> str:
         mem = v.memory_bytes
         lines.append(
             f"  {e.name[:24]:<24} {e.cls[:10]:<10} {bname[:20]:<20} {L.order:>3} {nv:>3} "
-            f"{e.brdf_order:>5}  {vdesc[:26]:<26} {e.group.describe_grid():<16} "
+            f"{e.brdf_order:>5}  {vdesc[:26]:<26} {self.group_of(e).describe_grid():<16} "
             f"{v.time:>9.2f}s {_fmt_bytes(mem):>9}")
     notes = []
     if any(e.brdf.kind == "projected" for e in self.entries):
@@ -83,13 +86,13 @@ def summary(self) -> str:
             notes.append(f"note: shape '{e.name}': {e.brdf.note}")
         if e.vis.mode == "pixel":
             notes.append(f"note: shape '{e.name}': visibility cast at render time "
-                         f"({e.group.rule.size} rays per "
+                         f"({self.group_of(e).rule.size} rays per "
                          "shading point; slower than per-vertex precomputation)")
         caps = [w for w, c in (("n_V", getattr(e.vis, "capped", False)), ("n_rho", e.brdf_capped)) if c]
         if caps:
             notes.append(f"note: shape '{e.name}': {' and '.join(caps)} capped where higher bands "
                          "integrate to zero against the other factors (exact)")
-    if getattr(cfg, "shading", "pixel") == "vertex":
+    if cfg.shading == "vertex":
         vx = [e for e in self.entries if e.site == "vertex"]
         px = [e.name for e in self.entries if e.site != "vertex"]
         nv = sum(int(e.shape.vertex_count()) for e in vx)
@@ -97,21 +100,24 @@ def summary(self) -> str:
                      + (", ".join(f"'{e.name}' ({e.shape.vertex_count()})" for e in vx) or "no shape")
                      + f" = {nv} vertices, interpolated at the hits"
                      + (f"; per pixel (no per-vertex visibility): {', '.join(px)}" if px else ""))
-    if self.reused:
-        notes.append("reused from the previous frame: " + ", ".join(self.reused))
+    reused = self.changes.reused()
+    if reused:
+        notes.append("reused from the previous frame: " + ", ".join(reused))
+    if not self.changes.first:
+        notes.append("this frame: " + self.changes.describe())
     lines += _dynamic_lines(self)
     lines.append(f"  groups: {len(self.groups)} (orders / BSDF path); "
                  f"precompute total {self.timings.get('precompute', 0):.2f} s "
                  f"(lighting {self.timings.get('lighting', 0):.2f}, BRDF {self.timings.get('brdf', 0):.2f}, "
                  f"visibility {self.timings.get('visibility', 0):.2f})")
-    lines += ["  WARNING: " + w for w in self.warnings]
+    lines += ["  WARNING: " + w for _, w in self.warnings]
     lines += ["  " + n for n in notes]
     return "\n".join(lines)
 
 def _dynamic_lines(self) -> list:
     """Rows of the dynamic shapes (shadow fields): field order, grid, memory, pose."""
     import math
-    dyn = getattr(self, "dynamic", None)
+    dyn = self.dynamic
     if dyn is None:
         return []
     cfg = self.config
@@ -127,10 +133,6 @@ def _dynamic_lines(self) -> list:
                    f"{f.grid.describe()}, {_fmt_bytes(f.memory_bytes)}, {f.time:.2f} s"
                    f"{' [cache]' if f.cached else ''}; {pose}{st}")
     return out
-
-
-# .....................................................................
-# shading
 
 
 def _fmt_bytes(b):

@@ -5,7 +5,7 @@ call reuses it) the exitant radiance
 
     L_o(v) = ∫ L(ω) V_v(ω) ρ_v(ω_o, ω) dω
 
-is computed at every vertex v of the meshes shaded per vertex (:func:`site`), and
+is computed at every vertex v of the meshes shaded per vertex (:func:`mi_shprod.prt.plan.frame.site`), and
 every camera sample that hits such a mesh interpolates the three vertex colours of
 its triangle with the hit's barycentrics (``PreliminaryIntersection.prim_uv``, the
 same interpolation :func:`mi_shprod.prt.transfer.visibility.interpolate` does for
@@ -26,7 +26,7 @@ At a vertex
   backward view direction), ``uv`` the vertex texture coordinates (else 0) and
   ``si.shape`` the shape, so textured and spatially varying BSDFs evaluate.
   Diffuse lobes come in closed form from the normal, others are projected from
-  ``bsdf.eval`` (:func:`mi_shprod.prt.shading.pixel._shade_lanes`, the one step the pixel
+  ``bsdf.eval`` (:meth:`mi_shprod.prt.shading.pixel.Shader.shade_points`, the one step the pixel
   path uses too, with the group's method and grid; negatives clamped likewise).
   Two-sided BSDFs shade the side facing the camera; a vertex facing away from the
   camera has radiance 0 for one-sided BSDFs (as Mitsuba's BSDFs evaluate), so
@@ -35,8 +35,8 @@ At a vertex
 Reuse between ``render()`` calls
 --------------------------------
 The colours are recomputed on every ``render()`` call unless *nothing* they depend
-on changed: the same :class:`~mi_shprod.prt.plan.frame.PRTScene` object (the
-integrator keeps it only while no shape, BSDF or emitter parameter changed), the
+on changed: the same :class:`~mi_shprod.prt.plan.frame.FramePlan` object (the
+plan is kept only while no shape, BSDF or emitter parameter changed), the
 same sensor object with the same ``world_transform()``, and no gradients enabled
 on a BSDF parameter of a vertex-shaded shape (their derivatives must flow through
 the colours of the frame being differentiated). Then the previous frame's colours
@@ -55,24 +55,7 @@ import numpy as np
 from ..transfer import visibility as _vis
 from ..common.device import aligned
 
-SITES = ("pixel", "vertex")
-
-
-def site(config, entry) -> str:
-    """Where ``entry`` (a ShapeEntry) is shaded this frame: 'vertex' when
-    ``config.shading == 'vertex'`` and its visibility is per vertex (mode 'vertex',
-    or 'none' for a mesh whose visibility would have been per vertex), else 'pixel'
-    (analytic and few-vertex shapes, and shapes named by ``pixel_visibility``)."""
-    if getattr(config, "shading", "pixel") != "vertex":
-        return "pixel"
-    mode = entry.vis.mode
-    if mode == "vertex":
-        return "vertex"
-    if mode != "none" or not _vis.uses_vertices(entry.shape) or entry.shape.vertex_count() == 0:
-        return "pixel"
-    sid = entry.shape.id()
-    named = config.pixel_visibility is True or (sid and sid in config.pixel_visibility)
-    return "pixel" if named else "vertex"
+SITES = ("pixel", "vertex")   # where a shape is shaded: mi_shprod.prt.plan.frame.site
 
 
 class Camera:
@@ -259,8 +242,10 @@ class VertexShader:
         self._visibility = {}
         self.frame = None
 
-    def prepare(self, state, scene, sensor, fps=None):
-        """This frame's :class:`VertexFrame` (None when no shape is vertex-shaded)."""
+    def prepare(self, shader, scene, sensor, fps=None):
+        """This frame's :class:`VertexFrame` (None when no shape is vertex-shaded);
+        ``shader``: the frame's :class:`~.pixel.Shader` (its plan and products)."""
+        state = shader.plan
         groups = [g for g in state.groups.values() if g.site == "vertex"]
         if not groups:
             self.frame = None
@@ -281,7 +266,7 @@ class VertexShader:
             geo = self._geometry.get(gkey) or _Geometry(g.members)
             geo_cache[gkey] = geo
             V = self._group_visibility(g, vis_cache)
-            colours = _shade_vertices(state, g, geo, V, cam)
+            colours = _shade_vertices(shader, g, geo, V, cam)
             lanes += geo.count
             items += [_Item(e, geo.faces[e.index], colours, geo.offsets[e.index]) for e in g.members]
         self._geometry, self._visibility = geo_cache, vis_cache      # only what this frame used
@@ -294,7 +279,7 @@ class VertexShader:
         if g.vmode == "none":
             return None
         if len(g.members) == 1:
-            return g.members[0].vis.buffers_for_render()
+            return g.members[0].vis.buffers
         n2 = g.n_V * g.n_V
         key = (tuple(e.vis_raw for e in g.members), g.n_V)
         bufs = self._visibility.get(key)
@@ -304,13 +289,12 @@ class VertexShader:
         return bufs
 
 
-def _shade_vertices(state, g, geo, V, cam):
+def _shade_vertices(shader, g, geo, V, cam):
     """Exitant radiance (Spectrum, width = the group's vertex count) at the vertices."""
     import mitsuba as mi
     import drjit as dr
-    from . import pixel as _shading
     M = geo.count
-    chunk = g.chunk_lanes(state.channels)
+    chunk = g.chunk_lanes(shader.channels)
     out = None
     for s0 in range(0, M, chunk):
         m = min(M, s0 + chunk) - s0
@@ -327,8 +311,8 @@ def _shade_vertices(state, g, geo, V, cam):
         si.t = mi.Float(1.0)
         si.wi = si.sh_frame.to_local(cam.toward(si.p))
         Vc = None if V is None else (V if m == M else [dr.gather(mi.Float, v, idx) for v in V])
-        col = _shading.shade_points(state, g, si, Vc)
-        if state.config.clamp_negative:
+        col = shader.shade_points(g, si, Vc)
+        if shader.config.clamp_negative:
             col = dr.maximum(col, 0.0)
         if m == M:
             out = col

@@ -39,6 +39,7 @@ of the environment is shaded exactly at each hit (:mod:`mi_shprod.prt.lighting.d
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -144,11 +145,15 @@ def _is_gray(bsdf, probes: int = 64, seed: int = 7) -> bool:
     return bool(np.all(np.abs(f - f[:1]).max(0) <= 1e-6 * scale))
 
 
+@functools.lru_cache(maxsize=None)
 def diffuse_zonal(n: int) -> np.ndarray:
-    """(1/π)·√(4π/(2l+1))·c_l for l < n: ρ_lm = albedo · this[l] · y_lm(n)."""
+    """(1/π)·√(4π/(2l+1))·c_l for l < n: ρ_lm = albedo · this[l] · y_lm(n).
+    A constant per order, computed once (read-only)."""
     c = clamped_cosine_zonal(n)
     l = np.arange(n)
-    return c * np.sqrt(4 * math.pi / (2 * l + 1)) / math.pi
+    out = c * np.sqrt(4 * math.pi / (2 * l + 1)) / math.pi
+    out.flags.writeable = False
+    return out
 
 
 def diffuse_lobe(n: int, normal):

@@ -1,0 +1,171 @@
+r"""The immutable records a :class:`~mi_shprod.prt.plan.frame.FramePlan` is made of:
+a shape's identity (:class:`ShapeBase`), its BRDF (:class:`BRDFRecord`) and
+visibility (:class:`VisibilityRecord`, viewed at this frame's order through
+:class:`VisibilityView`), the shape in this frame (:class:`ShapePlan`) and the
+groups of shading points (:class:`GroupPlan`). A record whose inputs did not
+change is shared by reference between frames; none is modified after it is made
+(the one exception is the upload memo of :attr:`VisibilityView.buffers`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from . import orders as _orders
+from ..transfer import visibility as _vis
+
+
+@dataclass(frozen=True)
+class ShapeBase:
+    """A shape's identity in the scene: its index in ``scene.shapes()``, the shape,
+    its name (id, or a stand-in for unnamed shapes), plugin class, pointer and
+    whether the ``dynamic`` property names it."""
+    index: int
+    shape: object
+    name: str
+    cls: str
+    ptr: object
+    dynamic: bool
+
+
+@dataclass(frozen=True)
+class BRDFRecord:
+    """A shape's BSDF as the plan shades it: the BRDF path (``info``), the lobe's
+    sampling concentration ``kappa``, the order as chosen (auto or explicit, before
+    caps), its source (``'shape'``, ``'global'``, ``'auto'``) and whether ``auto``
+    reached the tolerance. Recomputed only when the shape's BSDF changes."""
+    info: object
+    kappa: float
+    order: int
+    source: str
+    reached: bool
+
+
+@dataclass(frozen=True)
+class VisibilityRecord:
+    """A shape's visibility as computed (``data``: a
+    :class:`~mi_shprod.prt.transfer.visibility.ShapeVisibility`, shared across
+    frames) and the source of its order (``'shape'``, ``'global'``, ``'auto'``)."""
+    data: object
+    source: str
+
+
+@dataclass(frozen=True)
+class VisibilityView:
+    """This frame's view of a shape's visibility: its data at this frame's
+    ``order`` (after caps) and whether a cap lowered it. Other attributes
+    (``mode``, ``coeffs``, ``faces``, ``grid``, ``cached``, ``time``, ...) are the data's."""
+    data: object
+    order: int
+    capped: bool
+
+    def __getattr__(self, name):
+        return getattr(object.__getattribute__(self, "data"), name)
+
+    @property
+    def buffers(self):
+        """The per-vertex (or uv-grid) coefficient buffers at this frame's order,
+        uploaded once per (shape, order) and kept on the data (one order at a time)."""
+        d = self.data
+        if d.mode not in ("vertex", "uvgrid"):
+            return None
+        store = d.__dict__.setdefault("_buffers_by_order", {})
+        if self.order not in store:
+            store.clear()                  # one order at a time: no stale uploads kept
+            store[self.order] = _vis.to_buffers(d.coeffs[:, :self.order * self.order])
+        return store[self.order]
+
+    def buffers_for_render(self):
+        return self.buffers
+
+    @property
+    def memory_bytes(self) -> int:
+        d = self.data
+        if d.mode not in ("vertex", "uvgrid") or d.coeffs is None:
+            return 0
+        return int(d.coeffs.shape[0] * self.order * self.order * 4)
+
+
+@dataclass(frozen=True)
+class ShapePlan:
+    """One shape in this frame: its identity (:class:`ShapeBase`), BRDF record,
+    visibility record and view, this frame's orders (``orders``: a
+    :class:`~mi_shprod.prt.plan.orders.ShapeOrders`), where it is shaded (``site``:
+    'pixel' or 'vertex') and the key of its group. The remaining fields are those
+    of the records, spelled out once here so that the shading reads plain fields
+    (``e.name``, ``e.brdf``, ``e.brdf_order``, ``e.vis.order``, ...)."""
+    base: ShapeBase
+    brdf_record: BRDFRecord
+    vis_record: VisibilityRecord
+    vis: VisibilityView
+    orders: object
+    site: str
+    group_key: tuple
+    # identity (from base)
+    index: int = field(init=False)
+    shape: object = field(init=False)
+    name: str = field(init=False)
+    cls: str = field(init=False)
+    ptr: object = field(init=False)
+    dynamic: bool = field(init=False)
+    # BRDF (from brdf_record and orders)
+    brdf: object = field(init=False)
+    kappa: float = field(init=False)
+    brdf_order_raw: int = field(init=False)
+    brdf_reached: bool = field(init=False)
+    brdf_auto: bool = field(init=False)
+    brdf_global: bool = field(init=False)
+    brdf_order: int = field(init=False)
+    brdf_capped: bool = field(init=False)
+    # visibility (from vis_record)
+    vis_raw: object = field(init=False)
+    vis_auto: bool = field(init=False)
+    vis_global: bool = field(init=False)
+
+    def __post_init__(self):
+        b, r, v, o = self.base, self.brdf_record, self.vis_record, self.orders
+        for k, x in (("index", b.index), ("shape", b.shape), ("name", b.name), ("cls", b.cls),
+                     ("ptr", b.ptr), ("dynamic", b.dynamic), ("brdf", r.info), ("kappa", r.kappa),
+                     ("brdf_order_raw", r.order), ("brdf_reached", r.reached),
+                     ("brdf_auto", r.source == _orders.AUTO_SOURCE), ("brdf_global", r.source == _orders.GLOBAL),
+                     ("brdf_order", o.n_rho), ("brdf_capped", o.brdf_capped), ("vis_raw", v.data),
+                     ("vis_auto", v.source == _orders.AUTO_SOURCE), ("vis_global", v.source == _orders.GLOBAL)):
+            object.__setattr__(self, k, x)
+
+
+@dataclass(frozen=True, eq=False)
+class GroupPlan:
+    """Shading points of shapes sharing (visibility mode, n_V, n_ρ, BRDF path, site):
+    one product per point on one grid. ``site``: 'pixel' (camera hits) or 'vertex'
+    (the members' mesh vertices, shaded once per frame); ``dynamic``: the group of
+    one dynamic shape; ``cast_scene``: the scene render-time visibility rays are cast
+    in; ``rule``: the render-time visibility rule; ``method``: the product method."""
+    key: tuple
+    n_L: int
+    n_V: int
+    n_rho: int
+    vmode: str
+    kind: str
+    gray: bool
+    kappa: float
+    two_sided: bool
+    site: str
+    dynamic: bool
+    cast_scene: object
+    members: tuple
+    t: int
+    t_exact: int
+    t_arg: object
+    shape_grid: tuple
+    rule: object
+    method: str
+
+    def chunk_lanes(self, channels: int, budget_floats: int = 1 << 26) -> int:
+        """Lanes shaded at once: bounds the per-lane state (SH vectors, grid rows)."""
+        per_lane = self.n_V ** 2 + (channels if self.kind == "projected" and not self.gray else 1) \
+            * self.n_rho ** 2 + 2 * self.shape_grid[1] + 64
+        return int(max(1 << 14, min(1 << 24, budget_floats // per_lane)))
+
+    def describe_grid(self):
+        if self.method == "gaunt":
+            return "Gaunt (exact)"
+        nt, nph = self.shape_grid
+        return f"t={self.t}: {nt}x{nph}" + ("" if self.t == self.t_exact else f" (exact t={self.t_exact})")

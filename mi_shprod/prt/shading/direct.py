@@ -1,0 +1,54 @@
+r"""The exact direct terms at camera hits: what SH does not carry, shaded with a
+shadow ray and ``bsdf.eval`` per shading point (the lights themselves are found
+and split off by :mod:`mi_shprod.prt.lighting.direct`).
+
+* each :class:`~mi_shprod.prt.lighting.direct.DirectLight` (``directional``
+  emitters, a ``sunsky``'s sun, an envmap's sun split off with ``sun_threshold``):
+  ``f(ω_i, d) E`` where the shadow ray toward ``d`` escapes;
+* the mirror term of BSDFs with a Dirac reflection lobe (e.g. ``plastic``'s
+  coating): the sampled mirror direction's weight times the environment's
+  radiance where the mirror ray escapes.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..common.device import kernel_scalars
+
+
+def shade(plan, scene, si, active):
+    """The exact direct terms (Spectrum) at camera hits ``si``: the direct lights of
+    the plan's lighting and the mirror terms of BSDFs with a Dirac reflection."""
+    import mitsuba as mi
+    import drjit as dr
+    lights = plan.lighting.direct
+    mirror = [e for e in plan.entries if e.brdf.dirac]
+    out = dr.zeros(mi.Spectrum, dr.width(active))
+    if not lights and not mirror:
+        return out
+    ctx = mi.BSDFContext()
+    bsdf = si.bsdf()
+    for dl in lights:
+        g = kernel_scalars(np.concatenate([dl.direction, dl.irradiance[:plan.channels]]))
+        d = mi.Vector3f(*g[:3])
+        wo = si.to_local(d)
+        lit = active & ~scene.ray_test(si.spawn_ray(d), active)
+        f = bsdf.eval(ctx, si, wo, lit)
+        E = mi.Spectrum(*g[3:])
+        out += dr.select(lit, f * E, 0.0)
+    if mirror and plan.env is not None:
+        on = mi.Bool(False)
+        for e in mirror:
+            on |= si.shape == e.ptr
+        on &= active
+        dctx = mi.BSDFContext()
+        dctx.type_mask = mi.BSDFFlags.DeltaReflection
+        bs, w = bsdf.sample(dctx, si, 0.5, mi.Point2f(0.5, 0.5), on)
+        on &= bs.pdf > 0
+        d = si.to_world(bs.wo)
+        on &= ~scene.ray_test(si.spawn_ray(d), on)
+        env_si = dr.zeros(mi.SurfaceInteraction3f, dr.width(on))
+        env_si.wi = -d
+        Le = plan.env.eval(env_si, on)
+        out += dr.select(on, w * Le, 0.0)
+    return out

@@ -1,0 +1,101 @@
+r"""The dynamic shapes' inputs of a frame's products (shadow fields; the model is in
+:mod:`mi_shprod.prt.plan.dynamic`).
+
+At a shading point of group ``g`` the product's visibility inputs are V_self
+(rotated by the shape's own pose when it is a dynamic shape's precomputed V),
+its static-shadow lattice (dynamic shapes, ``static_shadows = lattice``) and the
+occlusion field of every *other* dynamic shape whose field reaches the point.
+:meth:`FieldInputs.batches` splits a group's lanes by the set of fields in
+range and returns each batch's inputs; the shader integrates each batch with
+only its inputs, so a lane far from every dynamic shape pays what static PRT pays.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..common.device import aligned
+from ..transfer import oof as _oof
+from ..transfer import visibility as _vis
+
+
+class FieldInputs:
+    """The dynamic inputs of one frame (``dyn``: the plan's
+    :class:`~mi_shprod.prt.plan.dynamic.DynamicState`). ``lanes_by_k``: shading
+    lanes per number of product inputs k, counted over this object's calls."""
+
+    def __init__(self, dyn):
+        self.dyn = dyn
+        self.lanes_by_k = {}
+
+    def batches(self, g, si, V):
+        """``[(idx, si, V, extra)]``: the lanes of ``si`` split by the set of fields in
+        range. ``idx``: the batch's lanes (UInt32), or None when one batch holds all
+        lanes (then ``si`` and ``V`` are the caller's); ``V``: V_self (rotated to world
+        for a dynamic shape's precomputed V); ``extra``: the further visibility
+        inputs (lists of SH Floats, each at its own order)."""
+        import mitsuba as mi
+        import drjit as dr
+        dyn = self.dyn
+        own = dyn.shapes.get(g.members[0].index) if g.dynamic else None
+        base = []
+        if own is not None:
+            if V is not None and g.vmode in ("vertex", "uvgrid"):
+                V = _oof.rotate_lanes(V, own.pose)
+            if own.static_term is not None:
+                base.append(lattice_lanes(own.static_term, si.p))
+        others = dyn.others(g.members[0]) if g.dynamic else [d for d in dyn.shapes.values()
+                                                             if d.field is not None]
+        M = dr.width(si)
+        if not others:
+            self._count(2 + (V is not None) + len(base), M)
+            return [(None, si, V, base)]
+        code = mi.UInt32(0)
+        for j, d in enumerate(others):
+            code |= dr.select(_oof.in_range(d.field, d.pose, si.p), mi.UInt32(1 << j), mi.UInt32(0))
+        codes = np.asarray(code, dtype=np.uint32)
+        if codes.shape[0] != M:
+            codes = np.broadcast_to(codes, (M,))
+        present = np.unique(codes)
+        if len(present) == 1:
+            c = int(present[0])
+            extra = [_oof.lookup(d.field, d.pose, si.p) for j, d in enumerate(others) if c >> j & 1]
+            self._count(2 + (V is not None) + len(base) + len(extra), M)
+            return [(None, si, V, base + extra)]
+        out = []
+        for c in present.tolist():
+            sel = np.flatnonzero(codes == c).astype(np.uint32)
+            idx = mi.UInt32(aligned(sel, np.uint32))
+            sig = dr.gather(type(si), si, idx)
+            Vg = None if V is None else [dr.gather(mi.Float, v, idx) for v in V]
+            bg = [[dr.gather(mi.Float, v, idx) for v in b] for b in base]
+            extra = [_oof.lookup(d.field, d.pose, sig.p) for j, d in enumerate(others) if c >> j & 1]
+            self._count(2 + (Vg is not None) + len(bg) + len(extra), len(sel))
+            out.append((idx, sig, Vg, bg + extra))
+        return out
+
+    def _count(self, k, lanes):
+        self.lanes_by_k[k] = self.lanes_by_k.get(k, 0) + int(lanes)
+
+
+def lattice_lanes(term, p):
+    """Trilinear interpolation of the 27 static-shadow lattice nodes at world points
+    ``p`` (``term``: :func:`mi_shprod.prt.plan.dynamic.static_lattice`'s)."""
+    import mitsuba as mi
+    import drjit as dr
+    n, bufs, c, step = term[:4]
+    # the lattice's place and size as kernel variables: a new pose compiles nothing
+    g = term[4]
+    x = (mi.Vector3f(p) - mi.Vector3f(*g[:3])) * g[3] + 1.0
+    x = dr.clip(x, 0.0, 2.0)
+    i0 = [dr.minimum(mi.UInt32(dr.floor(x[j])), 1) for j in range(3)]
+    w = [x[j] - mi.Float(i0[j]) for j in range(3)]
+    idx, wts = [], []
+    for a in (0, 1):
+        wa = w[0] if a else 1.0 - w[0]
+        for b in (0, 1):
+            wb = w[1] if b else 1.0 - w[1]
+            for cc in (0, 1):
+                wc = w[2] if cc else 1.0 - w[2]
+                idx.append(((i0[0] + a) * 3 + (i0[1] + b)) * 3 + (i0[2] + cc))
+                wts.append(wa * wb * wc)
+    return _vis.blend(bufs, idx, wts)
