@@ -8,8 +8,9 @@ r"""The command line: ``python -m mi_shprod {render,demo,validate,relight,cache}
   time of every stage. ``--reference`` also renders Mitsuba's ``path`` integrator
   with ``max_depth = 2`` (direct lighting, the integrand PRT computes) through
   :func:`mi_shprod.validation.reference` (``--ref-spp`` samples per pixel in all,
-  split over ``--ref-seeds`` seeds so the reference's own noise is known; cached
-  on disk unless ``--no-ref-cache``) and prints the error and the speed ratio.
+  split over ``--ref-seeds`` ≥ 2 seeds so the reference's own noise is known;
+  cached on disk unless ``--no-ref-cache``) and prints the error and the speed
+  ratio.
 * ``demo`` (:func:`demo`): ``render`` of the default scene (scene (a) in
   :func:`mi_shprod.validation.scenes_dir`) with the reference. Where the scenes
   folder is missing (a non-editable install without ``$MI_SHPROD_SCENES``), it
@@ -20,18 +21,19 @@ r"""The command line: ``python -m mi_shprod {render,demo,validate,relight,cache}
   a short name ``a``, ``a_sky``, ``b``, ``c``; default ``a``).
 * ``relight SCENE.xml`` (:func:`relight_file`): an animation of the scene's one
   ``envmap`` emitter (:func:`envmap_param`) rotating ``--rotate`` degrees about
-  ``--axis`` (world z by default) over ``--frames`` frames, the Mitsuba way
+  ``--axis`` (default: :func:`~mi_shprod.validation.scenefiles.default_relight_axis`,
+  the sky's zenith) over ``--frames`` frames, the Mitsuba way
   (``params = mi.traverse(scene); params['<env id>.to_world'] = R @ T0;
   params.update()``), rendered with ``shprt``, which rotates the projected lighting
-  instead of re-projecting it. Writes a GIF through Pillow (or, without Pillow or
-  for an output that is not ``.gif``, one PNG per frame into a folder, saying so)
-  and prints the frames per second of frames 2..N (the first frame, which holds the
-  precomputation and kernel compilation, is timed and reported on its own).
-  ``--shading vertex`` shades per vertex (needs the integrator's ``shading``
+  instead of re-projecting it. Writes a GIF (or one PNG per frame into a folder)
+  and prints the frames per second of frames 2..N (frame 1, with the precomputation
+  and kernel compilation, is reported on its own).
+  ``--shading vertex`` shades per vertex (the integrator's ``shading``
   property). A scene without an envmap is a user error.
 * ``cache [--info | --clear] [--dir DIR]``: :func:`mi_shprod.diskcache.command`
-  (``--info``, the default: directory, entries, size, cap, oldest / newest use;
-  ``--clear``: deletes the cache's own entries only and prints them).
+  (``--info``, the default: directory, entries, size, cap, oldest / newest use,
+  temporary files left by killed writes; ``--clear``: deletes the cache's own
+  entries and those temporary files only and prints them).
 
 Errors: the project's one definition, :func:`mi_shprod.validation.compare`
 (``rel_mse`` = Σ(x − r)² / Σ r², ``psnr`` = 10 log10(peak² / MSE) on linear
@@ -40,8 +42,16 @@ pixels wholly covered by objects (:attr:`~mi_shprod.validation.ShapeMap.objects`
 the background is the envmap itself). Times: ``shading`` is the integrator's own
 ``timings['shading']``, the one definition used everywhere.
 
-User errors (a missing scene file, a bad ``--set``, an unknown variant, cuda
-without a GPU) print one line ``mi_shprod: ...`` to stderr and exit with status 2.
+User errors, of every command, are one line ``mi_shprod <command>: error:
+<what is wrong and what is accepted>`` on stderr and exit status 2 (:func:`main`,
+:func:`mi_shprod.validation.scenefiles.user_error`): argparse's own errors, a
+missing, empty, binary or malformed scene file, one Mitsuba cannot load, a bad
+``--set``, a variant ``shprt`` does not run on (scalar, spectral, polarized, cuda
+without a GPU), an output path that cannot be written, and the errors ``shprt``
+raises for what it was given (e.g. a scene without emitters; ``mi.render`` wraps
+them, their cause is reported). Everything a command can check without rendering
+(options, output path, scene file) is checked before it renders. Anything else is
+a bug and keeps its traceback.
 """
 from __future__ import annotations
 
@@ -53,35 +63,15 @@ import time
 import numpy as np
 
 from . import validation as V
+from .validation.scenefiles import (UsageError, check_output, check_scene_file,  # noqa: F401
+                                   default_relight_axis, demo_scene_dict, envmap_param, envmap_up,
+                                   load_scene_file, pick_variant, user_error)
 
 PROG = "python -m mi_shprod"
 
 
-class UsageError(SystemExit):
-    """A user error: :func:`main` prints ``mi_shprod: <message>`` and exits with 2."""
-
-
 # ---------------------------------------------------------------------------
-# variants, images, properties
-
-def pick_variant(variant: str | None = None) -> str:
-    """``variant`` if this Mitsuba build has it (and, for cuda, a GPU exists); without
-    one, ``cuda_ad_rgb`` where a CUDA device exists, else ``llvm_ad_rgb``."""
-    import mitsuba as mi
-    import drjit as dr
-    if variant:
-        if variant not in mi.variants():
-            raise UsageError(f"mi_shprod: variant '{variant}' is not available "
-                             f"(available: {', '.join(mi.variants())})")
-        if variant.startswith("cuda") and not dr.has_backend(dr.JitBackend.CUDA):
-            raise UsageError(f"mi_shprod: variant '{variant}' needs a CUDA GPU, but no CUDA device "
-                             "(or driver) was found on this machine; use an llvm_* variant such as "
-                             "'llvm_ad_rgb'")
-        return variant
-    if dr.has_backend(dr.JitBackend.CUDA) and "cuda_ad_rgb" in mi.variants():
-        return "cuda_ad_rgb"
-    return "llvm_ad_rgb"
-
+# images, output paths, properties
 
 srgb = V.srgb
 
@@ -93,7 +83,7 @@ def check_image_path(path: str, option: str = "-o") -> str:
     """``path`` if its extension is one :func:`write_images` writes, else a UsageError."""
     ext = os.path.splitext(path)[1].lower()
     if ext not in IMAGE_EXTS:
-        raise UsageError(f"mi_shprod: {option} {path}: unsupported image extension {ext or '(none)'!r}; "
+        raise UsageError(f"{option} {path}: unsupported image extension {ext or '(none)'!r}; "
                          f"use {' or '.join(IMAGE_EXTS)}")
     return path
 
@@ -138,12 +128,12 @@ def parse_props(items) -> dict:
     out = {}
     for it in items or []:
         if "=" not in it:
-            raise UsageError(f"mi_shprod: --set expects NAME=VALUE, got {it!r}")
+            raise UsageError(f"--set expects NAME=VALUE, got {it!r}")
         k, v = it.split("=", 1)
         try:
             out[k.strip()] = convert(k.strip(), v)
         except ValueError as ex:
-            raise UsageError(f"mi_shprod: --set {it}: {ex}") from None
+            raise UsageError(f"--set {it}: {ex}") from None
     return out
 
 
@@ -152,7 +142,7 @@ def parse_params(items) -> dict:
     out = {}
     for it in items or []:
         if "=" not in it:
-            raise UsageError(f"mi_shprod: --param expects NAME=VALUE, got {it!r}")
+            raise UsageError(f"--param expects NAME=VALUE, got {it!r}")
         k, v = it.split("=", 1)
         out[k.strip()] = v
     return out
@@ -183,7 +173,7 @@ def _integrator(scene, props: dict):
     try:
         Config(props)
     except ValueError as ex:
-        raise UsageError(f"mi_shprod: {ex}") from None
+        raise UsageError(str(ex)) from None
     return mi.load_dict({"type": "shprt", **props})
 
 
@@ -208,7 +198,34 @@ def _start(variant, out_stream=None, quiet=False):
 
     v = pick_variant(variant)
     mi.set_variant(v)
+    from .prt.common import logs
+    logs.echo_errors = False            # the command prints its errors itself, one line on stderr
     return say, v
+
+
+REF_SEEDS_WHY = "the reference's own noise is estimated from the spread between its seeds' renders"
+
+
+def check_reference(ref_spp: int, ref_seeds: int):
+    """The reference's sample split (:func:`mi_shprod.validation.split_spp`) as asked:
+    at least 2 seeds (:data:`REF_SEEDS_WHY`) and at least one sample for each of 2 of
+    them; a UsageError otherwise (``split_spp`` would quietly raise either to 2)."""
+    if int(ref_seeds) < 2:
+        raise UsageError(f"--ref-seeds {ref_seeds}: the reference needs >= 2 seeds ({REF_SEEDS_WHY})")
+    if int(ref_spp) < 2:
+        raise UsageError(f"--ref-spp {ref_spp}: the reference needs >= 2 samples per pixel in all "
+                         "(at least one for each of >= 2 seeds)")
+
+
+def _file_props(path) -> dict:
+    """A scene file's ``shprt_*`` defaults (:func:`mi_shprod.validation.prt_properties`);
+    a bad one is a UsageError."""
+    if not str(path).endswith(".xml"):
+        return {}
+    try:
+        return V.prt_properties(path)
+    except ValueError as ex:
+        raise UsageError(str(ex)) from None
 
 
 def render_file(scene_path, out: str | None = None, spp: int | None = None,
@@ -220,19 +237,23 @@ def render_file(scene_path, out: str | None = None, spp: int | None = None,
     (then ``name`` names the outputs). See the module docstring."""
     import mitsuba as mi
     import drjit as dr
-    if out:
-        check_image_path(out)          # before any rendering
-    say, v = _start(variant, out_stream, quiet)
     is_file = isinstance(scene_path, (str, os.PathLike))
-    if is_file and not os.path.isfile(scene_path):
-        raise UsageError(f"mi_shprod: scene file not found: {scene_path}")
+    if reference:
+        check_reference(ref_spp, ref_seeds)
     name = name or (os.path.basename(scene_path) if is_file else "scene")
+    out = out or os.path.join("out", os.path.splitext(name)[0] + ".exr")
+    stem = os.path.splitext(check_image_path(out))[0]      # all before any rendering
+    check_output(out, also=[stem + ".exr", stem + ".png"] + ([stem + "_ref.exr", stem + "_ref.png"]
+                                                               if reference else []))
+    if is_file:
+        check_scene_file(scene_path)
+    say, v = _start(variant, out_stream, quiet)
     t0 = time.perf_counter()
-    scene = V.load_scene(scene_path)
+    scene = load_scene_file(scene_path) if is_file else V.load_scene(scene_path)
     t_load = time.perf_counter() - t0
     # shprt properties the scene file keeps as <default name="shprt_NAME" .../>
     # (see scenes/README.md), overridden by explicit props
-    file_props = V.prt_properties(scene_path) if is_file and str(scene_path).endswith(".xml") else {}
+    file_props = _file_props(scene_path) if is_file else {}
     integ = _integrator(scene, {**file_props, **(props or {})})
     film = scene.sensors()[0].film()
     W, H = (int(x) for x in film.crop_size())
@@ -246,8 +267,6 @@ def render_file(scene_path, out: str | None = None, spp: int | None = None,
     say("stages:")
     for line in _stage_lines(integ, secs):
         say(line)
-    stem = os.path.splitext(name)[0]
-    out = out or os.path.join("out", stem + ".exr")
     exr, png = write_images(img, out, aovs=integ.aov_names())
     say(f"wrote {exr} and {png}")
     report = {"scene": scene_path if is_file else name, "variant": v, "spp": spp_eff,
@@ -281,27 +300,6 @@ def render_file(scene_path, out: str | None = None, spp: int | None = None,
 # ---------------------------------------------------------------------------
 # demo
 
-def demo_scene_dict():
-    """Built-in scene for the demo where the scene files are not found: a diffuse
-    ball on a plane under a two-level environment map."""
-    import mitsuba as mi
-    T = mi.ScalarTransform4f
-    env = np.ones((32, 64, 3), dtype=np.float32)
-    env[:12] *= 3.0
-    return {
-        "type": "scene",
-        "sensor": {"type": "perspective", "fov": 40,
-                   "to_world": T().look_at(origin=[0, -4, 2.5], target=[0, 0, 0.5], up=[0, 0, 1]),
-                   "sampler": {"type": "independent", "sample_count": 16},
-                   "film": {"type": "hdrfilm", "width": 192, "height": 144, "rfilter": {"type": "box"}}},
-        "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
-        "ball": {"type": "sphere", "to_world": T().translate([0, 0, 0.6]).scale(0.6),
-                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.4, 0.3]}}},
-        "ground": {"type": "rectangle", "to_world": T().scale(3.0),
-                   "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.6, 0.6]}}},
-    }
-
-
 def demo(spp: int = 16, ref_spp: int = 1024, variant: str | None = None, out: str | None = None,
          ref_seeds: int = 4, ref_cache: bool = True) -> dict:
     """The README's main job: render the default scene (scene (a)) with shprt and
@@ -328,42 +326,19 @@ def validate(scene=None, output=None, spp=None, ref_spp=256, seeds=8, variant=No
     """``python -m mi_shprod validate``: :func:`mi_shprod.validation.side_by_side_report`."""
     import matplotlib
     import mitsuba as mi
-    path = V.scene_file(scene)
+    if int(seeds) < 2:
+        raise UsageError(f"--seeds {seeds}: the reference needs >= 2 seeds ({REF_SEEDS_WHY})")
+    path = check_scene_file(V.scene_file(scene))
+    output = output or os.path.join(V.ROOT, "docs", "images", "side_by_side.png")
+    check_output(output, also=[os.path.splitext(output)[0] + ".txt"])     # before any rendering
     mi.set_variant(pick_variant(variant or "llvm_ad_rgb"))
     matplotlib.use("Agg")
-    output = output or os.path.join(V.ROOT, "docs", "images", "side_by_side.png")
     return V.side_by_side_report(path, output, spp=spp, ref_spp=ref_spp,
                                  ref_seeds=V.seed_list(seeds), **(params or {}))
 
 
 # ---------------------------------------------------------------------------
 # relight
-
-def envmap_param(scene) -> tuple:
-    """``(emitter, key)``: the scene's one ``envmap`` emitter and the key of its
-    ``to_world`` in ``mi.traverse(scene)`` (``'<id>.to_world'``; Mitsuba names an
-    emitter without an id ``object_<address>``, so the key is found by the object).
-    A scene with no envmap, or with several, is a :class:`UsageError`."""
-    import mitsuba as mi
-    ems = list(scene.emitters())
-    envs = [e for e in ems if e.class_name() == "EnvironmentMapEmitter"]
-    if len(envs) != 1:
-        found = ", ".join(sorted({e.class_name() for e in ems})) or "no emitters"
-        what = "has no envmap emitter" if not envs else f"has {len(envs)} envmap emitters"
-        raise UsageError(f"mi_shprod: relight: the scene {what} (found: {found}); relighting rotates "
-                         "the scene's one <emitter type=\"envmap\">")
-    env = envs[0]
-    params = mi.traverse(scene)
-    key = f"{env.id()}.to_world" if env.id() else None
-    if key not in params:
-        props = getattr(params, "properties", {})
-        keys = [k for k in params.keys() if k.endswith(".to_world") and k in props and props[k][2] is env]
-        if len(keys) != 1:
-            raise UsageError("mi_shprod: relight: cannot find the envmap's 'to_world' among the scene's "
-                             "parameters (give the emitter an id)")
-        key = keys[0]
-    return env, key
-
 
 def _rgb8(img, exposure: float = 1.0) -> np.ndarray:
     arr = np.asarray(V.as_image(img), dtype=np.float64)[..., :3] * float(exposure)
@@ -405,52 +380,45 @@ def write_animation(frames, out: str, fps: float = 24.0) -> tuple[str, str]:
 
 
 def relight_file(scene_path, out: str | None = None, frames: int = 72, rotate: float = 360.0,
-                 axis=(0.0, 0.0, 1.0), shading: str | None = None, spp: int | None = None,
+                 axis=None, shading: str | None = None, spp: int | None = None,
                  variant: str | None = None, props: dict | None = None, params: dict | None = None,
                  gif_fps: float = 24.0, exposure: float = 1.0, progress: bool = True,
                  out_stream=None, quiet: bool = False) -> dict:
     """``python -m mi_shprod relight``: render ``frames`` frames of ``scene_path``
     with its envmap rotated by ``rotate * i / frames`` degrees about ``axis`` (frame
-    i = 0..frames-1), write the animation (:func:`write_animation`) and print the
-    FPS; returns a report dict (``fps`` over frames 2..N, ``first_s``, per-frame
-    ``frame_s``, ``lighting_s``, ``shading_s``, ``image_s``, ``relit`` frames)."""
+    i = 0..frames-1; ``None``: the envmap's own up axis, :func:`envmap_up`, so the sky
+    turns about its zenith), write the animation (:func:`write_animation`) and print
+    the FPS; returns a report dict (``axis`` used, ``fps`` over frames 2..N,
+    ``first_s``, per-frame ``frame_s``, ``lighting_s``, ``shading_s``, ``image_s``,
+    ``relit`` frames). Output path, scene file and options are checked before
+    anything renders."""
     import mitsuba as mi
     import drjit as dr
-    say, v = _start(variant, out_stream, quiet)
-    if not os.path.isfile(scene_path):
-        raise UsageError(f"mi_shprod: scene file not found: {scene_path}")
     if int(frames) < 1:
-        raise UsageError(f"mi_shprod: --frames must be >= 1, got {frames}")
-    ax = [float(x) for x in axis]
-    if len(ax) != 3 or not any(ax):
-        raise UsageError(f"mi_shprod: --axis expects X,Y,Z (not all 0), got {axis!r}")
-    from .prt.plan.properties import DEFAULTS as PROPS
-    extra = {}
-    if shading is not None:
-        if "shading" in PROPS:
-            extra["shading"] = shading
-        elif shading == "vertex":
-            raise UsageError("mi_shprod: --shading vertex: this shprt has no 'shading' property yet "
-                             "(per-vertex shading is not available in this version); use --shading pixel")
+        raise UsageError(f"--frames must be >= 1, got {frames}")
+    if axis is not None:
+        ax = [float(x) for x in axis]
+        if len(ax) != 3 or not any(ax):
+            raise UsageError(f"--axis expects X,Y,Z (not all 0), got {axis!r}")
+    extra = {} if shading is None else {"shading": shading}
     name = os.path.basename(scene_path)
-    stem = os.path.splitext(name)[0]
-    out = out or os.path.join("out", stem + "_relight.gif")
-    try:
-        scene = V.load_scene(scene_path, **(params or {}))
-    except FileNotFoundError:
-        raise
-    except Exception as ex:
-        raise UsageError(f"mi_shprod: cannot load {scene_path}: {str(ex).splitlines()[0]}") from None
+    out = os.fspath(out or os.path.join("out", os.path.splitext(name)[0] + "_relight.gif"))
+    check_output(out, folder=not out.lower().endswith(".gif"))          # all before any rendering
+    check_scene_file(scene_path)
+    say, v = _start(variant, out_stream, quiet)
+    scene = load_scene_file(scene_path, **(params or {}))
     env, key = envmap_param(scene)
-    file_props = V.prt_properties(scene_path) if str(scene_path).endswith(".xml") else {}
-    integ = _integrator(scene, {**file_props, **(props or {}), **extra})
+    integ = _integrator(scene, {**_file_props(scene_path), **(props or {}), **extra})
     film = scene.sensors()[0].film()
     W, H = (int(x) for x in film.crop_size())
     spp_eff = spp or scene.sensors()[0].sampler().sample_count()
     mp = mi.traverse(scene)
     T0 = mi.Transform4f(mp[key])
+    if axis is None:                    # the file's relight_axis, else the envmap's up axis
+        ax, source = default_relight_axis(scene_path, T0)
+    shown = ", ".join(f"{round(x, 6) + 0.0:g}" for x in ax)
     say(f"mi_shprod relight: {name} | variant {v} | {W}x{H} px, {spp_eff} spp | {frames} frames, "
-        f"{rotate:g} deg about ({', '.join(f'{x:g}' for x in ax)}) of envmap '{key}'"
+        f"{rotate:g} deg about ({shown}){f' ({source})' if axis is None else ''} of envmap '{key}'"
         + (f" | shading {extra['shading']}" if "shading" in extra else ""))
 
     def render(i):
@@ -477,14 +445,12 @@ def relight_file(scene_path, out: str | None = None, frames: int = 72, rotate: f
             bar = tqdm(total=frames - 1, desc="relight", unit="frame", file=sys.stderr, leave=False)
         t_loop = time.perf_counter()
         for i in range(1, int(frames)):
-            before = integ.state
             arr, secs, t_img = render(i)
-            tm = integ.timings
-            changed = integ.state is not before     # else the state (and its timings) are the last frame's
+            tm, ch = integ.timings, integ.changes      # ch: what this frame redid (typed)
+            changed = not ch.none                      # else the plan (and its timings) are the last frame's
             rec.append(dict(frame_s=secs, shading_s=float(tm.get("shading", 0.0)), image_s=t_img,
                             lighting_s=float(tm.get("precompute.lighting", 0.0)) if changed else 0.0,
-                            relit=changed and "lighting (rotated/scaled)" in integ.state.reused,
-                            unchanged=not changed))
+                            relit=changed and ch.lighting.relit, unchanged=not changed))
             imgs.append(_rgb8(arr, exposure))
             if bar is not None:
                 bar.update(1)
@@ -496,6 +462,7 @@ def relight_file(scene_path, out: str | None = None, frames: int = 72, rotate: f
         mp.update()
     kind, where, stored = write_animation(imgs, out, gif_fps)
     report = {"scene": scene_path, "variant": v, "frames": int(frames), "spp": spp_eff, "first_s": first,
+              "axis": tuple(ax),
               "out": where, "kind": kind, "stored_frames": stored, "timings": dict(integ.timings)}
     if rec:
         n = len(rec)
@@ -527,7 +494,7 @@ def cache_command(clear: bool = False, directory: str | None = None, out_stream=
     try:
         lines, result = command(clear, directory)
     except (ValueError, OSError) as ex:
-        raise UsageError(f"mi_shprod: {ex}") from None
+        raise UsageError(str(ex)) from None
     print("\n".join(lines), file=out_stream or sys.stdout, flush=True)
     return result
 
@@ -535,16 +502,25 @@ def cache_command(clear: bool = False, directory: str | None = None, out_stream=
 # ---------------------------------------------------------------------------
 # argument parsing
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as :class:`UsageError` (one line, the command named)
+    instead of its usage text and ``exit(2)``: so every user error of every command
+    goes through :func:`main`'s one handler."""
+
+    def error(self, message):
+        cmd = self.prog[len(PROG):].strip() or None
+        raise UsageError(f"{message} (see {self.prog} --help)", command=cmd)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=PROG,
-                                 description="SH PRT rendering with generalized SH products (Mitsuba 3).")
+    ap = _Parser(prog=PROG, description="SH PRT rendering with generalized SH products (Mitsuba 3).")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("render", help="render a scene file with the shprt integrator")
     r.add_argument("scene", help="Mitsuba scene XML")
     r.add_argument("-o", "--output", help="output image, .exr (linear) or .png (sRGB 8-bit); the other format "
                                           "is written next to it; default out/<scene>.exr")
     r.add_argument("--spp", type=_positive_int, help="samples per pixel >= 1 (default: the scene's sampler)")
-    r.add_argument("--variant", help="Mitsuba variant (default: cuda_ad_rgb if available, else llvm_ad_rgb)")
+    r.add_argument("--variant", help=VARIANT_HELP)
     r.add_argument("--reference", action="store_true",
                    help="also render path (max_depth=2) and print relative MSE, PSNR and speed ratio")
     _reference_args(r)
@@ -555,14 +531,15 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="render the default scene and compare with the path tracer")
     d.add_argument("--spp", type=_positive_int, default=16, help="shprt samples per pixel (default 16)")
     _reference_args(d)
-    d.add_argument("--variant")
+    d.add_argument("--variant", help=VARIANT_HELP)
     d.add_argument("-o", "--output", help="output EXR (default out/demo.exr)")
     v = sub.add_parser("validate", help="PRT | path-traced reference | difference picture with its numbers")
     v.add_argument("scene", nargs="?", help="scene file or short name a, a_sky, b, c (default a)")
     v.add_argument("-o", "--output", help="PNG (default docs/images/side_by_side.png; numbers in .txt next to it)")
     v.add_argument("--spp", type=_positive_int, help="shprt samples per pixel (default: the scene's)")
     v.add_argument("--ref-spp", type=_positive_int, default=256, help="reference spp per seed (default 256)")
-    v.add_argument("--seeds", type=_positive_int, default=8, help="number of reference seeds >= 2 (default 8)")
+    v.add_argument("--seeds", type=_seed_count, default=8,
+                   help=f"number of reference seeds, >= 2: {REF_SEEDS_WHY} (default 8)")
     v.add_argument("--variant", help="Mitsuba variant (default llvm_ad_rgb)")
     v.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="scene load parameter, e.g. resx=128")
@@ -571,27 +548,37 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--frames", type=_positive_int, default=72, help="frames (default 72)")
     rl.add_argument("--rotate", type=float, default=360.0,
                     help="degrees the envmap turns over all frames (default 360: frame i at 360*i/frames)")
-    rl.add_argument("--axis", default="0,0,1", help="rotation axis in world space (default 0,0,1)")
+    rl.add_argument("--axis", type=_axis, default=None,
+                    help="rotation axis X,Y,Z in world space (default: the envmap's own up axis, its to_world "
+                         "applied to its local +Y, so the sky turns about its zenith: 0,1,0 for an envmap "
+                         "without to_world; a scene file may declare <default name=\"relight_axis\" "
+                         "value=\"X,Y,Z\"/> for an envmap painted in world axes)")
     rl.add_argument("-o", "--output", help="output GIF (default out/<scene>_relight.gif); a name without "
                                            ".gif is a folder of PNG frames")
     rl.add_argument("--shading", choices=("pixel", "vertex"),
-                    help="shprt shading mode (default: the integrator's; vertex needs its 'shading' property)")
+                    help="shprt shading mode: per pixel, or per mesh vertex, interpolated (default: the "
+                         "integrator's)")
     rl.add_argument("--spp", type=_positive_int, help="samples per pixel (default: the scene's sampler)")
-    rl.add_argument("--variant", help="Mitsuba variant (default: cuda_ad_rgb if available, else llvm_ad_rgb)")
+    rl.add_argument("--variant", help=VARIANT_HELP)
     rl.add_argument("--set", action="append", metavar="NAME=VALUE", help="shprt property (as for render)")
     rl.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="scene load parameter, e.g. resx=128")
-    rl.add_argument("--gif-fps", type=float, default=24.0, help="playback rate of the GIF (default 24)")
+    rl.add_argument("--gif-fps", type=float, default=24.0, help="playback rate of the GIF, > 0 (default 24)")
     rl.add_argument("--exposure", type=float, default=1.0, help="linear exposure before sRGB (default 1)")
     rl.add_argument("--no-progress", action="store_true", help="no progress bar")
     rl.add_argument("-q", "--quiet", action="store_true")
     c = sub.add_parser("cache", help="show (--info) or empty (--clear) the disk cache")
     g = c.add_mutually_exclusive_group()
-    g.add_argument("--info", action="store_true", help="directory, entries, size, cap, times (default)")
-    g.add_argument("--clear", action="store_true", help="delete the cache's entries")
+    g.add_argument("--info", action="store_true",
+                   help="directory, entries, size, cap, times, temporary files of interrupted writes (default)")
+    g.add_argument("--clear", action="store_true",
+                   help="delete the cache's entries and the temporary files of interrupted writes")
     c.add_argument("--dir", help="cache directory (default: $MI_SHPROD_CACHE, else "
                                  "$XDG_CACHE_HOME/mi_shprod, else ~/.cache/mi_shprod)")
     return ap
+
+
+VARIANT_HELP = "Mitsuba variant, llvm_* or cuda_* RGB/mono (default: cuda_ad_rgb if available, else llvm_ad_rgb)"
 
 
 def _axis(text):
@@ -599,48 +586,65 @@ def _axis(text):
         ax = tuple(float(x) for x in text.split(","))
     except ValueError:
         ax = ()
-    if len(ax) != 3 or not any(ax):
-        raise UsageError(f"mi_shprod: --axis expects X,Y,Z (not all 0), got {text!r}")
+    if len(ax) != 3 or not any(ax) or not all(np.isfinite(ax)):
+        raise argparse.ArgumentTypeError(f"expects X,Y,Z (three finite numbers, not all 0), got {text!r}")
     return ax
+
+
+def _seed_count(text):
+    v = _positive_int(text)
+    if v < 2:
+        raise argparse.ArgumentTypeError(f"needs >= 2 seeds ({REF_SEEDS_WHY}), got {v}")
+    return v
 
 
 def _reference_args(p):
     p.add_argument("--ref-spp", type=_positive_int, default=1024,
-                   help="reference samples per pixel in all (default 1024)")
-    p.add_argument("--ref-seeds", type=_positive_int, default=4,
-                   help="reference renders (seeds) the samples are split over, >= 2 (default 4)")
+                   help="reference samples per pixel in all, >= 2 (default 1024)")
+    p.add_argument("--ref-seeds", type=_seed_count, default=4,
+                   help=f"reference renders (seeds) the samples are split over, >= 2: {REF_SEEDS_WHY}; fewer "
+                        "when --ref-spp is smaller (default 4)")
     p.add_argument("--no-ref-cache", action="store_true", help="render the reference even if it is cached")
 
 
+def _run(a):
+    if a.cmd == "render":
+        render_file(a.scene, out=a.output, spp=a.spp, variant=a.variant, reference=a.reference,
+                    ref_spp=a.ref_spp, ref_seeds=a.ref_seeds, ref_cache=not a.no_ref_cache,
+                    props=parse_props(a.set), quiet=a.quiet)
+    elif a.cmd == "relight":
+        if not a.gif_fps > 0:
+            raise UsageError(f"--gif-fps must be > 0, got {a.gif_fps}")
+        relight_file(a.scene, out=a.output, frames=a.frames, rotate=a.rotate, axis=a.axis,
+                     shading=a.shading, spp=a.spp, variant=a.variant, props=parse_props(a.set),
+                     params=parse_params(a.param), gif_fps=a.gif_fps, exposure=a.exposure,
+                     progress=not a.no_progress, quiet=a.quiet)
+    elif a.cmd == "cache":
+        from .prt.common import logs  # noqa: F401  (the cache's warnings, e.g. a bad cap, reach stderr)
+        cache_command(clear=a.clear, directory=a.dir)
+    elif a.cmd == "demo":
+        demo(spp=a.spp, ref_spp=a.ref_spp, variant=a.variant, out=a.output, ref_seeds=a.ref_seeds,
+             ref_cache=not a.no_ref_cache)
+    else:
+        validate(a.scene, a.output, spp=a.spp, ref_spp=a.ref_spp, seeds=a.seeds, variant=a.variant,
+                 params=parse_params(a.param))
+
+
 def main(argv=None) -> int:
-    a = build_parser().parse_args(argv)
+    """The command line; every user error (:func:`user_error`, argparse's included) is
+    one line ``mi_shprod <command>: error: <message>`` on stderr and exit status 2."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cmd = next((x for x in argv if not x.startswith("-")), None)
     try:
-        if a.cmd == "render":
-            render_file(a.scene, out=a.output, spp=a.spp, variant=a.variant, reference=a.reference,
-                        ref_spp=a.ref_spp, ref_seeds=a.ref_seeds, ref_cache=not a.no_ref_cache,
-                        props=parse_props(a.set), quiet=a.quiet)
-        elif a.cmd == "relight":
-            if not a.gif_fps > 0:
-                raise UsageError(f"mi_shprod: --gif-fps must be > 0, got {a.gif_fps}")
-            relight_file(a.scene, out=a.output, frames=a.frames, rotate=a.rotate, axis=_axis(a.axis),
-                         shading=a.shading, spp=a.spp, variant=a.variant, props=parse_props(a.set),
-                         params=parse_params(a.param), gif_fps=a.gif_fps, exposure=a.exposure,
-                         progress=not a.no_progress, quiet=a.quiet)
-        elif a.cmd == "cache":
-            cache_command(clear=a.clear, directory=a.dir)
-        elif a.cmd == "demo":
-            demo(spp=a.spp, ref_spp=a.ref_spp, variant=a.variant, out=a.output, ref_seeds=a.ref_seeds,
-                 ref_cache=not a.no_ref_cache)
-        else:
-            if a.seeds < 2:
-                raise UsageError("mi_shprod: --seeds must be >= 2 (the reference's noise is measured "
-                                 "from the spread of its renders)")
-            validate(a.scene, a.output, spp=a.spp, ref_spp=a.ref_spp, seeds=a.seeds, variant=a.variant,
-                     params=parse_params(a.param))
-    except UsageError as ex:
-        print(str(ex), file=sys.stderr)
-        return 2
-    except FileNotFoundError as ex:          # a scene file, or the scenes folder (ScenesNotFound)
-        print(f"mi_shprod: {ex.args[0] if ex.args else ex}", file=sys.stderr)
+        a = build_parser().parse_args(argv)
+        cmd = a.cmd
+        _run(a)
+    except BaseException as ex:         # noqa: B902 - UsageError is a SystemExit
+        msg = user_error(ex)
+        if msg is None:
+            raise
+        cmd = getattr(ex, "command", None) or cmd
+        line = " ".join(msg.split())
+        print(f"mi_shprod{' ' + cmd if cmd else ''}: error: {line}", file=sys.stderr, flush=True)
         return 2
     return 0

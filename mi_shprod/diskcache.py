@@ -18,6 +18,15 @@ another process deleted first is simply skipped. Loads never walk the
 directory; a save lists it (one level of sub-folders). ``python -m mi_shprod
 cache --info`` / ``--clear`` show and empty it (:func:`info`, :func:`clear`).
 
+Temporary files (:func:`temporaries`): a write that was killed (SIGKILL, power
+loss) before its ``os.replace`` leaves its temporary file behind, ``.tmp-*.npz``
+in an entry folder (:meth:`Cache.save`) or ``<key>.npz.tmp<pid>.npz`` in
+``refs/`` (the validation's references). They are no entries, yet use disk:
+:func:`enforce_cap` deletes those not written to for :data:`TMP_GRACE_S`
+seconds and counts the younger ones (which may belong to a writer in another
+process) against the cap; :func:`info` lists them; :func:`clear` deletes them
+all (a writer whose temporary file vanished skips that one entry).
+
 Keys are SHA-256 hashes of
 everything a precomputed vector depends on: the geometry of *every* shape in the
 scene (visibility at one shape depends on all occluders), the shape itself and
@@ -43,6 +52,7 @@ import logging
 import os
 import re
 import tempfile
+import time
 import zipfile
 
 import numpy as np
@@ -53,8 +63,11 @@ MAX_ENV_VAR = "MI_SHPROD_CACHE_MAX_MB"
 DEFAULT_MAX_BYTES = 2 << 30          # 2 GiB
 MB = 1 << 20
 REFS = "refs"                        # sub-folder of the validation's references
+TMP_GRACE_S = 3600                   # a temporary file younger than this may be a live write
 _ENTRY = re.compile(r"^[0-9a-f]{64}\.npz$")
 _PREFIX = re.compile(r"^[0-9a-f]{2}$")
+# Cache.save's tempfile.mkstemp(prefix=".tmp-", suffix=".npz"); the references' <key>.npz.tmp<pid>.npz
+_TMP = re.compile(r"^(\.tmp-[A-Za-z0-9_]+|[0-9a-f]{64}\.npz\.tmp\d+)\.npz$")
 # "mi_shprod.cache": the Mitsuba layer forwards its warnings to Mitsuba's logger
 # (mi_shprod.prt.common.logs); without it they reach Python's logging as usual
 log = logging.getLogger("mi_shprod.cache")
@@ -105,10 +118,11 @@ def is_entry(directory: str, path: str) -> bool:
     return parts[0] == REFS or (_PREFIX.match(parts[0]) is not None and parts[1].startswith(parts[0]))
 
 
-def entries(directory: str) -> list[tuple[str, int, int]]:
-    """The cache entries under ``directory`` (see :func:`is_entry`) as ``(path, bytes,
-    mtime_ns)``, least recently used first; one level of sub-folders is listed, files
-    deleted meanwhile by another process are skipped."""
+def _scan(directory: str, pattern) -> list[tuple[str, int, int]]:
+    """Files of the entry sub-folders of ``directory`` whose names match ``pattern``
+    (and, outside ``refs``, start with the folder's name where ``pattern`` is
+    :data:`_ENTRY`), as ``(path, bytes, mtime_ns)``, oldest first; files deleted
+    meanwhile by another process are skipped."""
     out = []
     try:
         subs = [e for e in os.scandir(directory) if e.name == REFS or _PREFIX.match(e.name)]
@@ -122,7 +136,8 @@ def entries(directory: str) -> list[tuple[str, int, int]]:
         except (FileNotFoundError, NotADirectoryError):
             continue
         for f in files:
-            if not _ENTRY.match(f.name) or (sub.name != REFS and not f.name.startswith(sub.name)):
+            if not pattern.match(f.name) or (pattern is _ENTRY and sub.name != REFS
+                                             and not f.name.startswith(sub.name)):
                 continue
             try:
                 if not f.is_file(follow_symlinks=False):
@@ -135,6 +150,20 @@ def entries(directory: str) -> list[tuple[str, int, int]]:
     return out
 
 
+def entries(directory: str) -> list[tuple[str, int, int]]:
+    """The cache entries under ``directory`` (see :func:`is_entry`) as ``(path, bytes,
+    mtime_ns)``, least recently used first; one level of sub-folders is listed, files
+    deleted meanwhile by another process are skipped."""
+    return _scan(directory, _ENTRY)
+
+
+def temporaries(directory: str) -> list[tuple[str, int, int]]:
+    """The temporary files of writes under ``directory`` (module docstring: finished
+    ones are renamed, so these are live writes or leftovers of killed ones) as
+    ``(path, bytes, mtime_ns)``, oldest first."""
+    return _scan(directory, _TMP)
+
+
 def touch(path: str):
     """Mark an entry as used now (its mtime is the LRU clock); errors are ignored."""
     try:
@@ -143,58 +172,79 @@ def touch(path: str):
         pass
 
 
-def enforce_cap(directory: str, keep=(), cap: int | None | str = "env") -> list[str]:
-    """Delete least recently used entries of ``directory`` until their total size is at most
-    ``cap`` bytes (default :func:`max_bytes`; None: no cap), never those in ``keep``.
-    Returns the deleted paths. Tolerates entries deleted concurrently."""
+def enforce_cap(directory: str, keep=(), cap: int | None | str = "env", grace_s: float = TMP_GRACE_S) -> list[str]:
+    """Delete the temporary files of ``directory`` not written to for ``grace_s``
+    seconds (leftovers of killed writes, :func:`temporaries`), then least recently
+    used entries until the entries and the younger temporary files together take at
+    most ``cap`` bytes (default :func:`max_bytes`; None: no cap), never those in
+    ``keep``. Returns the deleted paths. Tolerates files deleted concurrently."""
     cap = max_bytes() if cap == "env" else cap
-    if cap is None:
-        return []
-    ents = entries(directory)
-    total = sum(e[1] for e in ents)
-    keep = {os.path.abspath(k) for k in keep if k}
     removed = []
+    total = 0
+    old = time.time_ns() - int(grace_s * 1e9)
+    for path, size, mtime in temporaries(directory):
+        if mtime >= old:
+            total += size                      # may be a live write in another process
+        elif _unlink(path) == "deleted":
+            removed.append(path)
+    if cap is None:
+        return removed
+    ents = entries(directory)
+    total += sum(e[1] for e in ents)
+    keep = {os.path.abspath(k) for k in keep if k}
+    n_tmp = len(removed)
     for path, size, _ in ents:
         if total <= cap:
             break
         if os.path.abspath(path) in keep:
             continue
-        try:
-            os.unlink(path)
+        done = _unlink(path)
+        if done == "deleted":
             removed.append(path)
-        except FileNotFoundError:
-            pass                               # another process evicted it first
-        except OSError as ex:
-            log.warning("shprt: cannot evict cache entry %s (%s)", path, ex)
-            continue
-        total -= size
-    if removed:
+        if done:                               # deleted, or another process evicted it first
+            total -= size
+    if len(removed) > n_tmp:
         log.info("shprt: cache %s over its cap of %.0f MB: evicted %d least recently used entries",
-                 directory, cap / MB, len(removed))
+                 directory, cap / MB, len(removed) - n_tmp)
     return removed
 
 
+def _unlink(path: str) -> str | None:
+    """Delete ``path``: ``'deleted'``, ``'gone'`` (another process deleted it first) or
+    None (it cannot be deleted; a warning)."""
+    try:
+        os.unlink(path)
+        return "deleted"
+    except FileNotFoundError:
+        return "gone"
+    except OSError as ex:
+        log.warning("shprt: cannot delete cache file %s (%s)", path, ex)
+        return None
+
+
 def info(directory: str) -> dict:
-    """``{dir, exists, entries, refs, bytes, cap, oldest, newest}`` (times: mtime in s, or None)."""
+    """``{dir, exists, entries, refs, bytes, cap, oldest, newest, temporaries, temp_bytes,
+    grace_s}`` (times: mtime in s, or None; ``temporaries``: :func:`temporaries`)."""
     ents = entries(directory)
+    tmps = temporaries(directory)
     return {"dir": os.path.abspath(directory), "exists": os.path.isdir(directory), "entries": len(ents),
             "refs": sum(os.path.basename(os.path.dirname(p)) == REFS for p, _, _ in ents),
             "bytes": sum(e[1] for e in ents), "cap": max_bytes(),
-            "oldest": ents[0][2] / 1e9 if ents else None, "newest": ents[-1][2] / 1e9 if ents else None}
+            "oldest": ents[0][2] / 1e9 if ents else None, "newest": ents[-1][2] / 1e9 if ents else None,
+            "temporaries": tmps, "temp_bytes": sum(t[1] for t in tmps), "grace_s": TMP_GRACE_S}
 
 
 def clear(directory: str) -> tuple[list[str], int, list[str]]:
     """Delete every cache entry of ``directory`` (only files named like entries, see
-    :func:`is_entry`) and the entry sub-folders left empty. Returns ``(deleted files,
-    their bytes, deleted folders)``."""
+    :func:`is_entry`), every temporary file of a write (:func:`temporaries`, young ones
+    included: clearing is the user's explicit request, and a writer whose temporary
+    file vanished only skips that entry) and the entry sub-folders left empty.
+    Returns ``(deleted files, their bytes, deleted folders)``."""
     removed, freed = [], 0
-    for path, size, _ in entries(directory):
-        try:
-            os.unlink(path)
-        except FileNotFoundError:
-            continue
-        removed.append(path)
-        freed += size
+    for path, size, _ in entries(directory) + temporaries(directory):
+        if _unlink(path) == "deleted":
+            removed.append(path)
+            freed += size
     folders = []
     try:
         subs = sorted(e.path for e in os.scandir(directory)
@@ -218,7 +268,6 @@ def command(clear: bool = False, directory: str | None = None) -> tuple[list[str
     Without ``clear``: the directory, entry count, total size, cap and the oldest /
     newest entry's last use (:func:`info`); with it: :func:`clear` and what it deleted.
     A ``directory`` that is not one raises ValueError (the default one may not exist yet)."""
-    import time
     d = cache_dir(directory)
     if os.path.exists(d) and not os.path.isdir(d):
         raise ValueError(f"cache directory {d} is not a directory")
@@ -227,19 +276,28 @@ def command(clear: bool = False, directory: str | None = None) -> tuple[list[str
     mb = lambda n: f"{n / MB:.1f} MB"  # noqa: E731
     if clear:
         files, freed, folders = _clear(d)
+        n_tmp = sum(bool(_TMP.match(os.path.basename(f))) for f in files)
         lines = [f"removed {f}" for f in files] + [f"removed empty folder {f}" for f in folders]
-        lines.append(f"cleared {os.path.abspath(d)}: {len(files)} entries, {mb(freed)}")
+        lines.append(f"cleared {os.path.abspath(d)}: {len(files) - n_tmp} entries, {n_tmp} temporary "
+                     f"files, {mb(freed)}")
         return lines, {"dir": os.path.abspath(d), "removed": files, "bytes": freed, "folders": folders}
     st = info(d)
     stamp = lambda t: time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t)) if t else "-"  # noqa: E731
     src = f"${MAX_ENV_VAR}" if os.environ.get(MAX_ENV_VAR, "").strip() else "default"
+    now = time.time()
+    tmps = [f"  {p} ({mb(n)}, last written {stamp(t / 1e9)}"
+            + (", a killed write: removed by the next save" if now - t / 1e9 > TMP_GRACE_S else
+               f", younger than {TMP_GRACE_S} s: may be a write in progress") + ")"
+            for p, n, t in st["temporaries"]]
     return [f"cache directory: {st['dir']}{'' if st['exists'] else ' (does not exist yet)'}",
             f"entries: {st['entries']} ({st['entries'] - st['refs']} visibility, {st['refs']} reference)",
             f"total size: {mb(st['bytes'])}",
             f"cap: {'none' if st['cap'] is None else mb(st['cap'])} ({src}); least recently used entries "
             "are evicted after each save",
             f"oldest entry (last used): {stamp(st['oldest'])}",
-            f"newest entry (last used): {stamp(st['newest'])}"], st
+            f"newest entry (last used): {stamp(st['newest'])}",
+            f"temporary files of interrupted writes: {len(tmps)}, {mb(st['temp_bytes'])}"
+            + (" (counted against the cap; --clear removes them)" if tmps else "")] + tmps, st
 
 
 class Hasher:
@@ -355,6 +413,10 @@ class Cache:
                 np.savez(f, __meta__=np.array(json.dumps(record)), **arrays)
             os.replace(tmp, p)
         except OSError as ex:
+            if isinstance(ex, FileNotFoundError) and not os.path.lexists(tmp):
+                # another process removed the temporary file (``cache --clear``): skip this entry only
+                log.info("shprt: the temporary file of cache entry %s was removed meanwhile; not stored", p)
+                return None
             try:
                 os.unlink(tmp)
             except OSError:

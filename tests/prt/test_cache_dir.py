@@ -1,4 +1,5 @@
-"""The disk cache's location, size cap / LRU eviction and ``python -m mi_shprod cache``
+"""The disk cache's location, size cap / LRU eviction, leftover temporary files of
+killed writes, where its warnings go, and ``python -m mi_shprod cache``
 (:mod:`mi_shprod.diskcache`). No rendering: entries are written through
 :class:`~mi_shprod.diskcache.Cache` directly."""
 import os
@@ -6,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from mi_shprod import diskcache as C
 
@@ -185,10 +187,138 @@ def test_cache_command_defaults_to_the_environment_and_errors(tmp_path):
 
     r = run_cli("--info", "--dir", str(tmp_path / "missing"))
     assert r.returncode == 2
-    assert r.stderr.strip().count("\n") == 0 and r.stderr.startswith("mi_shprod: ")
+    assert r.stderr.strip().count("\n") == 0
+    assert r.stderr.startswith(f"mi_shprod cache: error: cache directory not found: {tmp_path / 'missing'}")
     f = tmp_path / "file"
     f.write_text("x")
     r = run_cli("--clear", "--dir", str(f))
-    assert r.returncode == 2 and r.stderr.startswith("mi_shprod: ") and f.exists()
+    assert r.returncode == 2 and r.stderr.startswith("mi_shprod cache: error: ") and f.exists()
     r = run_cli("--info", "--clear")
     assert r.returncode == 2                                    # argparse: not both
+
+
+# ----------------------------------------------------------------------------- killed writes
+
+def leftover(folder, name, size, age):
+    """A temporary file as a killed write leaves it: ``size`` bytes, mtime ``age`` s ago."""
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / name
+    p.write_bytes(b"\0" * size)
+    t = os.stat(p).st_mtime - age
+    os.utime(p, (t, t))
+    return p
+
+
+def test_stale_temporary_files_are_removed_and_fresh_ones_count_against_the_cap(monkeypatch, tmp_path):
+    monkeypatch.delenv("MI_SHPROD_CACHE_MAX_MB", raising=False)
+    d = tmp_path / "c"
+    cache = C.Cache(str(d))
+    a = put(cache, 1, age=50)
+    k = key(1)
+    stale = leftover(d / k[:2], ".tmp-abc123_x.npz", 300_000, C.TMP_GRACE_S + 60)
+    stale_ref = leftover(d / "refs", key(2) + ".npz.tmp4242.npz", 300_000, C.TMP_GRACE_S + 60)
+    fresh = leftover(d / key(3)[:2], ".tmp-zz9.npz", 400_000, 5)
+    stranger = leftover(d / k[:2], "notes.tmp", 10, 10 * C.TMP_GRACE_S)         # not a temporary file
+    assert {p for p, _, _ in C.temporaries(str(d))} == {str(stale), str(stale_ref), str(fresh)}
+    # entry a + the fresh temporary file exceed a cap of (size a + 100 kB): a goes, fresh stays
+    size_a = os.path.getsize(a)
+    monkeypatch.setenv("MI_SHPROD_CACHE_MAX_MB", repr((size_a + 300_000) / 2 ** 20))
+    b = put(cache, 4)                                  # the save runs enforce_cap
+    assert not stale.exists() and not stale_ref.exists()
+    assert fresh.exists() and stranger.exists() and os.path.isfile(b)
+    assert not os.path.exists(a)                       # a + b + fresh > cap; b is kept
+    total = sum(n for _, n, _ in C.entries(str(d))) + sum(n for _, n, _ in C.temporaries(str(d)))
+    assert total == os.path.getsize(b) + 400_000
+
+
+def test_enforce_cap_without_a_cap_still_removes_stale_temporaries(tmp_path):
+    d = tmp_path / "c"
+    stale = leftover(d / "ab", ".tmp-q1.npz", 1000, 2 * C.TMP_GRACE_S)
+    fresh = leftover(d / "ab", ".tmp-q2.npz", 1000, 0)
+    assert C.enforce_cap(str(d), cap=None) == [str(stale)]
+    assert fresh.exists()
+    assert C.enforce_cap(str(d), cap=None, grace_s=0) == [str(fresh)]
+
+
+def test_cache_command_lists_and_clears_temporary_files(tmp_path):
+    d = tmp_path / "c"
+    put(C.Cache(str(d)), 1, n=100)
+    old = leftover(d / key(1)[:2], ".tmp-old1.npz", 2 * 2 ** 20, 2 * C.TMP_GRACE_S)
+    new = leftover(d / "refs", key(5) + ".npz.tmp77.npz", 2 ** 20, 1)
+    r = run_cli("--info", "--dir", str(d))
+    assert r.returncode == 0, r.stderr
+    assert "entries: 1 (1 visibility, 0 reference)" in r.stdout
+    assert "temporary files of interrupted writes: 2, 3.0 MB" in r.stdout
+    lines = r.stdout.splitlines()
+    assert any(str(old) in ln and "2.0 MB" in ln and "removed by the next save" in ln for ln in lines)
+    assert any(str(new) in ln and "1.0 MB" in ln and "write in progress" in ln for ln in lines)
+    r = run_cli("--clear", "--dir", str(d))
+    assert r.returncode == 0, r.stderr
+    assert f"removed {old}" in r.stdout and f"removed {new}" in r.stdout
+    assert "1 entries, 2 temporary files" in r.stdout
+    assert not old.exists() and not new.exists()
+    assert C.entries(str(d)) == [] and C.temporaries(str(d)) == []
+
+
+def test_a_save_whose_temporary_file_was_cleared_skips_that_entry_only(tmp_path, monkeypatch):
+    cache = C.Cache(str(tmp_path / "c"))
+    real = os.replace
+
+    def cleared_meanwhile(src, dst):          # `cache --clear` ran between the write and the rename
+        os.unlink(src)
+        return real(src, dst)
+
+    monkeypatch.setattr(C.os, "replace", cleared_meanwhile)
+    assert cache.save(key(1), {"v": np.zeros(4)}) is None
+    monkeypatch.setattr(C.os, "replace", real)
+    assert cache.enabled and cache.save(key(2), {"v": np.zeros(4)}) is not None
+
+
+# ----------------------------------------------------------------------------- where warnings go
+
+@pytest.fixture
+def mitsuba_log(mi_variant, monkeypatch):
+    """The messages sent to Mitsuba's logger (``mi.Log``), as (level, text)."""
+    import mitsuba as mi
+    import mi_shprod.prt.common.logs  # noqa: F401  (installs the forwarding)
+    sent = []
+    monkeypatch.setattr(mi, "Log", lambda level, text: sent.append((level, text)))
+    return sent
+
+
+def test_a_corrupt_entry_warns_through_mitsubas_logger_once(tmp_path, mitsuba_log, capsys):
+    import importlib
+    import mitsuba as mi
+    from mi_shprod.prt.common import logs
+    importlib.reload(logs)                    # a second import adds no second handler
+    cache = C.Cache(str(tmp_path / "c"))
+    p = put(cache, 1, n=100)
+    with open(p, "r+b") as f:
+        f.write(b"garbage!")                  # no longer a zip file
+    assert cache.load(key(1)) is None
+    warns = [t for lvl, t in mitsuba_log if lvl == mi.LogLevel.Warn]
+    assert len(warns) == 1 and p in warns[0] and "invalid" in warns[0] and "recomputing" in warns[0]
+    assert "invalid" not in capsys.readouterr().err                     # not on stderr as well
+
+
+def test_a_bad_cap_warns_through_mitsubas_logger(monkeypatch, mitsuba_log):
+    import mitsuba as mi
+    monkeypatch.setenv("MI_SHPROD_CACHE_MAX_MB", "lots")
+    assert C.max_bytes() == C.DEFAULT_MAX_BYTES
+    assert [(lvl, "'lots'" in t and "MI_SHPROD_CACHE_MAX_MB" in t) for lvl, t in mitsuba_log] == \
+        [(mi.LogLevel.Warn, True)]
+
+
+def test_without_a_variant_cache_warnings_go_to_stderr_once(tmp_path):
+    code = ("import mi_shprod.prt.common.logs, mi_shprod.diskcache as C\n"
+            "import mitsuba as mi\n"
+            "assert mi.variant() is None\n"
+            "print(C.max_bytes())\n")
+    env = dict(os.environ, PYTHONPATH=ROOT, MI_SHPROD_CACHE_MAX_MB="-3")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("mi_shprod: warning: shprt: $MI_SHPROD_CACHE_MAX_MB='-3'"), \
+        r.stderr
+    r = run_cli("--info", "--dir", str(tmp_path), env_extra={"MI_SHPROD_CACHE_MAX_MB": "lots"})
+    assert r.returncode == 0 and r.stderr.count("MI_SHPROD_CACHE_MAX_MB='lots'") == 1, r.stderr

@@ -144,3 +144,23 @@ def test_cuda_check_script_runs_on_llvm(tmp_path):
     cases = {r["case"] for r in res["exactness"]}
     assert any("bilinear" in c for c in cases) and any("reverse AD" in c for c in cases)
     assert res["all_passed"], [r for r in res["exactness"] if not r["passed"]]
+
+
+def test_the_benchmarks_do_not_import_the_command_line():
+    """The scene-file helpers live below both (mi_shprod.validation.scenefiles): no bench
+    module imports mi_shprod.cli, and the CLI's names are the same objects."""
+    import ast
+    from mi_shprod import cli
+    from mi_shprod.validation import scenefiles
+    bench = os.path.join(ROOT, "mi_shprod", "bench")
+    offenders = []
+    for f in sorted(os.listdir(bench)):
+        if not f.endswith(".py"):
+            continue
+        for node in ast.walk(ast.parse(open(os.path.join(bench, f), encoding="utf-8").read())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[-1] == "cli" \
+                    or isinstance(node, ast.Import) and any(a.name == "mi_shprod.cli" for a in node.names):
+                offenders.append(f)
+    assert offenders == []
+    for name in ("pick_variant", "envmap_param", "UsageError"):
+        assert getattr(cli, name) is getattr(scenefiles, name)

@@ -11,13 +11,9 @@ import pytest
 import mi_shprod  # noqa: F401
 import mitsuba as mi
 
-from mi_shprod.prt.plan.properties import DEFAULTS as PROPS
 from mi_shprod.scenegen import relight as SR
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-HAS_SHADING = "shading" in PROPS
-NO_VERTEX = ("per-vertex shading not available yet: 'shading' is not a shprt property "
-             "(mi_shprod.prt.plan.properties.DEFAULTS)")
 pytestmark = pytest.mark.usefixtures("mi_variant")
 
 
@@ -46,8 +42,6 @@ def test_tiny_scene_builders(tmp_path):
 
 @pytest.mark.parametrize("shading", ["pixel", "vertex"])
 def test_relight_writes_a_gif_with_the_requested_frames(tiny_xml, tmp_path, shading):
-    if shading == "vertex" and not HAS_SHADING:
-        pytest.skip(NO_VERTEX)
     PIL = pytest.importorskip("PIL.Image")
     out = tmp_path / "anim.gif"
     r = _run("relight", tiny_xml, "--frames", "3", "--rotate", "360", "-o", str(out), "--shading", shading,
@@ -81,8 +75,85 @@ def test_relight_without_an_envmap_is_one_line_and_exit_2(tmp_path):
     r = _run("relight", str(xml), "--frames", "2", "-o", str(tmp_path / "x.gif"))
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("mi_shprod: relight: the scene has no envmap emitter"), r.stderr
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("mi_shprod relight: error: the scene has no envmap emitter (found: "
+                               "ConstantBackgroundEmitter)"), r.stderr
     assert not (tmp_path / "x.gif").exists()
+
+
+def _latitude_sky(tmp_path, to_world=""):
+    """A Y-up scene whose envmap varies with latitude only (brighter towards the image's
+    top row, local +Y): rotating it about its own up axis leaves the lighting unchanged,
+    about any other axis it does not."""
+    import numpy as np
+    img = np.broadcast_to(np.linspace(0.9, 0.02, 32, dtype=np.float32)[:, None, None], (32, 64, 3))
+    mi.Bitmap(np.ascontiguousarray(img)).write(str(tmp_path / "lat.exr"))
+    xml = tmp_path / "yup.xml"
+    xml.write_text(f"""<scene version="3.0.0">
+  <emitter type="envmap" id="env"><string name="filename" value="lat.exr"/>{to_world}</emitter>
+  <shape type="sphere"><bsdf type="diffuse"/></shape>
+  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/><translate y="-1"/>
+    <scale value="3"/></transform></shape>
+  <sensor type="perspective"><transform name="to_world"><lookat origin="1,2,5" target="0,0,0" up="0,1,0"/>
+    </transform><film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="12"/></film>
+    <sampler type="independent"><integer name="sample_count" value="1"/></sampler></sensor>
+</scene>""")
+    return str(xml)
+
+
+def _frames(folder):
+    import numpy as np
+    return [np.array(mi.Bitmap(str(folder / f)), dtype=np.int64) for f in sorted(os.listdir(folder))]
+
+
+def test_relight_turns_the_sky_about_the_envmaps_own_up_axis_by_default(tmp_path, capsys):
+    from mi_shprod import cli
+    xml = _latitude_sky(tmp_path)
+    common = ["--frames", "3", "--rotate", "240", "--no-progress", "--set", "cache=false"]
+    assert cli.main(["relight", xml, "-o", str(tmp_path / "default"), *common]) == 0
+    out = capsys.readouterr().out
+    assert "240 deg about (0, 1, 0) (the envmap up axis)" in out          # Y up: no to_world
+    frames = _frames(tmp_path / "default")
+    assert len(frames) == 3 and frames[0].max() > 20
+    assert max(abs(f - frames[0]).max() for f in frames) <= 1             # the sky turned about its zenith
+    # --axis still overrides: about world z the same sky tips over and the images change
+    assert cli.main(["relight", xml, "-o", str(tmp_path / "z"), "--axis", "0,0,1", *common]) == 0
+    assert "240 deg about (0, 0, 1) of envmap" in capsys.readouterr().out
+    z = _frames(tmp_path / "z")
+    assert abs(z[0] - frames[0]).max() <= 1 and abs(z[1] - z[0]).max() > 10
+
+
+def test_relight_default_axis_follows_the_envmaps_to_world(tmp_path, capsys):
+    from mi_shprod import cli
+    # local +Y rotated 90 deg about x goes to +z (a Z-up sky)
+    xml = _latitude_sky(tmp_path, '<transform name="to_world"><rotate x="1" angle="90"/></transform>')
+    rep = cli.relight_file(xml, out=str(tmp_path / "f"), frames=2, props={"cache": False}, progress=False,
+                           quiet=True)
+    assert [round(x, 6) + 0.0 for x in rep["axis"]] == [0.0, 0.0, 1.0]
+    a, b = _frames(tmp_path / "f")
+    assert abs(a - b).max() <= 1
+    with pytest.raises(SystemExit):
+        cli.main(["relight", "--help"])
+    assert "default: the envmap's own up axis" in " ".join(capsys.readouterr().out.split())
+
+
+def test_a_scene_file_may_declare_its_relight_axis(tmp_path, capsys):
+    """An envmap painted in world axes (the project's z-up scenes): the file's
+    ``relight_axis`` default wins over the envmap's own up axis; ``--axis`` over both."""
+    from mi_shprod import cli
+    xml = _latitude_sky(tmp_path)
+    text = open(xml).read().replace('<scene version="3.0.0">',
+                                    '<scene version="3.0.0">\n  <default name="relight_axis" value="0, 0, 1"/>')
+    open(xml, "w").write(text)
+    rep = cli.relight_file(xml, out=str(tmp_path / "f"), frames=2, props={"cache": False}, progress=False,
+                           quiet=True)
+    assert [round(x, 6) + 0.0 for x in rep["axis"]] == [0.0, 0.0, 1.0]
+    rep = cli.relight_file(xml, out=str(tmp_path / "g"), frames=2, axis=(1, 0, 0), props={"cache": False},
+                           progress=False, quiet=True)
+    assert [round(x, 6) + 0.0 for x in rep["axis"]] == [1.0, 0.0, 0.0]
+    for name in ("scene_a_diffuse", "scene_a_sky", "scene_b_glossy", "scene_c_spheres"):   # ours: z up
+        from mi_shprod.validation.scenes import xml_defaults
+        assert xml_defaults(os.path.join(ROOT, "scenes", name + ".xml"))["relight_axis"] == "0, 0, 1"
 
 
 def test_bench_relight_quick_writes_its_csv(tmp_path):
@@ -93,10 +164,9 @@ def test_bench_relight_quick_writes_its_csv(tmp_path):
     with open(out / "relight.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 4                                   # pixel/vertex x sphgrid/gaunt
+    assert {(r["mode"], r["method"]) for r in rows} == {(m, k) for m in ("pixel", "vertex")
+                                                        for k in ("sphgrid", "gaunt")}
     for row in rows:
-        if row["mode"] == "vertex" and not HAS_SHADING:
-            assert row["status"].startswith("skipped") and "'shading'" in row["status"]
-            continue
         assert row["status"] == "ok", row
         assert row["relit"] == "3/3" and float(row["fps"]) > 0 and float(row["relit_warm_ratio"]) > 0
         assert float(row["closure"]) < 1e-4                 # back at 0 deg after 360
