@@ -20,8 +20,9 @@ lanes (lighting shared by every shading point).
 Refused with a ``TypeError`` naming the argument: a list/tuple holding numpy
 arrays (ambiguous: the SoA form in numpy would be read as a ``[n², N]`` array;
 use ``np.stack(cols, axis=-1)`` or Dr.Jit Floats; plain nested Python float lists
-are numpy-like input), numpy masked arrays (their mask would be ignored; use
-``.filled(value)`` or ``.compressed()``), complex or non-numeric dtypes.
+are numpy-like input), ragged nested lists (rows of different lengths: the error
+names the first two rows that differ), numpy masked arrays (their mask would be
+ignored; use ``.filled(value)`` or ``.compressed()``), complex or non-numeric dtypes.
 
 numpy precision: float64, longdouble and integer inputs (in any byte order) are
 computed in float64; float32 and float16 in float32. Dr.Jit inputs mixing AD and
@@ -59,9 +60,41 @@ class Prepared:
         self.batch_shape = ()
 
 
+def _ragged(c, name):
+    """Where a nested list/tuple is not rectangular: a description naming the first
+    offending entries, or None. A Python walk over every entry, so only called once
+    numpy has refused the input."""
+    level = [(name, c)]
+    while level:
+        subs = [v for _, v in level]
+        seq = [isinstance(v, (list, tuple)) for v in subs]
+        if not any(seq):
+            return None
+        if not all(seq):
+            where, _ = level[seq.index(False)]
+            other, _ = level[seq.index(True)]
+            return f"{where} is a number but {other} is a list"
+        nxt = []
+        for where, v in level:
+            inner = [isinstance(x, (list, tuple)) for x in v]
+            if any(inner) and not all(inner):
+                i, j = inner.index(True), inner.index(False)
+                return f"{where}[{j}] is a number but {where}[{i}] is a list"
+            nxt += [(f"{where}[{i}]", x) for i, x in enumerate(v)]
+        lengths = {len(v) for _, v in level}
+        if len(lengths) > 1:
+            first = level[0]
+            odd = next((w, v) for w, v in level if len(v) != len(first[1]))
+            n = len(first[1])
+            return f"{first[0]} has {n} {'entry' if n == 1 else 'entries'} but {odd[0]} has {len(odd[1])}"
+        level = nxt
+    return None
+
+
 def check_form(c, name):
-    """Refuse numpy-like inputs whose meaning would be silently wrong: masked arrays
-    (the mask would be ignored) and lists/tuples holding numpy arrays (ambiguous)."""
+    """Refuse numpy-like inputs whose meaning would be silently wrong or that numpy
+    cannot convert: masked arrays (the mask would be ignored), lists/tuples holding
+    numpy arrays (ambiguous) and ragged nested lists (rows of different lengths)."""
     if isinstance(c, np.ma.MaskedArray):
         raise TypeError(f"{name}: numpy masked arrays are not supported (the mask would be ignored); "
                         "pass c.filled(value) or c.compressed() (an ndarray)")
@@ -73,6 +106,14 @@ def check_form(c, name):
             raise TypeError(f"{name}: a list/tuple of numpy arrays is ambiguous (a structure of arrays "
                             "would be read as an array [n², N]); pass one numpy array [..., n²], e.g. "
                             "np.stack(cols, axis=-1), or a list of n² Dr.Jit Floats")
+    if isinstance(c, (list, tuple)) and any(isinstance(v, (list, tuple)) for v in c):
+        try:
+            np.asarray(c)
+        except (TypeError, ValueError) as ex:   # numpy's "setting an array element with a sequence"
+            why = _ragged(c, name)
+            what = (f"a ragged nested {type(c).__name__} ({why}); every row needs the same length n²" if why
+                    else f"a nested {type(c).__name__} numpy cannot convert ({ex})")
+            raise TypeError(f"{name}: expected a numpy array [..., n²], got {what}") from None
 
 
 def is_double_dtype(dt) -> bool:
@@ -292,11 +333,11 @@ def prepare(coeffs, names=None) -> Prepared:
     return P
 
 
-def _aligned(a, dtype):
+def aligned(a, dtype=np.float32):
     """A 64-byte aligned contiguous array of ``dtype`` (the input itself when it already
-    is one, else a copy). Dr.Jit wraps numpy memory without a copy and its generated
-    code records the input's alignment, so unaligned arrays would change the kernel
-    hash and recompile at random."""
+    is one, else a copy): every numpy upload into a kernel goes through it. Dr.Jit
+    wraps numpy memory without a copy and its generated code records the input's
+    alignment, so unaligned arrays would change the kernel hash and recompile at random."""
     a = np.asarray(a)
     if a.dtype == np.dtype(dtype) and a.flags.c_contiguous and a.ctypes.data % 64 == 0:
         return a.reshape(-1)                  # already what Dr.Jit should see: no copy

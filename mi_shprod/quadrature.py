@@ -19,9 +19,13 @@ nodes in ``cos θ`` × ``N_φ`` uniform azimuths ``φ_j = 2π (j + o) / N_φ`` (
 degree ``<= min(2 N_θ - 1, N_φ - 1)`` exactly (any offset; any rotation ``frame``
 of the rule). Its users: :meth:`SphGrid.directions` (the product grid), the
 per-band rotation matrices of the lighting, the visibility rule (half-step
-offset), and, with caller-supplied θ nodes and weights (a graded rule around a
-pole) and a frame, the BRDF lobe rules. :func:`product_directions` turns any
-(θ nodes × φ nodes) product into unit directions, optionally in a rotated frame.
+offset), :func:`project_on_sphere` (the SH projection of a function of
+directions: an environment's sky, the scene generator's band-limited maps),
+and, with caller-supplied θ nodes and weights and a frame, the BRDF lobe rules
+(graded toward the lobe's pole) and the sun disk of a ``sunsky``.
+:func:`product_directions` turns any (θ nodes × φ nodes) product into unit
+directions, optionally in a rotated frame (the envmap's local frame of
+:mod:`mi_shprod.geometry` is one).
 
 Spherical grids
 ---------------
@@ -60,7 +64,7 @@ from functools import lru_cache
 import numpy as np
 
 from .resolution import grid_shape, round_trip_order, MAX_T
-from .sh import Y00, legendre_column, legendre_table, order_of, sh_lm
+from .sh import Y00, eval_sh, legendre_column, legendre_table, order_of, sh_lm
 
 
 def _table_order(n, name: str = "n") -> int:
@@ -150,6 +154,31 @@ def sphere_rule(theta, n_phi: int, phi_offset: float = 0.0, frame=None):
     phi = 2 * math.pi * (np.arange(n_phi) + phi_offset) / n_phi
     d = product_directions(z, s, phi, frame).reshape(-1, 3)
     return d, np.repeat(w * (2 * math.pi / n_phi), n_phi)
+
+
+def project_on_sphere(func, n: int, n_theta: int, n_phi: int, phi_offset: float = 0.5,
+                      chunk: int = 1 << 15):
+    """Order-``n`` SH projection of a function of directions by :func:`sphere_rule`
+    (``n_theta`` Gauss–Legendre nodes in cos θ × ``n_phi`` azimuths offset by
+    ``phi_offset`` steps).
+
+    ``func(d [K, 3]) -> [C, K]``: the function's ``C`` channels at unit directions
+    (conventions of :mod:`mi_shprod.sh`), called on ``chunk`` directions at a time.
+    Returns ``(coeffs [C, n²], energy [C])`` in float64, ``energy = ∫ f_c² dΩ`` by
+    the same rule. Exact for a band-limited ``f`` of order ``p`` when the rule is
+    exact for degree ``p + n - 2`` (``2 n_theta - 1`` and ``n_phi - 1`` at least that).
+    """
+    dirs, w = sphere_rule(n_theta, n_phi, phi_offset=phi_offset)
+    coeffs, energy = None, None
+    for s0 in range(0, dirs.shape[0], chunk):
+        d = dirs[s0:s0 + chunk]
+        Lv = np.asarray(func(d), dtype=np.float64)
+        ww = w[s0:s0 + chunk]
+        c = np.einsum("cn,n,ni->ci", Lv, ww, eval_sh(n, d))
+        e = np.einsum("cn,n->c", Lv * Lv, ww)
+        coeffs = c if coeffs is None else coeffs + c
+        energy = e if energy is None else energy + e
+    return coeffs, energy
 
 
 @lru_cache(maxsize=None)

@@ -39,16 +39,16 @@ products of ``D_1`` and ``D_{l-1}`` entries with constant coefficients: no
 trigonometric call, no Euler angles, no special case at any orientation. It is
 evaluated in two sparse stages, ``T = (D_{l-1} ⊗ D_1) C_lᵀ`` (≤ 5 terms per entry of
 a ``3(2l-1) × (2l+1)`` array) then ``D_l = C_l T`` (≤ 5 terms per entry), vectorized
-per band over all entries and over a batch of rotations (numpy, float64). An
-order-64 matrix (64 bands, the dense ``[4096, 4096]`` result) builds in ~0.06 s.
-The ``C_l`` tables depend on l only and are cached (``lru_cache``); nothing that
+per band over all entries and over a batch of rotations (numpy, float64), so
+even an order-64 matrix (64 bands, the dense ``[4096, 4096]`` result) is cheap to
+build (timings: ``docs/bench/compile_times.md``). The ``C_l`` tables depend on l only and are cached (``lru_cache``); nothing that
 depends on R is.
 
 Per-lane rotations in Dr.Jit
 ----------------------------
 The recursion written with Dr.Jit arithmetic costs ~20 operations per entry of
-every block: 16k operations for order 10, whose LLVM compilation took 5.4 s
-(superlinear in the kernel size; order 16 would be ~110k operations). Per-lane
+every block: 16k operations for order 10 and ~110k for order 16, and LLVM's
+compile time grows faster than linearly with the kernel size. Per-lane
 rotations (:func:`sh_rotate` with Dr.Jit or ``[N, 3, 3]`` rotations) therefore
 use the factorization of Pinchon & Hoggan (J. Phys. A 40, 1597 (2007))::
 
@@ -67,11 +67,9 @@ go through the angles (singular at gimbal lock): the angles use ``detach(R)`` an
 R's derivative enters to first order through the band generators ``L_k``
 (:func:`_generator_rows`), ``D(R) f ≈ D(R0) (f + Σ_k ω_k L_k f)`` with
 ``[ω]× = skew(R0ᵀ (R - R0))`` — the exact derivative of ``D(polar(R))``, smooth
-everywhere. Measured (LLVM, 2 shared and busy cores, 2^16 lanes, fresh kernel):
-order 10 compiles in 0.2–0.35 s (float32) / 0.35–0.45 s (float64) and runs in
-~0.02–0.03 s; order 16 compiles in 0.7–1.2 s / 1.8–3 s and runs in 0.03–0.1 s /
-0.1–0.3 s (later runs take the cached kernel). Agreement with the numpy matrices:
-~3e-6 (order 10) and ~7e-6 (order 16) in float32, ≤ 2e-14 in float64.
+everywhere. The compile and run times of these kernels are in
+``docs/bench/compile_times.md``. Agreement with the numpy matrices: ~3e-6
+(order 10) and ~7e-6 (order 16) in float32, ≤ 2e-14 in float64.
 
 Validation
 ----------
@@ -484,7 +482,7 @@ def _is_drjit_rotation(R):
 
 def _rotate_drjit(coeffs, R):
     import drjit as dr
-    from .forms import _aligned, finish, float_type, prepare
+    from .forms import aligned, finish, float_type, prepare
     P = prepare([coeffs], ["coeffs"])
     n = P.orders[0]
     cols = P.lane[0][1]
@@ -503,7 +501,7 @@ def _rotate_drjit(coeffs, R):
             raise ValueError(f"R: numpy rotations with Dr.Jit coefficients must be [3, 3] or [N, 3, 3], "
                              f"got shape {Rn.shape}")
         dt = np.float64 if dr.type_v(P.Float) == dr.VarType.Float64 else np.float32
-        ents = [P.Float(_aligned(Rn[:, i, j], dt)) for i in range(3) for j in range(3)]
+        ents = [P.Float(aligned(Rn[:, i, j], dt)) for i in range(3) for j in range(3)]
     if any(dr.is_diff_v(v) for v in ents if dr.is_array_v(v)) and not dr.is_diff_v(P.Float):
         P.Float = float_type(dr.backend_v(P.Float), dr.type_v(P.Float) == dr.VarType.Float64, ad=True)
         cols = [P.Float(v) for v in cols]
@@ -547,8 +545,8 @@ def sh_rotate(coeffs, R):
     numpy rotations are validated (finite, orthogonal to 1e-6, ``det R = +1``; then
     snapped to the nearest rotation); Dr.Jit rotations are not (module docstring).
 
-    Per-lane kernels: ~(2l+1)² operations per band; order 16 compiles in about a second
-    (module docstring for the measured times).
+    Per-lane kernels: ~(2l+1)² operations per band (module docstring; compile times
+    in ``docs/bench/compile_times.md``).
     """
     import drjit as dr
     from .forms import check_form

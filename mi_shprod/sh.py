@@ -18,8 +18,9 @@ Conventions (every module of mi_shprod follows these)
 * **Mitsuba directions** a world-space direction ``d = (x, y, z)`` is used as is:
   ``θ = acos(z)``, ``φ = atan2(y, x)``. SH coefficients of lighting, visibility
   and BRDFs are all expressed in *world* coordinates this way. (Mitsuba's
-  ``envmap`` is Y-up in its own local frame; :mod:`mi_shprod.prt.lighting.projection` maps its
-  pixels through the emitter's ``to_world`` to world directions first.)
+  ``envmap`` is Y-up in its own local frame: :mod:`mi_shprod.geometry` holds that
+  frame and the map from its pixels through the emitter's ``to_world`` to world
+  directions, which the lighting projection and the scene generator both use.)
 * **Normalization** orthonormal: ``∫ y_i y_j dΩ = δ_ij``; so ``∫ F dΩ = 2 sqrt(π) f_0``
   and ``∫ F G dΩ = <f, g>`` (paper Eq. 7-8).
 
@@ -38,12 +39,16 @@ Largest order
 ``MAX_ORDER = 64`` is the largest SH order accepted for an input or a basis
 (:func:`check_order`; products, :func:`eval_sh`, the Gaunt tensor and the
 integrator's order properties all use it). It is set by what the Dr.Jit
-product kernel compiles in bounded time: the first call of a k = 3
-``product_integral`` (4096 lanes, float32, LLVM, fresh kernel cache) took 4 s
-at n = 32, 13 s at n = 48 and 37 s at n = 64 (0.6 GB peak RSS), while n = 100 was
-reported to take ~390 s to compile and n = 256 not to finish in 13 min. Internal full-order
-products and grid analyses (order up to ``n_G = Σn_i - k + 1``) are not limited
-by it.
+product kernel compiles in bounded time: the first-call compile time of a
+k = 3 ``product_integral`` grows steeply with the order, and beyond 64 it is no
+longer bounded in practice (the measured times are in
+``docs/bench/compile_times.md``). Internal full-order products and grid
+analyses (order up to ``n_G = Σn_i - k + 1``) are not limited by it.
+
+Coefficient errors
+------------------
+:func:`relative_error` is the package's one relative L2 error of coefficient
+arrays (the benchmarks, the validation and the tests all report it).
 """
 from __future__ import annotations
 
@@ -206,3 +211,28 @@ def legendre_table(n: int, x_bytes: bytes) -> np.ndarray:
     C.setflags(write=False)
     return C
 
+
+
+def relative_error(x, ref, axis=None, scale=None):
+    """The relative L2 error ``‖x − ref‖ / ‖ref‖`` of coefficient arrays, in float64.
+
+    ``axis=None``: one figure over all entries (a float). ``axis=k``: the norms are
+    taken along axis ``k``, one figure per remaining index (an array; e.g.
+    ``axis=1`` on ``[N, n²]`` sets gives one error per set). Where ``‖ref‖`` is zero
+    the relative error is undefined and the result is NaN, so that callers can
+    drop such sets rather than divide by zero. ``scale``: divide by it instead of
+    ``‖ref‖`` (a positive float, or one per remaining index), e.g. the size of a
+    whole product when the reference output itself may cancel to zero.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    ref = np.asarray(ref, dtype=np.float64)
+    if x.shape != ref.shape:
+        raise ValueError(f"x: shape {x.shape} differs from the reference's {ref.shape}")
+    num = np.linalg.norm(x - ref, axis=axis)
+    if scale is not None:
+        out = num / np.asarray(scale, dtype=np.float64)
+    else:
+        den = np.linalg.norm(ref, axis=axis)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
+    return float(out) if axis is None else out

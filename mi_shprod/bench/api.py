@@ -1,6 +1,7 @@
 """The core functionality the benchmarks use, in one place: only the public API
 (``mi_shprod.product``, ``mi_shprod.kernel_grid``, ``mi_shprod.SphGrid``, ...,
-``mi_shprod.baselines``, ``mi_shprod.sh``), so that renaming the core's modules does
+``mi_shprod.baselines``, ``mi_shprod.sh``: its Legendre recurrence and the one
+relative coefficient error), so that renaming the core's modules does
 not touch the benchmarks. Importing this module does not import drjit.
 """
 from __future__ import annotations
@@ -9,11 +10,12 @@ from .. import (SphGrid, eval_sh, exact_resolution, full_order, gauss_legendre, 
                 grid_shape, kernel_grid, product, product_integral, product_integral_channels, sh_lm)
 from .. import baselines
 from ..baselines import gaunt_tensor, np_flops, np_product, np_product_integral  # noqa: F401
-from ..sh import SQRT4PI, check_order  # noqa: F401
+from ..sh import SQRT4PI, Y00, check_order, legendre_column, relative_error  # noqa: F401
 
 __all__ = ["SphGrid", "eval_sh", "exact_resolution", "full_order", "gauss_legendre", "grid_shape",
            "kernel_grid", "product", "product_integral", "product_integral_channels", "sh_lm", "baselines", "np_flops", "np_product",
-           "np_product_integral", "gaunt_auto_kernel", "check_order", "gaunt_nnz", "gaunt_tensor", "SQRT4PI"]
+           "np_product_integral", "gaunt_auto_kernel", "check_order", "gaunt_nnz", "gaunt_tensor", "SQRT4PI",
+           "Y00", "legendre_column", "relative_error"]
 
 
 def gaunt_auto_kernel(nnz: int, lanes: int, llvm: bool = True) -> str:

@@ -1,5 +1,11 @@
 """Shared helpers of the benchmarks: fresh kernel cache, threads, timers, Dr.Jit
-array conversion, the machine's matmul ceiling and table/CSV output.
+array conversion, error statistics, the machine's matmul ceiling and table/CSV output.
+
+Timing (the one set every benchmark uses): :func:`jit_sync` evaluates Dr.Jit
+outputs and waits for the device, :func:`synced` wraps a call so that its time
+includes the kernels it launches, :func:`timed` / :func:`timed_cpu` time one call,
+:func:`best_time` gives the shortest of repeated calls (the steady time), and
+:func:`median` the median of recorded times.
 
 First-call (trace + compile) times need :func:`fresh_kernel_cache`: Dr.Jit keeps
 compiled kernels on disk (``~/.drjit``) and would otherwise load them from there.
@@ -47,6 +53,16 @@ def parse_res(s, command="bench", option="--res"):
 def median(xs):
     """The median of a sequence, None when empty."""
     return float(np.median(xs)) if len(xs) else None
+
+
+def error_stats(e):
+    """``(mean, max)`` of the finite entries of per-set errors ``e`` (a set whose
+    relative error is undefined, NaN, is dropped); ``(None, None)`` when none is finite."""
+    e = np.asarray(e, dtype=np.float64)
+    e = e[np.isfinite(e)]
+    if e.size == 0:
+        return None, None
+    return float(np.mean(e)), float(np.max(e))
 
 
 def finite(v):
@@ -178,10 +194,11 @@ def loadavg() -> str:
 # ----------------------------------------------------------------------------- timing
 
 def jit_sync(outs):
-    """Evaluate Dr.Jit outputs and wait for them."""
+    """Evaluate Dr.Jit outputs and wait for them; returns ``outs``."""
     import drjit as dr
     dr.eval(outs)
     dr.sync_thread()
+    return outs
 
 
 def synced(fn):
@@ -198,6 +215,17 @@ def timed(fn):
     t0 = time.perf_counter()
     r = fn()
     return time.perf_counter() - t0, r
+
+
+def best_time(fn, repeat: int = 3) -> float:
+    """The shortest wall time (seconds) of ``max(1, repeat)`` calls of ``fn``: its
+    steady time once a first call has compiled what it needs (the minimum, not the
+    mean, because other jobs on a shared machine only ever add time)."""
+    best = math.inf
+    for _ in range(max(1, int(repeat))):
+        t, _ = timed(fn)
+        best = min(best, t)
+    return best
 
 
 def timed_cpu(fn):

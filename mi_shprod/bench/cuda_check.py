@@ -104,7 +104,7 @@ def _rel_max(g, ref):
     g = np.asarray(g, np.float64).reshape(ref.shape[0], -1)
     ref = np.asarray(ref, np.float64).reshape(ref.shape[0], -1)
     den = max(float(np.sqrt(np.mean(np.sum(ref * ref, axis=1)))), 1e-300)
-    return float(np.max(np.linalg.norm(g - ref, axis=1)) / den)
+    return float(np.max(api.relative_error(g, ref, axis=1, scale=den)))
 
 
 # ----------------------------------------------------------------------------- exactness
@@ -200,10 +200,7 @@ def exactness(mod, log):
 def _call(task, ins, p, t):
     """One evaluated product call (the timed unit)."""
     import drjit as dr
-    out = api.product(*ins, p=p, t=t) if task == "TP" else [api.product_integral(*ins, t=t)]
-    dr.eval(out)
-    dr.sync_thread()
-    return out
+    return common.jit_sync(api.product(*ins, p=p, t=t) if task == "TP" else [api.product_integral(*ins, t=t)])
 
 
 def benchmark(mod, lanes, orders, repeat, log):
@@ -222,14 +219,8 @@ def benchmark(mod, lanes, orders, repeat, log):
                 dr.eval(cols)
                 ins.append(cols)
             dr.sync_thread()
-            t0 = time.perf_counter()
-            _call(task, ins, p, t)
-            first = time.perf_counter() - t0
-            best = math.inf
-            for _ in range(max(1, repeat)):
-                t0 = time.perf_counter()
-                _call(task, ins, p, t)
-                best = min(best, time.perf_counter() - t0)
+            first, _ = common.timed(lambda: _call(task, ins, p, t))
+            best = common.best_time(lambda: _call(task, ins, p, t), repeat)
             r = dict(task=task, k=k, n=n, p=p, t=t, lanes=lanes, first_call_s=round(first, 4),
                      steady_s=best, us_per_call=best * 1e6, ns_per_product=best / lanes * 1e9,
                      products_per_s=lanes / best)

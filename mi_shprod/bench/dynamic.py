@@ -183,8 +183,9 @@ def errors(img, ref, vert, vref, mask) -> dict:
         m = compare(img, ref, mask)
         out.update(rel_rmse=math.sqrt(m["rel_mse"]), psnr=m["psnr"], err_pixels=m["pixels"])
     if vert is not None and vref is not None and vert.shape == vref.shape:
-        den = float(np.sum(vref * vref))
-        out["vrel_rmse"] = math.sqrt(float(np.sum((vert - vref) ** 2)) / den) if den > 0 else None
+        from .api import relative_error
+        e = relative_error(vert, vref)
+        out["vrel_rmse"] = e if np.isfinite(e) else None
     return out
 
 
@@ -404,7 +405,7 @@ def run(args, log=common.progress):
     """Every (configuration, variant): (header, rows, frame rows)."""
     import mitsuba as mi
     import drjit as dr
-    from ..cli import pick_variant
+    from ..validation.scenefiles import pick_variant
     from ..scenegen import dynamic as SD
     from ..validation.metrics import shape_map
     t_start = time.perf_counter()

@@ -46,7 +46,7 @@ import math
 
 import numpy as np
 
-from .api import SphGrid, check_order, eval_sh, gauss_legendre, sh_lm
+from .api import Y00, SphGrid, check_order, eval_sh, gauss_legendre, legendre_column, sh_lm
 
 FAMILIES = ("uniform", "caps", "half_spaces", "blockers", "clamped_cosine", "phong", "hdr_lighting", "scene")
 GRID_CHUNK_BYTES = 1 << 21   # grid projection: ~2 MiB of grid values at a time (cache friendly)
@@ -88,14 +88,14 @@ def _frame(nrm):
 
 
 def legendre_p(n: int, x) -> np.ndarray:
-    """Legendre polynomials ``P_l(x)`` for ``l < n`` (unnormalized): ``[..., n]``."""
+    """Legendre polynomials ``P_l(x)`` for ``l < n`` (unnormalized): ``[..., n]``.
+
+    From the package's one normalized recurrence (:func:`mi_shprod.sh.legendre_column`,
+    column m = 0: ``Q_l^0 = sqrt((2l+1)/(4π)) P_l``), unscaled."""
     x = np.asarray(x, dtype=np.float64)
     out = np.empty(x.shape + (n,))
-    out[..., 0] = 1.0
-    if n > 1:
-        out[..., 1] = x
-    for l in range(2, n):
-        out[..., l] = ((2 * l - 1) * x * out[..., l - 1] - (l - 1) * out[..., l - 2]) / l
+    for l, q in enumerate(legendre_column(n, 0, x, Y00 + 0 * x)):
+        out[..., l] = q * math.sqrt(4 * math.pi / (2 * l + 1))
     return out
 
 

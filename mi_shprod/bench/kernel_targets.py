@@ -25,9 +25,6 @@ thread count):
 """
 from __future__ import annotations
 
-import math
-import time
-
 import numpy as np
 
 from . import api, common, flops as F
@@ -57,14 +54,6 @@ def add_arguments(ap):
                     help="orders of the large-order first-call measurement (default 32,48,64)")
 
 
-def _best(fn, repeat=3):
-    best = math.inf
-    for _ in range(repeat):
-        t, _ = common.timed(fn)
-        best = min(best, t)
-    return best
-
-
 def measure_forms(lanes, n=10, seed=0):
     import drjit as dr
     rng = np.random.default_rng(seed)
@@ -78,9 +67,9 @@ def measure_forms(lanes, n=10, seed=0):
     for name, fn in calls.items():
         common.progress(f"targets: n={n} integral from {name} inputs, {lanes} lanes")
         fn()                       # compile (and the first-touch of outputs)
-        out[name] = lanes / _best(fn) / 1e6
+        out[name] = lanes / common.best_time(fn) / 1e6
     cols = [c for s in soa for c in s]
-    out["read_ms"] = 1e3 * _best(common.synced(lambda: sum(cols[1:], cols[0])))
+    out["read_ms"] = 1e3 * common.best_time(common.synced(lambda: sum(cols[1:], cols[0])))
     out["read_gbs"] = lanes * len(cols) * 4 / out["read_ms"] * 1e-6
     U = dr.llvm.UInt32
 
@@ -90,7 +79,7 @@ def measure_forms(lanes, n=10, seed=0):
         return api.product_integral(*L)
     fn = common.synced(computed)
     fn()
-    out["computed"] = lanes / _best(fn) / 1e6
+    out["computed"] = lanes / common.best_time(fn) / 1e6
     out["soa_ms"] = 1e3 * lanes / (out["soa"] * 1e6)
     out["computed_ms"] = 1e3 * lanes / (out["computed"] * 1e6)
     return out
@@ -108,7 +97,7 @@ def measure_channels(lanes=1 << 18, configs=((10, 10, 10), (12, 6, 6)), seed=1):
         one = common.synced(lambda: api.product_integral_channels(L, V, per_channel=rho))
         three = common.synced(lambda: [api.product_integral_channels(L[c:c + 1], V, rho[c])[0] for c in range(3)])
         one(), three()
-        res[(nV, nr, nL)] = (_best(one), _best(three))
+        res[(nV, nr, nL)] = (common.best_time(one), common.best_time(three))
     return res
 
 
@@ -123,7 +112,7 @@ def measure_k(lanes=1 << 16, n=10, seed=2):
         fn = common.synced(lambda: api.product_integral(*cols[:k]))
         fn()
         nt, nph = api.kernel_grid([n] * k, 1)
-        res[k] = (_best(fn), nt * nph)
+        res[k] = (common.best_time(fn), nt * nph)
     return res
 
 
@@ -139,7 +128,7 @@ def measure_broadcast_crossover(lanes=1 << 18, orders=(3, 4, 5, 6, 7, 8), seed=5
         fns = [common.synced(lambda m=m: api.product_integral(L, V, R, method=m)) for m in ("gaunt", "sphgrid")]
         for fn in fns:
             fn()
-        res[n] = tuple(_best(fn) for fn in fns)
+        res[n] = tuple(common.best_time(fn) for fn in fns)
     return res
 
 

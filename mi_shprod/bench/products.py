@@ -316,9 +316,8 @@ def run(args) -> tuple[dict, list[dict]]:
                 common.clear_kernel_caches(cache_dir)
                 t_first, _ = common.timed(fn0)
                 t_pilot, out_pilot = common.timed(fn0)
-                err = float(np.linalg.norm(_to_numpy(out_pilot, min(W0, CHECK_LANES))
-                                           - ref64[task][:min(W0, CHECK_LANES)])
-                            / np.linalg.norm(ref64[task][:min(W0, CHECK_LANES)]))
+                err = api.relative_error(_to_numpy(out_pilot, min(W0, CHECK_LANES)),
+                                         ref64[task][:min(W0, CHECK_LANES)])
                 del out_pilot
                 L, note = lanes, ""
                 pred = t_pilot * lanes / W0

@@ -3,8 +3,8 @@
 For every configuration (``--configs``, :mod:`mi_shprod.scenegen.relight`: about
 45k vertices at all orders 10 and about 99k vertices at all orders 15, each
 ``diffuse`` and ``glossy``), shading mode (``--modes``: ``pixel`` = every camera
-sample, ``vertex`` = every mesh vertex, interpolated; vertex runs are skipped,
-saying so, while ``shprt`` has no ``shading`` property) and product method
+sample, ``vertex`` = every mesh vertex, interpolated: the integrator's
+``shading`` property) and product method
 (``--methods``: ``sphgrid``, ``gaunt``), one integrator (light, visibility and
 BRDF order = the configuration's order, exact grid)
 
@@ -31,9 +31,8 @@ BRDF order = the configuration's order, exact grid)
    a re-projection), ``shading`` (``integ.timings['shading']``: the shading pass,
    evaluated) and ``image`` (the copy to numpy). ``relit`` counts the frames whose
    lighting the integrator rotated instead of re-projecting
-   (``'lighting (rotated/scaled)' in integ.state.reused`` of a new precomputed
-   state: a frame whose change the integrator did not see keeps the previous
-   state, and is not counted). The last frame is at
+   (``integ.state.changes.lighting.relit`` of a new plan: a frame whose change
+   the integrator did not see keeps the previous plan, and is not counted). The last frame is at
    360°, the starting orientation, so ``closure`` = max |frame_N − frame_0| /
    max frame_0 checks that the relit lighting came back (float32 rounding: ~1e-6).
 
@@ -96,24 +95,9 @@ COLS = [("config", "config", None), ("vertices", "vertices", None), ("mode", "mo
 
 # ----------------------------------------------------------------------------- helpers
 
-def has_shading_property() -> bool:
-    """Whether this ``shprt`` has the ``shading`` (``pixel`` | ``vertex``) property."""
-    from ..prt.plan.properties import DEFAULTS as PROPS
-    return "shading" in PROPS
-
-
-VERTEX_SKIP = ("skipped: this shprt has no 'shading' property (per-vertex shading not available yet; "
-               "'shading' not in mi_shprod.prt.plan.properties.DEFAULTS)")
-
-
 def mode_props(mode: str) -> dict:
-    """The integrator properties of a shading mode; ``{}`` for ``pixel`` while the
-    ``shading`` property does not exist. Raises ValueError for ``vertex`` then."""
-    if has_shading_property():
-        return {"shading": mode}
-    if mode == "vertex":
-        raise ValueError(VERTEX_SKIP)
-    return {}
+    """The integrator properties of a shading mode (``pixel`` | ``vertex``)."""
+    return {"shading": mode}
 
 
 # ----------------------------------------------------------------------------- one run
@@ -131,11 +115,7 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log):
                method=method, width=W, height=H, spp=args.spp, frames=args.frames, threads=args.threads_used,
                shading_points=(W * H * args.spp if mode == "pixel" else vcount), **SR.paper_row(config))
     frames = []
-    try:
-        props = mode_props(mode)
-    except ValueError as ex:
-        row["status"] = str(ex)
-        return row, frames
+    props = mode_props(mode)
     params = mi.traverse(scene)
     params[key] = mi.Transform4f(T0)
     params.update()
@@ -172,14 +152,15 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log):
             arr, t_r, t_i = render()
             frame_s = time.perf_counter() - t0
             tm = integ.timings
-            # a new PRTScene = the change was seen; else state and its timings are the last frame's
+            # a new plan = the change was seen; else the plan and its timings are the last frame's
             changed = integ.state is not before
             light = float(tm.get("precompute.lighting", 0.0)) if changed else 0.0
-            reused = list(integ.state.reused) if changed else ["(no change detected)"]
+            ch = integ.state.changes
+            reused = ch.reused() if changed else ["(no change detected)"]
             frames.append(dict(config=config, mode=mode, method=method, frame=i, angle_deg=angle,
                                frame_s=frame_s, update_s=t_upd + max(0.0, tm.get("prepare", 0.0) - light),
                                lighting_s=light, shading_s=float(tm.get("shading", 0.0)), image_s=t_i,
-                               reused="; ".join(reused), relit=int("lighting (rotated/scaled)" in reused)))
+                               reused="; ".join(reused), relit=int(changed and ch.lighting.relit)))
             if i == args.frames:
                 row["closure"] = float(np.abs(arr - arr0).max() / max(float(np.abs(arr0).max()), 1e-30))
             if time.perf_counter() - t_loop > args.run_budget_s and i < args.frames:
@@ -213,7 +194,7 @@ def run(args, log=common.progress):
     """Every (configuration, mode, method): (header, rows, frame rows)."""
     import mitsuba as mi
     import drjit as dr
-    from ..cli import envmap_param, pick_variant
+    from ..validation.scenefiles import envmap_param, pick_variant
     from ..scenegen import relight as SR
     t_start = time.perf_counter()
     variant = pick_variant(args.variant)
@@ -235,7 +216,7 @@ def run(args, log=common.progress):
     header = dict(cpu=common.cpu_model(), cores=os.cpu_count(), threads=threads, variant=variant,
                   drjit=dr.__version__, mitsuba=mi.__version__, load_start=common.loadavg(),
                   res=f"{args.res_wh[0]}x{args.res_wh[1]}", spp=args.spp, frames=args.frames, warm=args.warm,
-                  configs=", ".join(configs), shading_property=has_shading_property(),
+                  configs=", ".join(configs),
                   run_budget_s=args.run_budget_s, max_frame_s=args.max_frame_s)
     rows, frames = [], []
     slow = {}       # (method, order) -> median frame time of a run slower than --max-frame-s
@@ -295,8 +276,6 @@ def report(header, rows, frames, out_dir, docs_dir=None, plot=True, file=None):
       "/ max frame(0)")
     p(f"# a run stops after --run-budget-s {header['run_budget_s']:g} s of warm + relit frames; one whose median "
       f"frame exceeds --max-frame-s {header['max_frame_s']:g} s skips the later runs of its method at its order")
-    if not header.get("shading_property"):
-        p("# vertex mode: skipped -- this shprt has no 'shading' property yet")
     p("# timings are from one run on a shared machine: compare within a table, do not take them as exact")
     p("")
     common.print_table(rows, COLS, file=f)

@@ -139,7 +139,7 @@ def run(args):
     """The sweep of every scene and the FPS table: (header, rows, fps_rows)."""
     import mitsuba as mi
     import drjit as dr
-    from ..cli import pick_variant
+    from ..validation.scenefiles import pick_variant
     t_start = time.perf_counter()
     variant = pick_variant(args.variant)
     mi.set_variant(variant)

@@ -157,12 +157,9 @@ def count_hits(scene):
 
 
 def time_render(integ, scene, spp, seed):
-    import drjit as dr
-    t0 = time.perf_counter()
-    img = integ.render(scene, seed=seed, spp=spp)
-    arr = np.array(img)
-    dr.sync_thread()
-    return time.perf_counter() - t0, arr
+    """(seconds, image as numpy) of one render, the copy to numpy and the wait for
+    the device included."""
+    return common.timed(common.synced(lambda: np.array(integ.render(scene, seed=seed, spp=spp))))
 
 
 def kernel_breakdown(integ, scene, spp):
@@ -267,7 +264,7 @@ def run_scene(path, args, res, bench_cache, ref_cache, log):
                 dt, arr = time_render(integ, scene, args.spp, seed=r + 1)
                 times.append(dt)
             row["shading_s"] = min(times)
-            row["shading_median_s"] = float(np.median(times))
+            row["shading_median_s"] = common.median(times)
             row["fps"] = 1.0 / row["shading_s"]
             row["mpoints_per_s"] = row["shading_points"] / row["shading_s"] / 1e6
             m = V.compare(arr, ref, mask)
@@ -327,7 +324,7 @@ def run_fps(args, log, bench_cache):
                         if k in ("n_L", "n_V", "n_rho", "t_used")})
             times = [time_render(integ, scene, 1, seed=r + 1)[0] for r in range(args.fps_repeat)]
             row["shading_s"] = min(times)
-            row["shading_median_s"] = float(np.median(times))
+            row["shading_median_s"] = common.median(times)
             row["fps"] = 1.0 / row["shading_s"]
             row["mpoints_per_s"] = W * H / row["shading_s"] / 1e6
             row.update(kernel_breakdown(integ, scene, 1))

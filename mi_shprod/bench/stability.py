@@ -157,28 +157,18 @@ def make_inputs(case, orders, sets, rng, dynamic_range=1e4):
     return out
 
 
-def _rel(g, ref):
+def _rel(g, ref, scale=None):
+    """(mean, max) over the sets of the relative L2 error of ``g`` against ``ref``
+    (:func:`mi_shprod.sh.relative_error` per set; with ``scale [N] > 0``:
+    |g - ref| / scale instead)."""
     g = np.asarray(g, dtype=np.float64).reshape(ref.shape[0], -1)
     ref = np.asarray(ref, dtype=np.float64).reshape(ref.shape[0], -1)
-    num = np.linalg.norm(g - ref, axis=1)
-    den = np.linalg.norm(ref, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        e = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
-    e = e[np.isfinite(e)]
-    if e.size == 0:
-        return None, None
-    return float(e.mean()), float(e.max())
+    return common.error_stats(api.relative_error(g, ref, axis=1, scale=scale))
 
 
 def _rel_to(g, ref, scale):
     """(mean, max) of |g - ref| / scale per set (scale [N] > 0)."""
-    g = np.asarray(g, dtype=np.float64).reshape(ref.shape[0], -1)
-    ref = np.asarray(ref, dtype=np.float64).reshape(ref.shape[0], -1)
-    e = np.linalg.norm(g - ref, axis=1) / scale
-    e = e[np.isfinite(e)]
-    if e.size == 0:
-        return None, None
-    return float(e.mean()), float(e.max())
+    return _rel(g, ref, scale)
 
 
 def product_norm(xs, t):
@@ -202,11 +192,7 @@ def _jit_run(xs, p, t):
     """The Dr.Jit float32 kernel on numpy inputs: (float64 result [N, p²], seconds of the call)."""
     import drjit as dr
     ins = [common.soa(x, dr.llvm.Float) for x in xs]
-    t0 = time.perf_counter()
-    out = api.product(*ins, p=p, t=t)
-    dr.eval(out)
-    dr.sync_thread()
-    sec = time.perf_counter() - t0
+    sec, out = common.timed(common.synced(lambda: api.product(*ins, p=p, t=t)))
     return common.cols_to_numpy(out), sec
 
 

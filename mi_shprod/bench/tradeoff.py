@@ -117,55 +117,34 @@ def build_parser(prog="python -m mi_shprod.bench tradeoff"):
 
 # ----------------------------------------------------------------------------- Dr.Jit helpers
 
-def _sync(outs):
-    import drjit as dr
-    dr.eval(outs)
-    dr.sync_thread()
-    return outs
-
-
 def _sphgrid(ins, p, t):
-    return _sync(api.product(*ins, p=p, t=t))
+    return common.jit_sync(api.product(*ins, p=p, t=t))
 
 
 def _recursive(ins, p):
-    return _sync(api.baselines.recursive_product(*ins, p=p))
+    return common.jit_sync(api.baselines.recursive_product(*ins, p=p))
 
 
 def _rel(g, ref):
-    """Per-set relative L2 error (NaN where the reference is exactly zero)."""
-    num = np.linalg.norm(g - ref, axis=1)
-    den = np.linalg.norm(ref, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
-
-
-def _stats(e):
-    e = e[np.isfinite(e)]
-    if e.size == 0:
-        return None, None
-    return float(np.mean(e)), float(np.max(e))
+    """Per-set relative L2 error (:func:`mi_shprod.sh.relative_error`; NaN where the
+    reference is exactly zero)."""
+    return api.relative_error(g, ref, axis=1)
 
 
 def _errs(r, prefix, g, ref):
     """Fill r[prefix_mean/_max] (per-set relative L2 error) and r[prefix_agg] =
     sqrt(Σ|g - ref|² / Σ|ref|²) over all sets (an image-like relative RMS error that
     near-zero outputs -- e.g. a fully shadowed integral -- cannot blow up)."""
-    r[prefix + "_mean"], r[prefix + "_max"] = _stats(_rel(g, ref))
-    den = float(np.sum(ref * ref))
-    r[prefix + "_agg"] = math.sqrt(float(np.sum((g - ref) ** 2)) / den) if den > 0 else None
+    r[prefix + "_mean"], r[prefix + "_max"] = common.error_stats(_rel(g, ref))
+    agg = api.relative_error(g, ref)
+    r[prefix + "_agg"] = agg if np.isfinite(agg) else None
 
 
 def _timed(fn, repeat, *fargs):
     """(min seconds of ``repeat`` calls ``fn(*fargs)``, result of the first call); the
     first call is a warm-up."""
     first = fn(*fargs)
-    best = math.inf
-    for _ in range(max(1, repeat)):
-        t0 = time.perf_counter()
-        fn(*fargs)
-        best = min(best, time.perf_counter() - t0)
-    return best, first
+    return common.best_time(lambda: fn(*fargs), repeat), first
 
 
 def _tile(X, lanes):

@@ -71,7 +71,7 @@ import numpy as np
 
 from . import envmaps, meshes
 from . import relight
-from .relight import ENV_ID, _atomic, _teapot_vertices, relight_envmap_coeffs
+from .relight import ENV_ID, relight_envmap_coeffs, teapot_vertex_count, write_atomically
 
 __all__ = ["CONFIGS", "DEFAULT_FRAMES", "ENV_ID", "GEN_VERSION", "GROUND_ID", "PAPER_FPS", "Config", "Shape", "Animator",
            "config_names", "get_config", "dynamic_ids", "vertex_counts", "paper_row", "asset_paths",
@@ -262,7 +262,7 @@ def vertex_counts(config) -> dict:
     return {sid: _COUNTS[s.mesh](dict(s.params)) for sid, s in get_config(config).shapes}
 
 
-_COUNTS = {"plane": lambda p: p["n"] ** 2, "teapot": lambda p: _teapot_vertices(p["res"]),
+_COUNTS = {"plane": lambda p: p["n"] ** 2, "teapot": lambda p: teapot_vertex_count(p["res"]),
            "knot": lambda p: p["n_seg"] * p["n_ring"], "torus": lambda p: p["n_major"] * p["n_minor"],
            "icosphere": lambda p: 10 * 4 ** p["level"] + 2}
 
@@ -351,13 +351,13 @@ def asset_paths(config, asset_dir: str | None = None) -> dict:
         files[sid] = os.path.join(root, f"dyn_{s.stem}_v{GEN_VERSION}.ply")
         if not os.path.isfile(files[sid]):
             v, f, n = _mesh(s.mesh, s.params)
-            _atomic(files[sid], lambda p: meshes.write_ply(p, v, f, n))
+            write_atomically(files[sid], lambda p: meshes.write_ply(p, v, f, n))
     H, W = relight.ENV_SHAPE
     files[ENV_ID] = exr = os.path.join(root, f"env_relight_o{cfg.order}_{H}x{W}_v{relight.GEN_VERSION}.exr")
     if not os.path.isfile(exr):
         coeffs = relight_envmap_coeffs(cfg.order)
-        _atomic(exr[:-4] + "_sh.npy", lambda p: np.save(p, coeffs))
-        _atomic(exr, lambda p: envmaps.write_exr(p, envmaps.bandlimited_envmap(coeffs, H, W)))
+        write_atomically(exr[:-4] + "_sh.npy", lambda p: np.save(p, coeffs))
+        write_atomically(exr, lambda p: envmaps.write_exr(p, envmaps.bandlimited_envmap(coeffs, H, W)))
     return files
 
 

@@ -1,30 +1,16 @@
 r"""Equirectangular environment maps for Mitsuba's ``envmap`` emitter.
 
-Pixel <-> direction mapping (measured on Mitsuba 3.9.1, ``llvm_ad_rgb``)
-------------------------------------------------------------------------
-A bitmap of ``H`` rows and ``W`` columns (``img[j, i]``, row 0 = top of the
-file) written with :func:`write_exr` and loaded by ``envmap`` becomes
-``mi.traverse(emitter)['data']`` of shape ``(H, W + 2, 3)``: the same rows, the
-bitmap's columns at ``1..W`` and one wrap-around copy on each side (column 0
-holds bitmap column ``W-1``, column ``W+1`` holds bitmap column 0).
-
-Bitmap pixel ``(j, i)`` sits at the emitter-*local* direction (Y-up frame)::
-
-    θ_j = j π / (H - 1)                    (rows 0 and H-1 lie on the poles)
-    φ_i = (i + 1/2) 2π / W
-    d_local = (sin φ sin θ, cos θ, -cos φ sin θ)
-
-and ``d_world = to_world · d_local``. Conversely, ``emitter.eval`` at a world
-direction ``d`` (a ``SurfaceInteraction3f`` with ``wi = -d``) maps
-``d_local = to_world⁻¹ d`` to the fractional pixel::
-
-    row = acos(d_local.y) / π · (H - 1)
-    col = (atan2(d_local.x, -d_local.z) / 2π) · W - 1/2      (mod W)
-
-and bilinearly interpolates the 4 neighbouring pixels (columns periodic,
-rows clamped to ``[0, H-2]`` for the lower neighbour). :func:`envmap_lookup`
-replicates this in numpy; ``tests/test_scenegen.py`` checks it against Mitsuba
-to float precision.
+Pixel <-> direction mapping
+---------------------------
+A bitmap written with :func:`write_exr` and loaded by ``envmap`` is laid out in
+the emitter's local (Y-up) frame as :mod:`mi_shprod.geometry` states it (pixel
+rows on θ from pole to pole, columns on φ, then ``to_world``; the one statement
+of that layout, which the ``shprt`` lighting projection uses too). The
+functions here apply it to whole bitmaps
+(:func:`envmap_local_dirs`, :func:`envmap_world_dirs`) and invert it
+(:func:`envmap_pixel_coords`); :func:`envmap_lookup` replicates Mitsuba's
+bilinear ``eval`` in numpy, and ``tests/tooling/test_scenegen.py`` checks it
+against Mitsuba to float precision.
 
 World SH convention
 -------------------
@@ -43,13 +29,15 @@ import math
 
 import numpy as np
 
+from .. import geometry
+from ..quadrature import project_on_sphere, sphere_rule
 from ..sh import eval_sh, order_of
 
 __all__ = [
     "envmap_local_dirs", "envmap_world_dirs", "envmap_pixel_coords", "envmap_lookup",
     "bandlimited_envmap", "project_sh", "reconstruct_sh", "make_nonnegative",
     "zonal_lobe", "sky_function", "sky_envmap", "write_exr", "read_exr",
-    "design_bandlimited", "BANDLIMITED_PRESETS",
+    "design_bandlimited", "BANDLIMITED_PRESETS", "elev_azim_direction",
 ]
 
 SQRT_4PI = math.sqrt(4.0 * math.pi)
@@ -72,12 +60,7 @@ def _linear_part(to_world):
 
 def envmap_local_dirs(H: int, W: int) -> np.ndarray:
     """[H, W, 3] emitter-local (Y-up) direction of every bitmap pixel."""
-    theta = np.arange(H) * (math.pi / (H - 1))
-    phi = (np.arange(W) + 0.5) * (2.0 * math.pi / W)
-    st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
-    sp, cp = np.sin(phi)[None, :], np.cos(phi)[None, :]
-    d = np.stack(np.broadcast_arrays(sp * st, ct, -cp * st), axis=-1)
-    return d
+    return geometry.envmap_directions(*geometry.envmap_angles(np.arange(H), np.arange(W), H, W))
 
 
 def envmap_world_dirs(H: int, W: int, to_world=None) -> np.ndarray:
@@ -87,10 +70,9 @@ def envmap_world_dirs(H: int, W: int, to_world=None) -> np.ndarray:
     scenes; else a numpy 3x3/4x4 matrix or a Mitsuba (Scalar)Transform4f).
     Evaluate :func:`mi_shprod.sh.eval_sh` directly on the result for SH work.
     """
-    d = envmap_local_dirs(H, W)
     m = _linear_part(to_world)
+    d = geometry.envmap_directions(*geometry.envmap_angles(np.arange(H), np.arange(W), H, W), m)
     if m is not None:
-        d = d @ m.T
         d /= np.linalg.norm(d, axis=-1, keepdims=True)
     return d
 
@@ -102,12 +84,7 @@ def envmap_pixel_coords(d_world, H: int, W: int, to_world=None):
     m = _linear_part(to_world)
     if m is not None:
         d = d @ np.linalg.inv(m).T
-    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    row = np.arccos(np.clip(d[..., 1], -1.0, 1.0)) / math.pi * (H - 1)
-    u = np.arctan2(d[..., 0], -d[..., 2]) / (2.0 * math.pi)
-    u = u - np.floor(u)
-    col = u * W - 0.5
-    return row, col
+    return geometry.envmap_pixel_coords(d, H, W)
 
 
 def envmap_lookup(img: np.ndarray, d_world, to_world=None) -> np.ndarray:
@@ -131,27 +108,17 @@ def envmap_lookup(img: np.ndarray, d_world, to_world=None) -> np.ndarray:
 # --------------------------------------------------------------------------- #
 # SH <-> functions on the sphere
 # --------------------------------------------------------------------------- #
-def _gl_grid(n_theta: int, n_phi: int):
-    x, w = np.polynomial.legendre.leggauss(n_theta)          # x = cos θ
-    phi = (np.arange(n_phi) + 0.5) * (2 * math.pi / n_phi)
-    st = np.sqrt(1 - x * x)
-    d = np.stack(np.broadcast_arrays(st[:, None] * np.cos(phi)[None], st[:, None] * np.sin(phi)[None],
-                                     x[:, None] + 0 * phi[None]), -1)
-    wq = np.broadcast_to(w[:, None] * (2 * math.pi / n_phi), d.shape[:2])
-    return d.reshape(-1, 3), wq.reshape(-1)
-
-
 def project_sh(func, n: int, n_theta: int = 128, n_phi: int = 256) -> np.ndarray:
-    """Project ``func(d [N,3]) -> [N, C]`` (world dirs) onto SH of order ``n``.
+    """Project ``func(d [N,3]) -> [N, C]`` (or ``[N]``; world dirs) onto SH of order ``n``.
 
-    Gauss-Legendre x uniform quadrature; returns ``[C, n**2]``.
+    The core's projection (:func:`mi_shprod.quadrature.project_on_sphere`, which
+    ``shprt`` projects a sky with): Gauss–Legendre in cos θ × ``n_phi`` uniform
+    azimuths offset by half a step; returns ``[C, n**2]``.
     """
-    d, w = _gl_grid(n_theta, n_phi)
-    f = np.asarray(func(d), dtype=np.float64)
-    if f.ndim == 1:
-        f = f[:, None]
-    Y = eval_sh(n, d)                                        # [N, n²]
-    return ((Y * w[:, None]).T @ f).T
+    def channels(d):
+        f = np.asarray(func(d), dtype=np.float64)
+        return (f[:, None] if f.ndim == 1 else f).T
+    return project_on_sphere(channels, n, n_theta, n_phi, phi_offset=0.5)[0]
 
 
 def reconstruct_sh(coeffs, d) -> np.ndarray:
@@ -168,7 +135,7 @@ def make_nonnegative(coeffs, floor: float = 0.02, n_theta: int = 256, n_phi: int
     The minimum is taken on a dense Gauss-Legendre grid and the raise padded by
     5 % against minima between grid nodes. Returns (coeffs, shifts)."""
     c = np.array(coeffs, dtype=np.float64, copy=True)
-    d, _ = _gl_grid(n_theta, n_phi)
+    d, _ = sphere_rule(n_theta, n_phi, phi_offset=0.5)
     vals = reconstruct_sh(c, d)
     shifts = np.zeros(c.shape[0])
     for ch in range(c.shape[0]):
@@ -189,7 +156,9 @@ def zonal_lobe(direction, kappa: float):
     return f
 
 
-def _dir(elev_deg: float, azim_deg: float) -> np.ndarray:
+def elev_azim_direction(elev_deg: float, azim_deg: float) -> np.ndarray:
+    """The unit world (z-up) direction at elevation ``elev_deg`` above the xy plane and
+    azimuth ``azim_deg`` from +x toward +y (degrees): where the scenes place lights."""
     e, a = math.radians(elev_deg), math.radians(azim_deg)
     return np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
 
@@ -233,14 +202,14 @@ def design_bandlimited(order: int, lobes, sky=(0.0, 0.0, 0.0), ground=(0.0, 0.0,
 SUN_ELEV, SUN_AZIM = 40.0, -135.0
 BANDLIMITED_PRESETS = {
     # scene (a): a broad warm key from the sun's direction, bluish sky, dark ground
-    "env_bl5": (5, dict(lobes=[(_dir(SUN_ELEV, SUN_AZIM), 6.0, (2.4, 2.1, 1.7))],
+    "env_bl5": (5, dict(lobes=[(elev_azim_direction(SUN_ELEV, SUN_AZIM), 6.0, (2.4, 2.1, 1.7))],
                         sky=(0.35, 0.45, 0.65), ground=(0.10, 0.09, 0.08), floor=0.02)),
     # scene (b): sharper key + a cool fill from the other side, for glossy highlights
-    "env_bl7": (7, dict(lobes=[(_dir(35.0, -120.0), 14.0, (4.0, 3.6, 3.0)),
-                               (_dir(20.0, 60.0), 10.0, (0.6, 0.8, 1.2))],
+    "env_bl7": (7, dict(lobes=[(elev_azim_direction(35.0, -120.0), 14.0, (4.0, 3.6, 3.0)),
+                               (elev_azim_direction(20.0, 60.0), 10.0, (0.6, 0.8, 1.2))],
                         sky=(0.25, 0.3, 0.4), ground=(0.08, 0.07, 0.06), floor=0.02)),
     # scene (c): a bright light from above (20° off zenith), order 9, faint ambient
-    "env_bl9_top": (9, dict(lobes=[(_dir(70.0, SUN_AZIM), 16.0, (9.0, 8.6, 8.0))],
+    "env_bl9_top": (9, dict(lobes=[(elev_azim_direction(70.0, SUN_AZIM), 16.0, (9.0, 8.6, 8.0))],
                             sky=(0.12, 0.13, 0.15), ground=(0.03, 0.03, 0.03),
                             floor=0.01, window=True)),
 }
@@ -271,7 +240,7 @@ def sky_function(d, sun_dir=None, sun_radius_deg: float = 2.0, sun_radiance: flo
     z = 0.
     """
     d = np.asarray(d, dtype=np.float64)
-    s = _dir(SUN_ELEV, SUN_AZIM) if sun_dir is None else np.asarray(sun_dir, float)
+    s = elev_azim_direction(SUN_ELEV, SUN_AZIM) if sun_dir is None else np.asarray(sun_dir, float)
     s = s / np.linalg.norm(s)
     z = d[:, 2]
     zenith = np.array([0.10, 0.22, 0.60])

@@ -30,6 +30,7 @@ from collections import defaultdict
 import numpy as np
 
 from . import teapot_data
+from ..geometry import face_normals, vertex_normals
 
 __all__ = [
     "icosphere", "torus", "torus_knot", "ground_plane", "teapot", "write_ply", "read_ply",
@@ -41,27 +42,8 @@ __all__ = [
 # --------------------------------------------------------------------------- #
 # Generic helpers
 # --------------------------------------------------------------------------- #
-def face_normals(v: np.ndarray, f: np.ndarray, normalize: bool = True) -> np.ndarray:
-    """Face normals ``(v1-v0) x (v2-v0)`` (unit if ``normalize``; else 2*area)."""
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    if normalize:
-        n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    return n
-
-
-def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Smooth unit vertex normals: angle-weighted average of incident face normals."""
-    fn = face_normals(v, f)
-    acc = np.zeros_like(v, dtype=np.float64)
-    for k in range(3):
-        a = v[f[:, (k + 1) % 3]] - v[f[:, k]]
-        b = v[f[:, (k + 2) % 3]] - v[f[:, k]]
-        na = np.linalg.norm(a, axis=1)
-        nb = np.linalg.norm(b, axis=1)
-        cosang = np.einsum("ij,ij->i", a, b) / np.maximum(na * nb, 1e-300)
-        ang = np.arccos(np.clip(cosang, -1.0, 1.0))
-        np.add.at(acc, f[:, k], fn * ang[:, None])
-    return acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-300)
+# face_normals and vertex_normals (angle-weighted by default, the generators'
+# normals) are the core's (mi_shprod.geometry), importable from here
 
 
 def signed_volume(v: np.ndarray, f: np.ndarray) -> float:
@@ -181,7 +163,7 @@ def orient_outward(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 def _finish(v, f):
     v = np.ascontiguousarray(v, dtype=np.float64)
     f = np.ascontiguousarray(f, dtype=np.int32)
-    return v, f, vertex_normals(v, f)
+    return v, f, vertex_normals(v, f, weighting="angle")
 
 
 # --------------------------------------------------------------------------- #

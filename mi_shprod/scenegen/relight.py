@@ -136,13 +136,14 @@ def vertex_counts(geometry: str) -> dict:
     """``{shape id: vertices}`` of a geometry (from the generators' formulas, no meshing)."""
     geo = GEOMETRIES[geometry] if isinstance(geometry, str) else geometry
     s, r = geo.knot
-    return {"teapot": _teapot_vertices(geo.teapot_res), "knot": s * r, "plane": geo.plane_n ** 2}
+    return {"teapot": teapot_vertex_count(geo.teapot_res), "knot": s * r, "plane": geo.plane_n ** 2}
 
 
 _TEAPOT_VERTS = {}
 
 
-def _teapot_vertices(res: int) -> int:
+def teapot_vertex_count(res: int) -> int:
+    """Vertices of :func:`~.meshes.teapot` at resolution ``res`` (built once per res)."""
     if res not in _TEAPOT_VERTS:
         _TEAPOT_VERTS[res] = len(meshes.teapot(res=res)[0])
     return _TEAPOT_VERTS[res]
@@ -154,13 +155,16 @@ def relight_envmap_coeffs(order: int) -> np.ndarray:
     gradient and a dark ground; the lobes' width follows the order (κ = order²/4, at
     least 4), Hann-windowed and shifted to a minimum of 0.02."""
     kappa = max(4.0, order * order / 4.0)
-    d = envmaps._dir
+    d = envmaps.elev_azim_direction
     return envmaps.design_bandlimited(
         order, lobes=[(d(40.0, -135.0), kappa, (4.0, 3.5, 2.8)), (d(20.0, 60.0), 0.6 * kappa, (0.5, 0.7, 1.1))],
         sky=(0.25, 0.32, 0.45), ground=(0.08, 0.07, 0.06), floor=0.02, window=True)
 
 
-def _atomic(path, write):
+def write_atomically(path, write):
+    """``write(tmp)`` to a temporary file beside ``path``, then rename it to ``path``:
+    a concurrent reader (another test process, a parallel benchmark) never sees a
+    half-written asset."""
     tmp = f"{path}.tmp{os.getpid()}{os.path.splitext(path)[1]}"
     write(tmp)
     os.replace(tmp, path)
@@ -180,7 +184,7 @@ def asset_paths(geometry: str, asset_dir: str | None = None) -> dict:
         path = os.path.join(asset_dir, f"{stem}_v{GEN_VERSION}.ply")
         if not os.path.isfile(path):
             v, f, n = gen(**kw)
-            _atomic(path, lambda p: meshes.write_ply(p, v, f, n))
+            write_atomically(path, lambda p: meshes.write_ply(p, v, f, n))
         out[sid] = path
     H, W = ENV_SHAPE
     path = os.path.join(asset_dir, f"env_relight_o{geo.order}_{H}x{W}_v{GEN_VERSION}.exr")
@@ -188,7 +192,7 @@ def asset_paths(geometry: str, asset_dir: str | None = None) -> dict:
         c = relight_envmap_coeffs(geo.order)
         np.save(path[:-4] + "_sh.npy", c)
         img = envmaps.bandlimited_envmap(c, H, W)
-        _atomic(path, lambda p: envmaps.write_exr(p, img))
+        write_atomically(path, lambda p: envmaps.write_exr(p, img))
     out["env"] = path
     return out
 

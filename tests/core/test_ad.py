@@ -12,6 +12,8 @@ import mi_shprod as ms
 from conftest import BACKENDS, _float_t
 from reference import product_reference
 
+from mi_shprod.sh import relative_error as rel
+
 RNG = np.random.default_rng(2024)
 N = 5
 
@@ -22,10 +24,6 @@ def soa(f, Float):
 
 def to_np(cols):
     return np.stack([np.asarray(c) for c in cols], axis=-1)
-
-
-def rel(a, b):
-    return float(np.linalg.norm(np.asarray(a) - b) / max(np.linalg.norm(b), 1e-300))
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

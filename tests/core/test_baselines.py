@@ -15,7 +15,7 @@ from sympy.physics.wigner import real_gaunt
 
 from mi_shprod.baselines import gaunt_product, gaunt_triple_integral, recursive_product
 from mi_shprod.baselines.gaunt import ZERO_TOL, gaunt_tensor
-from mi_shprod.sh import eval_sh, sh_lm
+from mi_shprod.sh import eval_sh, relative_error as rel, sh_lm
 
 RNG = np.random.default_rng(12345)
 
@@ -48,11 +48,6 @@ def quad_product(p, *coeffs):
 
 def quad_integral(*coeffs):
     return quad_product(1, *coeffs)[..., 0] * 2 * np.sqrt(np.pi)
-
-
-def rel(a, b):
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return np.linalg.norm(a - b) / np.linalg.norm(b)
 
 
 def rand(n, *batch):

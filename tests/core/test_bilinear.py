@@ -10,6 +10,7 @@ import drjit as dr
 import mi_shprod as ms
 from mi_shprod import bilinear as BL
 from mi_shprod import crossover as CO
+from mi_shprod.sh import relative_error as rel
 from conftest import BACKENDS, _float_t
 from reference import product_reference
 
@@ -20,10 +21,6 @@ SQ4PI = 2.0 * math.sqrt(math.pi)
 
 def soa(f, Float):
     return [Float(np.ascontiguousarray(f[:, k])) for k in range(f.shape[1])]
-
-
-def rel(a, b):
-    return float(np.linalg.norm(np.asarray(a, np.float64) - b) / np.linalg.norm(b))
 
 
 def _ref(b, f, g):

@@ -8,14 +8,10 @@ import pytest
 import mi_shprod as ms
 import drjit as dr
 from mi_shprod.quadrature import gauss_legendre, gauss_legendre_01, sphere_rule, SphGrid
+from mi_shprod.sh import relative_error as rel
 from reference import Quadrature, product_reference, real_sh_scipy
 
 RNG = np.random.default_rng(1234)
-
-
-def rel(a, b, scale=None):
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    return np.linalg.norm(a - b) / (np.linalg.norm(b) if scale is None else scale)
 
 
 def soa(f, Float):
@@ -166,6 +162,41 @@ def test_sphere_rule_forms():
         assert abs(np.dot(w3, val) - _monomial_integral(a, b, c)) < 1e-12, (a, b, c)
 
 
+def test_project_on_sphere_known_coefficients_and_energy():
+    """f = 1 + 0.5 x + 0.3 y + 0.2 z (and its double as a second channel): c_00 = √(4π),
+    (c_1,-1, c_10, c_11) = √(4π/3)·(0.3, 0.2, 0.5) (y_1 ∝ (y, z, x)), the rest 0; its
+    energy ∫ f² dΩ = 4π (1 + (0.25 + 0.09 + 0.04) / 3); chunking does not matter."""
+    def f(d):
+        v = 1 + 0.5 * d[:, 0] + 0.3 * d[:, 1] + 0.2 * d[:, 2]
+        return np.stack([v, 2 * v])
+    want = np.zeros(9)
+    want[0] = math.sqrt(4 * math.pi)
+    want[1:4] = math.sqrt(4 * math.pi / 3) * np.array([0.3, 0.2, 0.5])
+    e_want = 4 * math.pi * (1 + (0.25 + 0.09 + 0.04) / 3)
+    from mi_shprod.quadrature import project_on_sphere
+    for chunk in (7, 1 << 15):
+        c, e = project_on_sphere(f, 3, 4, 8, chunk=chunk)
+        assert c.shape == (2, 9) and e.shape == (2,)
+        np.testing.assert_allclose(c[0], want, atol=1e-14)
+        np.testing.assert_allclose(c[1], 2 * want, atol=1e-14)
+        np.testing.assert_allclose(e, [e_want, 4 * e_want], rtol=1e-14)
+
+
+def test_relative_error_values():
+    """‖x − ref‖ / ‖ref‖ by hand: over everything, per row (NaN for a zero
+    reference row), divided by a given scale; shapes must match."""
+    ref = np.array([[3.0, 4.0], [0.0, 0.0]])
+    x = np.array([[3.0, 5.0], [1.0, 0.0]])
+    assert rel(x, ref) == pytest.approx(math.sqrt(2.0) / 5.0, rel=1e-15)
+    per = rel(x, ref, axis=1)
+    assert per[0] == pytest.approx(0.2, rel=1e-15) and np.isnan(per[1])
+    np.testing.assert_allclose(rel(x, ref, axis=1, scale=np.array([2.0, 4.0])), [0.5, 0.25], rtol=1e-15)
+    assert rel(x[0], ref[0], scale=10.0) == pytest.approx(0.1, rel=1e-15)
+    assert rel(ref, ref) == 0.0
+    with pytest.raises(ValueError, match="x: shape"):
+        rel(x[:, :1], ref)
+
+
 @pytest.mark.parametrize("n", [1, 5, 20, 64])
 def test_grid_round_trip_float64(n):
     g = SphGrid(2 * n - 1)   # exact for p = n: N_theta >= n, N_phi >= 2n - 1
@@ -209,10 +240,10 @@ def test_product_exact_at_bound(orders, double, Float):
         out = to_np(ms.product(*[soa(f, Float) for f in fs], p=p))
         # p = 1: measure against the norm of the full product (the integral may be ~0)
         scale = np.linalg.norm(full) if p == 1 else None
-        assert rel(out, ref, scale) <= tol, (p, rel(out, ref, scale))
+        assert rel(out, ref, scale=scale) <= tol, (p, rel(out, ref, scale=scale))
         if p == 1:
             I = np.asarray(ms.product_integral(*[soa(f, Float) for f in fs]), float)
-            assert rel(I, ref[:, 0] * 2 * math.sqrt(math.pi), np.linalg.norm(full)) <= tol
+            assert rel(I, ref[:, 0] * 2 * math.sqrt(math.pi), scale=np.linalg.norm(full)) <= tol
 
 
 @pytest.mark.parametrize("orders", [(3, 5, 9), (2, 3, 4, 5), (10, 12), (4, 4)], ids=str)
@@ -223,9 +254,9 @@ def test_bound_is_tight(orders):
         b = ms.exact_resolution(orders, p)
         scale = np.linalg.norm(full) if p == 1 else None
         below = ms.product(*fs, p=p, t=b - 1)
-        assert rel(below, ref, scale) > 1e-6, p          # not exact below the bound
+        assert rel(below, ref, scale=scale) > 1e-6, p          # not exact below the bound
         at = ms.product(*fs, p=p, t=b)
-        assert rel(at, ref, scale) < 1e-12, p
+        assert rel(at, ref, scale=scale) < 1e-12, p
 
 
 def test_approximate_error_falls_with_t():

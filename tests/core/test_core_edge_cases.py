@@ -4,6 +4,7 @@ the grid's exact analysis order, the largest SH order and the float32 HDR
 warning. References are independent: scipy quadrature (tests/reference.py) or
 exact identities."""
 import math
+import re
 import warnings
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 import drjit as dr
 import mi_shprod as ms
 from mi_shprod.quadrature import SphGrid
+from mi_shprod.sh import relative_error as rel
 from reference import Quadrature, product_reference, real_sh_scipy
 
 RNG = np.random.default_rng(4321)
@@ -27,11 +29,6 @@ def soa(f, Float):
 
 def to_np(vals, n=N):
     return np.stack([np.broadcast_to(np.asarray(v, dtype=np.float64).reshape(-1), (n,)) for v in vals], -1)
-
-
-def rel(a, b):
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
 def _inputs(orders=ORDERS, n=N):
@@ -149,6 +146,29 @@ def test_list_of_numpy_arrays_rejected():
     g = RNG.uniform(-1, 1, (4, 9))
     ref = product_reference([f, g], 1)[0][:, 0] * SQ4PI
     assert rel(ms.product_integral(f.tolist(), g.tolist()), ref) < 1e-12
+
+
+@pytest.mark.parametrize("bad, where", [
+    ([[1, 2, 3, 4], [1, 2]], r"\[0\] has 4 entries but .*\[1\] has 2"),
+    ([[[1, 2, 3, 4]], [[1, 2, 3, 4], [1, 2, 3, 4]]], r"\[0\] has 1 entry but .*\[1\] has 2"),
+    ([[1, 2, 3, 4], [1, 2, 3, [4]]], r"\[1\]\[0\] is a number but .*\[1\]\[3\] is a list"),
+])
+def test_ragged_nested_lists_are_one_clear_type_error(bad, where):
+    """numpy refuses ragged lists with 'setting an array element with a sequence'; the
+    products say which argument and which rows, and numpy's message is not chained."""
+    import traceback
+    f = RNG.uniform(-1, 1, (2, 4))
+    calls = [(lambda: ms.product_integral(bad, f), "coeffs[0]"), (lambda: ms.product(f, bad, p=2), "coeffs[1]"),
+             (lambda: ms.product(np.zeros(4), bad, p=1), "coeffs[1]"),             # numpy batching path
+             (lambda: ms.product_integral(f, f, bad, method="auto"), "coeffs[2]")]   # Gaunt check path
+    for call, name in calls:
+        with pytest.raises(TypeError) as ex:
+            call()
+        msg = str(ex.value)
+        assert msg.startswith(f"{name}: expected a numpy array [..., n²], got a ragged nested list"), msg
+        assert re.search(where, msg), msg
+        text = "".join(traceback.format_exception(ex.value))
+        assert "setting an array element" not in text and "inhomogeneous" not in text, text
 
 
 # --------------------------------------------------------------------------- 3. empty batches

@@ -9,6 +9,7 @@ import mi_shprod
 from mi_shprod.quadrature import SphGrid
 from mi_shprod.baselines.numpy_sphgrid import np_product, np_product_integral, np_flops, default_chunk
 from mi_shprod.resolution import exact_resolution, full_order, grid_shape
+from mi_shprod.sh import relative_error as _rel
 
 ORDERS = (3, 5, 9)
 N = 37
@@ -25,10 +26,6 @@ def _reference(fs, p, t):
     for f in fs:
         G = G * g.forward(np.asarray(f, np.float64))
     return g.inverse(G, p, exact=False)   # the approximate-grid reference
-
-
-def _rel(a, b):
-    return float(np.linalg.norm(np.asarray(a, np.float64) - b) / np.linalg.norm(b))
 
 
 P_VALUES = (1, max(ORDERS), full_order(ORDERS))

@@ -17,7 +17,7 @@ import pytest
 
 import drjit as dr
 import mi_shprod as ms
-from mi_shprod.forms import _aligned
+from mi_shprod.forms import aligned
 from mi_shprod.rotation import sh_rotate, sh_rotation
 from mi_shprod.sh import MAX_ORDER, eval_sh
 
@@ -256,7 +256,7 @@ def lane_rotations(N, rng):
 def fl(Float, a):
     """A Dr.Jit Float from a numpy array (an aligned copy: a stable kernel hash, so the
     kernel cache on disk is hit on later runs)."""
-    return Float(_aligned(a, np.float64 if dr.type_v(Float) == dr.VarType.Float64 else np.float32))
+    return Float(aligned(a, np.float64 if dr.type_v(Float) == dr.VarType.Float64 else np.float32))
 
 
 def to_np(cols, N):

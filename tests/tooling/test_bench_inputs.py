@@ -14,6 +14,7 @@ from scipy import integrate, special
 
 import mi_shprod  # noqa: F401  (selects libLLVM before drjit loads)
 from mi_shprod import eval_sh
+from mi_shprod.sh import relative_error
 from mi_shprod.bench import inputs as I
 
 
@@ -90,9 +91,18 @@ def test_rotated_zonal_is_the_rotated_function():
     gl = I.zonal_integrals(n, lambda x: np.ones_like(x), np.cos(alpha), 1.0, nodes=8)
     w = I.random_directions(rng, 50)
     got = eval_sh(n, w) @ f.T                                            # [50, 6]
-    P = I.legendre_p(n, w @ d.T)                                         # [50, 6, n]
+    P = np.polynomial.legendre.legvander(w @ d.T, n - 1)                # [50, 6, n] (numpy's P_l)
     want = np.einsum("wdl,dl->wd", P, gl * (2 * np.arange(n) + 1) / (4 * math.pi))
     np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+def test_legendre_p_is_the_unnormalized_legendre_polynomial():
+    """I.legendre_p (from the package's normalized recurrence) against numpy's P_l."""
+    x = np.linspace(-1.0, 1.0, 400).reshape(20, 20)
+    np.testing.assert_allclose(I.legendre_p(40, x), np.polynomial.legendre.legvander(x, 39),
+                               rtol=0, atol=1e-13)
+    assert I.legendre_p(1, x).shape == x.shape + (1,)
+    np.testing.assert_allclose(I.legendre_p(1, x), 1.0, rtol=1e-15)
 
 
 def test_grid_projection_of_caps_is_accurate_and_converges():
@@ -104,7 +114,7 @@ def test_grid_projection_of_caps_is_accurate_and_converges():
 
     def err(t):
         g = I.cap_on_grid(n, d, alpha, t=t)
-        return np.linalg.norm(g - exact, axis=1) / np.linalg.norm(exact, axis=1)
+        return relative_error(g, exact, axis=1)
 
     e128, e256 = err(None), err(256)          # default grid: t = max(128, 8n) = 128
     assert e128.mean() < 2e-3 and e128.max() < 1e-2, (e128.mean(), e128.max())

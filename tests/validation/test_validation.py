@@ -39,6 +39,7 @@ import mitsuba as mi
 
 from mi_shprod import validation as V
 from mi_shprod.prt.common.spectra import clamped_cosine_zonal
+from mi_shprod.sh import relative_error
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ASSETS = os.path.join(ROOT, "scenes", "assets")
@@ -172,7 +173,7 @@ def test_bandlimited_envmap_unoccluded_diffuse_matches_reference_within_noise():
         bias_mse = N * float(np.sum(b ** 2)) / r2
         bias_mean = N * float(np.sum(b)) / float(np.sum(ref.mean[mask]))
         exact = np.load(os.path.join(ASSETS, "env_bl7_sh.npy"))
-        dL = np.linalg.norm(co - exact[:, :n_L * n_L]) / np.linalg.norm(exact[:, :n_L * n_L])
+        dL = relative_error(co, exact[:, :n_L * n_L])
         bound = NOISE_FACTOR * m["total_noise_rel_mse"] + bias_mse
         say(f"[2] n_L={n_L} n_rho={n_rho}: {V.format_metrics(m)}")
         say(f"    bias bound b: rel MSE {bias_mse:.1e}, mean {bias_mean:.1e}; rel MSE bound {bound:.3e}; "

@@ -8,17 +8,12 @@ Two rules, measured by the shadow-field benchmark's kernel diffs:
 * Python floats enter kernels as literals: a new pose, light direction or camera
   position compiles a new kernel. :func:`kernel_scalars` makes them kernel
   *variables* from one upload (one ``dr.opaque`` per scalar would launch one tiny
-  kernel each: 600–900 per moved frame).
+  kernel each, hundreds per moved frame).
 """
 from __future__ import annotations
 
-import numpy as np
-
-
-def aligned(a, dtype=np.float32):
-    """A 64-byte aligned contiguous numpy array of ``dtype`` (``a`` itself when it is one)."""
-    from ...forms import _aligned
-    return _aligned(np.asarray(a), dtype)
+# the core's aligned copy (float32 unless told), the one every upload goes through
+from ...forms import aligned  # noqa: F401
 
 
 def kernel_scalars(values):

@@ -10,7 +10,8 @@ practice the two are split (:func:`mi_shprod.prt.lighting.projection.project_lig
   emitter with ``sun_scale = 0``), its sun is a direct light: the direction of the
   disk's centre (``sun_direction``) and the irradiance ``∫_disk (L_sunsky − L_sky) dω``
   (the disk's edge found by bisection along the radius, then Gauss–Legendre in the
-  radius × uniform azimuth over the disk).
+  radius × uniform azimuth over the disk: :func:`mi_shprod.quadrature.sphere_rule`
+  with those polar nodes, in the frame whose pole is the sun).
 * ``envmap`` with ``sun_threshold = s > 0``: the **brightest compact lobe** is pulled
   out. Detection: pixel luminance Y (Rec. 709 weights); if ``max Y > s · median Y``,
   the lobe is the set of pixels with ``Y > s · median Y`` connected (8-neighbours,
@@ -22,10 +23,10 @@ practice the two are split (:func:`mi_shprod.prt.lighting.projection.project_lig
   ``Σ (L_p − L_fill) w_p`` (``w_p``: the pixel's solid-angle weight under Mitsuba's
   bilinear lookup, rows at θ = jπ/(H−1)).
 
-At every camera hit (both shading sites), a direct light adds
-``V(x, ω_s) · f(x, ω_o, ω_s) cos θ_s · E`` with a shadow ray toward ω_s and
-``bsdf.eval`` (which includes the cosine), as Mitsuba's own direct-lighting
-integrators do: hard shadows of a point-like sun (a real 0.5° sun gives a
+At render time (:mod:`mi_shprod.prt.shading.direct`, at every camera hit of both
+shading sites) a direct light adds ``V(x, ω_s) · f(x, ω_o, ω_s) cos θ_s · E``
+with a shadow ray toward ω_s and ``bsdf.eval`` (which includes the cosine), as
+Mitsuba's own direct-lighting integrators do: hard shadows of a point-like sun (a real 0.5° sun gives a
 penumbra ~1 % of the occluder distance wide).
 
 Dirac lobes: a BSDF with a smooth (Dirac) reflection beside its other lobes, e.g.
@@ -40,6 +41,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from .emitters import emitter_scale, eval_radiance, to_world_matrix
+from ...geometry import envmap_angles, envmap_directions
+from ...quadrature import gauss_legendre_01, sphere_rule
 
 SUN_MAX_RADIUS = 10.0      # degrees: a lobe wider than this is not a 'sun'
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -86,12 +91,6 @@ def _spectrum(v, channels):
     return np.resize(a, channels) if a.size != channels else a
 
 
-def _eval(emitter, dirs):
-    """Radiance [C, N] arriving from world directions ``dirs`` [N, 3]."""
-    from .emitters import _eval_env
-    return _eval_env(emitter, np.asarray(dirs, dtype=np.float64))
-
-
 def _frame(d):
     a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = np.cross(d, a)
@@ -119,7 +118,7 @@ def sunsky_split(emitter, channels: int):
 
     def sun_only(a):          # radial profile (all channels) at angle a [rad] along u
         dirs = np.cos(a)[:, None] * d + np.sin(a)[:, None] * u
-        return (_eval(emitter, dirs) - _eval(sky, dirs)).sum(0)
+        return (eval_radiance(emitter, dirs) - eval_radiance(sky, dirs)).sum(0)
     lo, hi = 0.0, math.radians(SUN_MAX_RADIUS)
     peak = sun_only(np.array([0.0]))[0]
     if peak <= 0:
@@ -128,15 +127,11 @@ def sunsky_split(emitter, channels: int):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if sun_only(np.array([mid]))[0] > 1e-4 * peak else (lo, mid)
     radius = hi
-    x, w = np.polynomial.legendre.leggauss(48)
-    r = 0.5 * radius * (x + 1)
-    wr = 0.5 * radius * w * np.sin(r)
-    ph = (np.arange(96) + 0.5) * (2 * math.pi / 96)
-    R, PH = np.meshgrid(r, ph, indexing="ij")
-    dirs = (np.cos(R)[..., None] * d + np.sin(R)[..., None] * (np.cos(PH)[..., None] * u
-                                                               + np.sin(PH)[..., None] * v)).reshape(-1, 3)
-    L = _eval(emitter, dirs) - _eval(sky, dirs)
-    wts = (wr[:, None] * np.full(96, 2 * math.pi / 96)[None, :]).reshape(-1)
+    x01, w01 = gauss_legendre_01(48)          # Gauss–Legendre in the angle from the centre
+    r = radius * x01
+    dirs, wts = sphere_rule((r, radius * w01 * np.sin(r)), 96, phi_offset=0.5,
+                            frame=np.stack([u, v, d], axis=1))
+    L = eval_radiance(emitter, dirs) - eval_radiance(sky, dirs)
     E = _spectrum(L @ wts, channels)
     name = f"sun of sunsky '{emitter.id()}'" if emitter.id() else "sun of sunsky"
     return sky, DirectLight(d, E, name, math.degrees(radius))
@@ -145,16 +140,16 @@ def sunsky_split(emitter, channels: int):
 def _pixel_weights(H, W):
     """Solid-angle weights [H] of an envmap row under Mitsuba's bilinear lookup
     (row j at θ_j = jπ/(H−1), hat functions in θ), per pixel (× 2π/W)."""
-    th = np.arange(H) * math.pi / (H - 1)
-    x, w = np.polynomial.legendre.leggauss(8)
+    th, _ = envmap_angles(np.arange(H), 0, H, W)
+    x01, w01 = gauss_legendre_01(8)
     out = np.zeros(H)
     for j in range(H):
         for a, b in ((j - 1, j), (j, j + 1)):
             if a < 0 or b > H - 1:
                 continue
-            t = th[a] + (th[b] - th[a]) * 0.5 * (x + 1)
+            t = th[a] + (th[b] - th[a]) * x01
             hat = (t - th[a]) / (th[b] - th[a]) if b == j else (th[b] - t) / (th[b] - th[a])
-            out[j] += np.sum(0.5 * (th[b] - th[a]) * w * hat * np.sin(t))
+            out[j] += np.sum((th[b] - th[a]) * w01 * hat * np.sin(t))
     return out * (2 * math.pi / W), th
 
 
@@ -181,7 +176,6 @@ def envmap_sun(emitter, threshold: float, channels: int):
     """(envmap with its sun filled in, the sun as a DirectLight, note) or
     (None, None, note) when no compact lobe brighter than ``threshold`` × median."""
     import mitsuba as mi
-    from .emitters import _local_dirs, _scale_of, _to_world_matrix
     p = mi.traverse(emitter)
     data = np.array(p["data"], dtype=np.float64)
     img = data[:, 1:-1, :]                               # Mitsuba 3.9 adds a wrap column each side
@@ -197,9 +191,8 @@ def envmap_sun(emitter, threshold: float, channels: int):
         return None, None, ("the pixels brighter than sun_threshold × median cover over 2% of the map: "
                             "not compact, left in SH")
     wrow, th = _pixel_weights(H, W)
-    ph = (np.arange(W) + 0.5) * (2 * math.pi / W)
-    R = _rotation(_to_world_matrix(emitter))
-    dirs = _local_dirs(th, ph).reshape(H, W, 3) @ R.T
+    _, ph = envmap_angles(0, np.arange(W), H, W)
+    dirs = envmap_directions(th, ph, _rotation(to_world_matrix(emitter)))
     ring = np.zeros_like(reg)
     for di in (-1, 0, 1):
         for dj in (-1, 0, 1):
@@ -217,7 +210,7 @@ def envmap_sun(emitter, threshold: float, channels: int):
     if radius > SUN_MAX_RADIUS:
         return None, None, (f"the brightest lobe spans {radius:.1f} deg (> {SUN_MAX_RADIUS:g}): not compact, "
                             "left in SH")
-    scale = _scale_of(emitter)
+    scale = emitter_scale(emitter)
     E = scale * (excess * wp[:, None]).sum(0)
     total = scale * (img * wrow[:, None, None]).sum((0, 1))
     filled = img.copy()
@@ -240,44 +233,3 @@ def _transform(M):
 def _rotation(M):
     U, _, Vt = np.linalg.svd(np.asarray(M, dtype=np.float64)[:3, :3])
     return U @ Vt
-
-
-# ---------------------------------------------------------------------------- render time
-
-def shade(state, scene, si, active):
-    """The exact direct terms (Spectrum) at camera hits ``si``: the direct lights and
-    the mirror terms of BSDFs with a Dirac reflection (module docstring)."""
-    import mitsuba as mi
-    import drjit as dr
-    lights = state.lighting.direct
-    mirror = [e for e in state.entries if e.brdf.dirac]
-    out = dr.zeros(mi.Spectrum, dr.width(active))
-    if not lights and not mirror:
-        return out
-    ctx = mi.BSDFContext()
-    bsdf = si.bsdf()
-    from ..common.device import kernel_scalars
-    for dl in lights:
-        g = kernel_scalars(np.concatenate([dl.direction, dl.irradiance[:state.channels]]))
-        d = mi.Vector3f(*g[:3])
-        wo = si.to_local(d)
-        lit = active & ~scene.ray_test(si.spawn_ray(d), active)
-        f = bsdf.eval(ctx, si, wo, lit)
-        E = mi.Spectrum(*g[3:])
-        out += dr.select(lit, f * E, 0.0)
-    if mirror and state.env is not None:
-        on = mi.Bool(False)
-        for e in mirror:
-            on |= si.shape == e.ptr
-        on &= active
-        dctx = mi.BSDFContext()
-        dctx.type_mask = mi.BSDFFlags.DeltaReflection
-        bs, w = bsdf.sample(dctx, si, 0.5, mi.Point2f(0.5, 0.5), on)
-        on &= bs.pdf > 0
-        d = si.to_world(bs.wo)
-        on &= ~scene.ray_test(si.spawn_ray(d), on)
-        env_si = dr.zeros(mi.SurfaceInteraction3f, dr.width(on))
-        env_si.wi = -d
-        Le = state.env.eval(env_si, on)
-        out += dr.select(on, w * Le, 0.0)
-    return out

@@ -1,10 +1,13 @@
 r"""Mitsuba's emitters as PRT sees them: which are supported, how to read them.
 
 * the environment (``envmap``, ``constant`` or ``sunsky``; at most one) is
-  projected onto SH (:mod:`.lighting`); ``directional`` lights are shaded exactly
-  (:mod:`.direct`); any other emitter is a :class:`LightingError` naming it;
-* the envmap's local frame is Mitsuba's, Y up: ``d = (sinφ sinθ, cosθ, −cosφ sinθ)``
-  (:func:`_local_dirs`); radiance is read through ``emitter.eval`` (:func:`_eval_env`).
+  projected onto SH (:mod:`.projection`); ``directional`` lights are shaded exactly
+  (:mod:`.direct`); any other emitter is a :class:`LightingError` naming it
+  (:func:`scene_emitters`, :func:`emitter_kind`);
+* an emitter's radiance is read through ``emitter.eval`` (:func:`eval_radiance`),
+  its orientation and scale through its parameters (:func:`to_world_matrix`,
+  :func:`emitter_scale`); the envmap's local frame and bitmap layout are
+  :mod:`mi_shprod.geometry`'s.
 """
 from __future__ import annotations
 
@@ -12,10 +15,12 @@ import re
 
 import numpy as np
 
-from ...quadrature import product_directions
 from ..common.errors import LightingError  # noqa: F401  (raised here)
 
-
+# plugin class -> kind: environments (projected onto SH) and direct lights
+_ENVIRONMENTS = {"EnvironmentMapEmitter": "envmap", "ConstantBackgroundEmitter": "constant",
+                 "SunskyEmitter": "sunsky"}
+_DIRECT = {"DirectionalEmitter": "directional"}
 
 
 def emitter_class(emitter) -> str:
@@ -23,19 +28,19 @@ def emitter_class(emitter) -> str:
     return emitter.class_name()
 
 
+def emitter_kind(emitter) -> str:
+    """What PRT calls the emitter: 'envmap', 'constant', 'sunsky', 'directional', or
+    its plugin class when PRT does not support it."""
+    cls = emitter_class(emitter)
+    return _ENVIRONMENTS.get(cls) or _DIRECT.get(cls) or cls
+
+
 def emitter_label(emitter) -> str:
     """'envmap 'env' (file sky.exr)'-style description for error messages."""
-    kind = _SUPPORTED.get(emitter_class(emitter), emitter_class(emitter))
+    kind = _ENVIRONMENTS.get(emitter_class(emitter), emitter_class(emitter))
     txt = f"{kind} '{emitter.id()}'" if emitter.id() else kind
     m = re.search(r'filename\s*=\s*"([^"]*)"', str(emitter))   # only for the message
     return txt + (f" (file {m.group(1)})" if m else "")
-
-
-_SUPPORTED = {"EnvironmentMapEmitter": "envmap", "ConstantBackgroundEmitter": "constant",
-              "SunskyEmitter": "sunsky"}
-
-
-_DIRECT = {"DirectionalEmitter": "directional"}
 
 
 def scene_emitters(scene):
@@ -52,7 +57,7 @@ def scene_emitters(scene):
     bad = []
     for e in ems:
         cls = emitter_class(e)
-        if cls not in _SUPPORTED and cls not in _DIRECT:
+        if cls not in _ENVIRONMENTS and cls not in _DIRECT:
             what = cls
             shape = e.get_shape() if hasattr(e, "get_shape") else None
             if shape is not None:
@@ -68,7 +73,7 @@ def scene_emitters(scene):
             "can be shaded: an 'envmap', 'constant' or 'sunsky' environment (projected onto SH; "
             "sunsky's sun is split off and shaded exactly) and 'directional' lights (shaded "
             "exactly); point, spot and area lights are not supported by this integrator.")
-    envs = [e for e in ems if emitter_class(e) in _SUPPORTED]
+    envs = [e for e in ems if emitter_class(e) in _ENVIRONMENTS]
     if len(envs) > 1:
         raise LightingError(f"shprt: the scene has {len(envs)} environment emitters; "
                             "only one is supported.")
@@ -90,17 +95,23 @@ def _spectrum_np(v) -> np.ndarray:
     return a
 
 
-def _eval_env(emitter, d_world: np.ndarray) -> np.ndarray:
-    """Emitter radiance toward world directions d (arriving from d): [C, N]."""
+def eval_radiance(emitter, d_world) -> np.ndarray:
+    """The emitter's radiance arriving from world directions ``d_world [N, 3]``
+    (``emitter.eval`` at ``wi = -d``): float64 ``[C, N]``. The one way PRT reads an
+    environment: Mitsuba's own lookup (bilinear for an envmap), ``to_world`` and
+    ``scale`` included."""
     import mitsuba as mi
     import drjit as dr
+    d_world = np.asarray(d_world, dtype=np.float64)
     si = dr.zeros(mi.SurfaceInteraction3f, d_world.shape[0])
     si.wi = mi.Vector3f(-d_world[:, 0], -d_world[:, 1], -d_world[:, 2])
     return _spectrum_np(emitter.eval(si))
 
 
-def _to_world_matrix(emitter) -> np.ndarray:
-    """The 3x3 linear part of the emitter's ``to_world`` (raises, never guesses)."""
+def to_world_matrix(emitter) -> np.ndarray:
+    """The 3x3 linear part of the emitter's ``to_world`` (float64), read from its
+    parameters; a :class:`LightingError` when it is missing, singular or not
+    finite (the lighting's orientation is never guessed)."""
     import mitsuba as mi
     params = mi.traverse(emitter)
     if "to_world" not in params:
@@ -116,18 +127,8 @@ def _to_world_matrix(emitter) -> np.ndarray:
     return R
 
 
-def _frame_map():
-    """A: standard SH-frame coordinates s = (sinθcosφ, sinθsinφ, cosθ) -> envmap local d."""
-    # d_local = (sinφ sinθ, cosθ, -cosφ sinθ) = (s_y, s_z, -s_x)
-    return np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
-
-
-def _local_dirs(th, ph):
-    """Mitsuba envmap local frame (Y up): d = (sinφ sinθ, cosθ, -cosφ sinθ), [Nθ, Nφ, 3]."""
-    return product_directions(np.cos(th), np.sin(th), ph, frame=_frame_map())
-
-
-def _scale_of(emitter) -> float:
+def emitter_scale(emitter) -> float:
+    """The emitter's ``scale`` parameter (1 when it has none)."""
     import mitsuba as mi
     params = mi.traverse(emitter)
     return float(np.asarray(params["scale"]).reshape(-1)[0]) if "scale" in params else 1.0

@@ -8,11 +8,12 @@ Supported emitters
   respected exactly). Mitsuba 3.9.1's envmap is linear in θ between pixel rows
   (row ``j`` at ``θ = jπ/(H-1)``, poles included) and linear in φ between column
   centres (``φ_i = (i+½)2π/W``), in the local Y-up frame
-  ``d = (sinφ sinθ, cosθ, -cosφ sinθ)``. On each of the ``(H-1) × W`` cells
-  between rows and column centres the integrand ``L(θ, φ) y_lm(θ, φ) sin θ`` is
-  smooth, and a ``q × q`` Gauss–Legendre rule (``q = 3`` by default, 2 for very
-  large maps) integrates it to high accuracy (error ``O(h^{2q})`` on a cell of
-  size h; no interpolation kinks fall inside a cell). Directions are mapped to
+  ``d = (sinφ sinθ, cosθ, -cosφ sinθ)`` (:mod:`mi_shprod.geometry`). On each of
+  the ``(H-1) × W`` cells between rows and column centres the integrand
+  ``L(θ, φ) y_lm(θ, φ) sin θ`` is smooth, and a ``q × q`` Gauss–Legendre rule
+  (``q = 3`` by default, 2 for very large maps) integrates it to high accuracy
+  (error ``O(h^{2q})`` on a cell of size h; no interpolation kinks fall inside a
+  cell). Directions are mapped to
   world space with ``to_world``, and the SH basis is evaluated in world space.
 * ``constant``: order 1, ``L_00 = 2√π · radiance``.
 
@@ -32,10 +33,11 @@ import time
 import numpy as np
 
 # emitter access lives in .emitters; these names stay importable from here
-from .emitters import (_SUPPORTED, LightingError, _eval_env, _frame_map, _local_dirs, _scale_of,  # noqa: F401
-                       _to_world_matrix, emitter_class, emitter_label, environment_emitter, scene_emitters)
+from .emitters import (LightingError, emitter_class, emitter_kind, emitter_label,  # noqa: F401
+                       emitter_scale, environment_emitter, eval_radiance, scene_emitters, to_world_matrix)
 from ..common.spectra import order_from_spectrum, band_energy
-from ...quadrature import gauss_legendre_01, sphere_rule
+from ...geometry import envmap_angles, envmap_directions, envmap_frame
+from ...quadrature import gauss_legendre_01, project_on_sphere, sphere_rule
 from ...sh import SQRT4PI, eval_sh
 
 
@@ -51,11 +53,11 @@ def envmap_quadrature(H: int, W: int, q: int = 3):
     bilinear lookup has its kinks, so it stays with the emitter code.
     """
     u, wu = gauss_legendre_01(q)
-    dth = math.pi / (H - 1)
-    th = (np.arange(H - 1)[:, None] + u[None, :]).ravel() * dth
+    th, ph = envmap_angles((np.arange(H - 1)[:, None] + u[None, :]).ravel(),
+                           (np.arange(W)[:, None] + u[None, :]).ravel(), H, W)
+    ph = ph % (2 * math.pi)
+    dth, dph = math.pi / (H - 1), 2.0 * math.pi / W      # cell sizes in θ and φ
     wth = np.tile(wu, H - 1) * dth * np.sin(th)
-    dph = 2.0 * math.pi / W
-    ph = ((np.arange(W)[:, None] + 0.5 + u[None, :]).ravel() * dph) % (2 * math.pi)
     wph = np.tile(wu, W) * dph
     return th, wth, ph, wph
 
@@ -124,7 +126,7 @@ def project_envmap(emitter, n: int, q: int | None = None, chunk: int = 1 << 15):
         # cells large compared with the basis wavelength (tiny maps): more nodes per cell
         q = min(16, max(q, math.ceil(1.5 * n / (H - 1)) + 1, math.ceil(3.0 * n / W) + 1))
     th, wth, ph, wph = envmap_quadrature(H, W, q)
-    R = _to_world_matrix(emitter)
+    R = to_world_matrix(emitter)
     return _project_any(emitter, n, th, wth, ph, wph, R, chunk) + (
         f"pixel-aligned {q}x{q} Gauss per cell of a {H}x{W} envmap "
         f"({th.size}x{ph.size} nodes)",)
@@ -213,9 +215,9 @@ def _project(emitter, n, th, wth, ph, wph, R, chunk):
     C = None
     for r0 in range(0, th.size, rows):
         sl = slice(r0, r0 + rows)
-        d = _local_dirs(th[sl], ph) @ R.T            # world directions
+        d = envmap_directions(th[sl], ph, R)         # world directions
         d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        Lr = _eval_env(emitter, d.reshape(-1, 3))    # [C, rows·Nφ]
+        Lr = eval_radiance(emitter, d.reshape(-1, 3))    # [C, rows·Nφ]
         if C is None:
             C = Lr.shape[0]
             Fc = np.zeros((C, th.size, n))
@@ -233,7 +235,7 @@ def _project(emitter, n, th, wth, ph, wph, R, chunk):
         for m in range(1, l + 1):
             loc[:, l * l + l + m] = math.sqrt(2) * np.einsum("ci,i->c", Fc[:, :, m], W[:, l, m])
             loc[:, l * l + l - m] = math.sqrt(2) * np.einsum("ci,i->c", Fs[:, :, m], W[:, l, m])
-    D = band_rotations(R @ _frame_map(), n)
+    D = band_rotations(R @ envmap_frame(), n)
     out = np.zeros_like(loc)
     for l in range(n):
         sl = slice(l * l, (l + 1) * (l + 1))
@@ -250,11 +252,11 @@ def _project_general(emitter, n, th, wth, ph, wph, R, chunk):
     C = None
     for r0 in range(0, th.size, rows):
         sl = slice(r0, r0 + rows)
-        d = (_local_dirs(th[sl], ph) @ R.T).reshape(-1, 3)
+        d = envmap_directions(th[sl], ph, R).reshape(-1, 3)
         nr = np.linalg.norm(d, axis=-1)
         d /= nr[:, None]
         w = (wth[sl][:, None] * wph[None, :]).ravel() * detR / nr ** 3
-        L = _eval_env(emitter, d)
+        L = eval_radiance(emitter, d)
         if C is None:
             C = L.shape[0]
             coeffs = np.zeros((C, n * n))
@@ -292,9 +294,9 @@ def project_lighting(scene, order=None, tolerance: float = 0.01, max_order: int 
                      "no environment (directional lights only)", time.perf_counter() - t0)
         L.direct = lights
         return L
-    kind = _SUPPORTED[emitter_class(em)]
+    kind = emitter_kind(em)
     if kind == "constant":
-        L = _eval_env(em, np.array([[0.0, 0.0, 1.0]]))[:, 0]
+        L = eval_radiance(em, np.array([[0.0, 0.0, 1.0]]))[:, 0]
         coeffs = (SQRT4PI * L)[:, None]
         energy = float(np.sum(4 * math.pi * L * L))
         out = Lighting(kind, em, coeffs, energy, 1, 1.0, True, "constant (exact)",
@@ -324,7 +326,7 @@ def project_lighting(scene, order=None, tolerance: float = 0.01, max_order: int 
         captured = float(np.sum(bands) / total) if total > 0 else 1.0
         reached = True
     L = Lighting(kind, em, coeffs, total, n, captured, reached, desc, time.perf_counter() - t0)
-    L.to_world, L.scale = _to_world_matrix(em), _scale_of(em)
+    L.to_world, L.scale = to_world_matrix(em), emitter_scale(em)
     L.direct, L.split_note = lights, note
     return L
 
@@ -334,16 +336,7 @@ def project_sky(emitter, n: int, n_theta: int = 256):
     a ``sunsky``): Gauss–Legendre in cos θ × uniform φ over the world sphere,
     ``n_theta`` × 2·``n_theta`` nodes (the sky's horizon is a kink, so many nodes)."""
     nt = max(int(n_theta), 2 * n)
-    dirs, w = sphere_rule(nt, 2 * nt, phi_offset=0.5)
-    coeffs, energy = None, None
-    for s0 in range(0, dirs.shape[0], 1 << 15):
-        d = dirs[s0:s0 + (1 << 15)]
-        Lv = _eval_env(emitter, d)
-        ww = w[s0:s0 + (1 << 15)]
-        c = np.einsum("cn,n,ni->ci", Lv, ww, eval_sh(n, d))
-        e = np.einsum("cn,n->c", Lv * Lv, ww)
-        coeffs = c if coeffs is None else coeffs + c
-        energy = e if energy is None else energy + e
+    coeffs, energy = project_on_sphere(lambda d: eval_radiance(emitter, d), n, nt, 2 * nt, phi_offset=0.5)
     return coeffs, energy, f"GL {nt}x{2 * nt} nodes over the sphere (emitter eval)"
 
 
@@ -374,7 +367,7 @@ def relight(prev: Lighting, emitter, changed) -> Lighting | None:
     if old_T is None or not old_s:
         return None
     t0 = time.perf_counter()
-    new_T, new_s = _to_world_matrix(emitter), _scale_of(emitter)
+    new_T, new_s = to_world_matrix(emitter), emitter_scale(emitter)
     R_old, R_new = _rotation_part(old_T), _rotation_part(new_T)
     if R_old is None or R_new is None:
         return None
@@ -403,7 +396,7 @@ def monte_carlo_projection(emitter, n: int, samples: int = 1 << 18, seed: int = 
     phi = rng.uniform(0, 2 * math.pi, samples)
     s = np.sqrt(1 - z * z)
     d = np.stack([s * np.cos(phi), s * np.sin(phi), z], -1)
-    L = _eval_env(emitter, d)
+    L = eval_radiance(emitter, d)
     Y = eval_sh(n, d)
     est = 4 * math.pi * L[:, :, None] * Y[None, :, :]
     return est.mean(1), est.std(1) / math.sqrt(samples)

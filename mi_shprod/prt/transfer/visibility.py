@@ -60,6 +60,7 @@ import math
 
 import numpy as np
 
+from ...geometry import vertex_normals
 from ...quadrature import sphere_rule
 from ..common.device import aligned
 from ...sh import SQRT4PI, eval_sh
@@ -200,7 +201,8 @@ def mesh_vertex_data(mesh):
     """(positions [V,3], unit normals [V,3], faces [F,3]) as numpy arrays (world space).
 
     The normals are the ones Mitsuba shades with: the mesh's vertex normals (or,
-    without them, area-weighted face normals of its winding), negated when the
+    without them, area-weighted face normals of its winding:
+    :func:`mi_shprod.geometry.vertex_normals` with ``weighting="area"``), negated when the
     shape was loaded with ``flip_normals`` (Mitsuba flips ``si.n``, ``si.sh_frame``
     and ``sample_position().n`` then, but not ``vertex_normals_buffer()``).
     """
@@ -209,21 +211,12 @@ def mesh_vertex_data(mesh):
     F = np.asarray(dr.detach(mesh.faces_buffer()), dtype=np.int64).reshape(-1, 3)
     if mesh.has_vertex_normals():
         Nn = np.asarray(dr.detach(mesh.vertex_normals_buffer()), dtype=np.float64).reshape(-1, 3)
+        Nn = Nn / np.maximum(np.linalg.norm(Nn, axis=1, keepdims=True), 1e-30)
     else:
-        Nn = vertex_normals(P, F)
-    Nn = Nn / np.maximum(np.linalg.norm(Nn, axis=1, keepdims=True), 1e-30)
+        Nn = vertex_normals(P, F, weighting="area")
     if mesh.has_flipped_normals():
         Nn = -Nn
     return P, Nn, F
-
-
-def vertex_normals(P, F):
-    """Area-weighted vertex normals from faces."""
-    fn = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])
-    Nn = np.zeros_like(P)
-    for j in range(3):
-        np.add.at(Nn, F[:, j], fn)
-    return Nn
 
 
 def cast(scene, P, Nn, dirs, eps, two_sided=False):
