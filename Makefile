@@ -8,7 +8,7 @@ VENV    ?= .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench mutants clean
 
 setup: $(STAMP)
 
@@ -27,6 +27,13 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(VPY) -m mi_shprod.bench products
+
+# Mutation testing of the rule modules (docs/testing.md); MUTANTS=... picks modules
+# of scripts/mutants.py (default: resolution rotation passes orders changes, all of MODULES).
+MUTANTS ?=
+mutants: $(STAMP)
+	$(VPY) -c "import mutmut" 2>/dev/null || $(VPY) -m pip install -q -e '.[test,mutants]'
+	$(VPY) scripts/mutants.py $(MUTANTS)
 
 clean:
 	rm -rf $(VENV) .cache out

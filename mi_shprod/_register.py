@@ -4,6 +4,10 @@ The maths core must not import Mitsuba, yet ``import mi_shprod`` has always made
 ``<integrator type="shprt">`` available. So: if ``mitsuba`` is already imported,
 import :mod:`mi_shprod.prt` (which registers) now; otherwise install a one-shot
 import hook that does it right after the first ``import mitsuba`` finishes.
+
+This is the one import from the core up into :mod:`mi_shprod.prt`. It is made
+only inside :func:`_register` (never while the core itself is imported), and
+``tests/tooling/test_layers.py`` lists it as its one sanctioned upward edge.
 """
 from __future__ import annotations
 

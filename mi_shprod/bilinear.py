@@ -23,9 +23,9 @@ import numpy as np
 
 from .baselines.gaunt import gaunt_tensor
 
-# one kernel of this many FMAs compiles in ~5 s here (n = 8: 4020 non-zeros); larger
-# contractions (n = 10: 9870, 30 s) go to the lane-wise Gaunt baseline, which splits
-# its terms over several kernels
+# the largest contraction compiled as one straight-line kernel (n = 8 has 4020
+# non-zeros, n = 10 9870; compile times in docs/bench/compile_times.md); larger ones
+# go to the lane-wise Gaunt baseline, which splits its terms over several kernels
 MAX_TERMS = 4096
 
 _M = {}

@@ -41,7 +41,7 @@ directly) with every lane input scaled per lane by
 path changes rounding, and the scale is a detached (piecewise constant) factor,
 so gradients are those of the unscaled maths. Checking and rerunning (rather than
 always scaling SoA inputs, which must read every coefficient before the row loop)
-was chosen by measurement (figures in the closing note of the issue that added it).
+was chosen by measurement (docs/bench/products_README.md).
 The rerun happens only for inputs of extreme range. The scaled products stay in
 range while ``k · log2(4 n² / 3.5) < 128`` in float32 (up to k = 10 inputs at
 n = 64, broadcast ones included); beyond that an overflow can still give NaN.
@@ -222,10 +222,8 @@ def _checked(P, build, dc):
     integrals / l = 0 outputs; and on the inputs), and if any lane is flagged the whole
     call runs again scaled (inputs of extreme dynamic range only). Inside symbolic
     or frozen scopes (no evaluation allowed) the scaled variant runs directly and
-    stays lazy. Tensor inputs are checked too: scaling them always had been chosen
-    when it measured faster, but with the single upload and in-kernel gathers the
-    check is the faster (TPI n = 10, 2^20 float32 lanes, three alternating runs:
-    3.88 / 4.06 / 4.53 against 3.73 / 3.80 / 3.82 M/s scaled).
+    stays lazy. Tensor inputs are checked too (with the single upload and in-kernel
+    gathers the check measured faster than always scaling: docs/bench/products_README.md).
     """
     import drjit as dr
     if not can_synchronize():

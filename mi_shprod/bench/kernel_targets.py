@@ -1,5 +1,5 @@
 """The kernel-speed targets of ``bench products``: each measured in this run, with its
-goal, whether it is met, and the figure this codebase had before (issue 12).
+goal, whether it is met, and the figure this codebase had before the kernel-speed work.
 
 Printed after the main table (``--no-targets`` skips it, ``--targets-only`` runs only
 it) and written to ``DIR/targets.csv``. Measured here (float32, LLVM, the run's
@@ -16,7 +16,7 @@ thread count):
   (the exact grid grows with k: t = k(n - 1) + 1);
 * ``first call`` at n = 32, 48, 64 on a fresh kernel cache (256 lanes);
 * ``AD``: reverse mode on a fresh kernel cache (forward + backward + gradients), the
-  issue's two cases, against the same call without AD;
+  two target cases, against the same call without AD;
 * ``broadcast crossover``: ∫ L V ρ with L shared by every lane, the bilinear form
   (``method='gaunt'``, :mod:`mi_shprod.bilinear`) against SphGrid, n = 3..8, against
   the stored broadcast table;
@@ -30,7 +30,7 @@ import numpy as np
 from . import api, common, flops as F
 from .products_report import measured_crossover
 
-# issue 12's figures (this machine kind, the code before it): the "before" column
+# the figures before the kernel-speed work (this machine kind): the "before" column
 BEFORE = {
     "soa": "2.64 M/s (bench), 3.36 M/s (2^20)", "tensor": "~3.4 M/s (4.0 s / 2^22)",
     "numpy": "0.25 M/s", "sgemm": "15-19 %", "channels": "3 kernels (one per channel)",
@@ -47,7 +47,7 @@ def add_arguments(ap):
     ap.add_argument("--target-lanes", type=int, default=1 << 20,
                     help="lanes of the input-form measurement (default 2^20)")
     ap.add_argument("--target-ad", default="2,32,64;3,10,1024",
-                    help="reverse-AD cases k,n,lanes;... (default: the issue's 2,32,64;3,10,1024)")
+                    help="reverse-AD cases k,n,lanes;... (default: 2,32,64;3,10,1024)")
     ap.add_argument("--target-small", action="store_true",
                     help="small sizes for the channel and k-input measurements (smoke tests)")
     ap.add_argument("--target-first-orders", default=",".join(map(str, FIRST_ORDERS)),
@@ -263,12 +263,12 @@ def targets(rows, header, args, cache_dir):
 
 
 COLS = [("target", "target", None), ("measured", "measured", None), ("goal", "goal", None),
-        ("met", "met", None), ("before", "before (issue 12)", None)]
+        ("met", "met", None), ("before", "before", None)]
 
 
 def report(trows, out_dir, file=None):
     import os
-    print("\n# kernel-speed targets (issue 12), measured in this run", file=file)
+    print("\n# kernel-speed targets, measured in this run", file=file)
     common.print_table(trows, COLS, file=file)
     for r in trows:
         if r["note"]:

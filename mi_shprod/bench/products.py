@@ -67,7 +67,7 @@ Measured per (task, n, method):
 * ``rel_err``: relative L2 error of the first 256 lanes against the float64
   numpy SphGrid result (exact products; a sanity check of every method).
 
-Reference anchors (the issue's single-core C++ numbers for the truncated triple
+Reference anchors (the peers' single-core C++ numbers for the truncated triple
 product, paper Fig. 3 CPU): ``shfft_cpp_us`` and ``gaunt_cpp_us``.
 
 Outputs (:mod:`mi_shprod.bench.products_report`): a table on stdout,

@@ -8,7 +8,7 @@ import sys
 
 from . import common
 
-# the issue's single-core C++ numbers for the truncated triple product (paper Fig. 3, CPU), in µs
+# single-core C++ reference numbers for the truncated triple product (SHFFT and Gaunt peers, this machine kind), in µs
 ANCHOR_SHFFT_US = {5: 2.3, 8: 3.0, 10: 7.5, 12: 9.8, 15: 18.9}
 ANCHOR_GAUNT_CPP_US = {5: 0.78, 8: 9.0, 10: 28.0, 12: 69.0, 15: 215.0}
 
@@ -124,7 +124,7 @@ def report(header, rows, out_dir, plot=True, file=None):
           "outside the loop: " + ", ".join(f"{t} n={n}: {a}/{b}" for t, n, a, b in chk))
     p("")
     p("# summary: us per product per core (wall time*threads/lanes) and speedups measured in this run; "
-      "SHFFT / Gaunt C++ anchors: the issue's single-core numbers for the truncated triple product; "
+      "SHFFT / Gaunt C++ anchors: the peers' single-core numbers for the truncated triple product; "
       "(cpu) columns use process CPU time per product instead (robust when other jobs share the cores)")
     common.print_table(summary_rows(rows), _sum_cols(rows), file=file)
     cross = measured_crossover(rows)
@@ -173,9 +173,9 @@ def plot_rows(header, rows, path):
             if task == "TP":
                 ns = sorted(ANCHOR_SHFFT_US)
                 ax.plot(ns, [ANCHOR_SHFFT_US[n] for n in ns], "--", color="tab:blue", marker="x",
-                        label="SHFFT C++ (issue anchor, 1 core)")
+                        label="SHFFT C++ (peer, 1 core)")
                 ax.plot(ns, [ANCHOR_GAUNT_CPP_US[n] for n in ns], "--", color="tab:brown", marker="x",
-                        label="Gaunt C++ (issue anchor, 1 core)")
+                        label="Gaunt C++ (peer, 1 core)")
             ax.set_yscale("log")
             ax.set_ylabel(ylabel)
             if i == 0:

@@ -318,3 +318,27 @@ def test_an_error_inside_mi_render_is_said_through_mitsubas_logger():
     assert "area light" in str(ex.value.__cause__)
     errors = [t for lv, t in catch.lines if lv == mi.LogLevel.Error]
     assert any("shprt: LightingError" in t and "area light" in t for t in errors), catch.lines
+
+
+def test_lighting_energy_warning_counts_lights_shaded_exactly():
+    """A sun split off the map carries most of the light: the residual's missing SH
+    energy is then no risk to the image, and the warning is not given."""
+    from types import SimpleNamespace as NS
+    from mi_shprod.prt.plan import summary as SU
+    n = 12
+    d = np.array([[0.3, -0.4, 0.866]])
+    d /= np.linalg.norm(d)
+    # the energy of a band-limited direction: Σ_{l<n} Σ_m y_lm(d)² = n²/(4π) (addition theorem)
+    assert float((eval_sh(n, d) ** 2).sum()) == pytest.approx(n * n / (4 * math.pi), rel=1e-9)
+    sun = NS(irradiance=np.array([30.0, 28.0, 25.0]))
+    cfg = Config(tolerance=0.01)
+
+    def plan(direct, captured):
+        L = NS(order=n, captured=captured, reached=False, energy=2.0, direct=direct, kind="envmap")
+        return NS(config=cfg, lighting=L, entries=[], groups={})
+    assert [c for c, _ in SU.warnings(plan([], 0.024))] == [("lighting-energy", "envmap", n)]
+    assert SU.warnings(plan([sun], 0.024)) == []
+    assert SU.captured_with_direct(plan([sun], 0.024).lighting) > 0.99
+    weak = NS(irradiance=np.array([0.01, 0.01, 0.01]))
+    w = SU.warnings(plan([weak], 0.024))
+    assert len(w) == 1 and "counted as captured" in w[0][1]

@@ -1,4 +1,4 @@
-r"""shprt against Mitsuba's path tracer (issue 4): every test asserts a number against a
+r"""shprt against Mitsuba's path tracer: every test asserts a number against a
 bound derived from the physics, never a golden image.
 
 Common ground (read once)

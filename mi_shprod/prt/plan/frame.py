@@ -40,7 +40,7 @@ from . import dynamic as _dynamic
 from . import orders as _orders
 from . import summary as _summary
 from .records import (BRDFRecord, GroupPlan, ShapeBase, ShapePlan, VisibilityRecord,  # noqa: F401
-                      VisibilityView)
+                      VisibilityView, chunk_lanes, view)
 from .changes import Changes, Lighting as LightingChange
 from .orders import PropertyError, Request, ShapeRequest, requested
 from .properties import Config
@@ -186,9 +186,9 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
     # 1. lighting
     lighting_raw, light_change = _frame_lighting(b, prev, fps)
 
-    # 2. shapes
-    bases = _shape_bases(scene, cfg)
+    # 2. shapes (checked once: the same shapes keep their identities)
     same_shapes = prev is not None and prev.fps.shape_ptrs == fps.shape_ptrs
+    bases = [e.base for e in prev.shapes] if same_shapes else _shape_bases(scene, cfg)
 
     # 3. BRDFs (classification errors first: they are cheap)
     t1 = time.perf_counter()
@@ -216,15 +216,19 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
                          Request(r.order, r.source != _orders.SHAPE), x)
             for v, r, x in zip(vis, brdfs, extra)]
     fo = _orders.orders_for(light_req, reqs)
-    lighting = copy.copy(lighting_raw)          # this frame's view: its order after caps
-    lighting.order, lighting.capped = fo.n_L, fo.light_capped
-    light = lighting.truncated(window=cfg.light_window)
+    if prev is not None and lighting_raw is prev.lighting_raw and fo.n_L == prev.lighting.order \
+            and fo.light_capped == prev.lighting.capped:
+        lighting, light = prev.lighting, prev.light     # the same lighting at the same order
+    else:
+        lighting = copy.copy(lighting_raw)          # this frame's view: its order after caps
+        lighting.order, lighting.capped = fo.n_L, fo.light_capped
+        light = lighting.truncated(window=cfg.light_window)
 
     # 6. groups: the previous frame's, by reference, when every record and order is the same
     if _same_shapes_and_orders(prev, same_shapes, brdfs, vis, fo, dyn):
         shapes, groups = list(prev.shapes), dict(prev.groups)
     else:
-        shapes, groups = _groups(cfg, scene, bases, brdfs, vis, fo, dyn, lighting)
+        shapes, groups = _groups(cfg, scene, bases, brdfs, vis, fo, dyn, lighting, channels)
 
     # 7. dynamic shapes: the static-shadow lattices of those that moved
     if dyn is not None:
@@ -242,7 +246,8 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
                      shape_hashes=tuple(b.shape_hashes), eps=b.eps, changes=changes, warnings=(),
                      timings=b.timings)
     # 8. warnings (the previous frame's when nothing they read changed)
-    if (prev is not None and shapes == list(prev.shapes) and lighting.order == prev.lighting.order
+    if (prev is not None and len(shapes) == len(prev.shapes) and all(a is b for a, b in zip(shapes, prev.shapes))
+            and lighting.order == prev.lighting.order
             and lighting.captured == prev.lighting.captured and lighting.reached == prev.lighting.reached):
         warnings = tuple(w for w in prev.warnings if w not in prev.notes)
     else:
@@ -491,13 +496,13 @@ def site(cfg, base, vis_mode) -> str:
     return "pixel" if named else "vertex"
 
 
-def _groups(cfg, scene, bases, brdfs, vis, fo, dyn, lighting):
+def _groups(cfg, scene, bases, brdfs, vis, fo, dyn, lighting, channels):
     """The shapes' :class:`ShapePlan` s and the groups of shading points sharing
     (visibility mode, n_V, n_ρ, BRDF path, gray, κ, sides, site[, dynamic shape])."""
     from ...product import kernel_grid
     shapes, members, first = [], {}, {}
     for base, br, vr, o in zip(bases, brdfs, vis, fo.shapes):
-        view = VisibilityView(vr.data, o.n_V if vr.data.mode != "none" else vr.data.order, o.vis_capped)
+        vis_view = view(vr.data, o.n_V if vr.data.mode != "none" else vr.data.order, o.vis_capped)
         vmode = vr.data.mode
         kappa = round(br.kappa, 2) if br.info.kind == "projected" else 0.0
         two = bool(br.info.two_sided) if vmode == "pixel" else False
@@ -505,7 +510,7 @@ def _groups(cfg, scene, bases, brdfs, vis, fo, dyn, lighting):
         key = (vmode, o.n_V, o.n_rho, br.info.kind, br.info.gray, kappa, two, where)
         if cfg.dynamic:     # a dynamic shape is its own group (its pose, its fields)
             key += (("dynamic", base.index) if base.dynamic else ("static",),)
-        sp = ShapePlan(base, br, vr, view, o, where, key)
+        sp = ShapePlan(base, br, vr, vis_view, o, where, key)
         shapes.append(sp)
         members.setdefault(key, []).append(sp)
         first.setdefault(key, (base, br, vmode, o, kappa, two, where))
@@ -523,15 +528,16 @@ def _groups(cfg, scene, bases, brdfs, vis, fo, dyn, lighting):
         # is as exact and lets the kernel use its 4-fold phi symmetry
         t_arg = None if t == t_exact else t
         per_channel = br.info.kind == "projected" and not br.info.gray
+        grid = kernel_grid(orders, 1, t_arg)
         method = _resolve_method(cfg, [lighting.order, o.n_rho] + ([nV] if vmode != "none" else [1]),
                                  per_channel=per_channel)
         groups[key] = GroupPlan(
             key=key, n_L=lighting.order, n_V=nV, n_rho=o.n_rho, vmode=vmode, kind=br.info.kind,
             gray=br.info.gray, kappa=kappa, two_sided=two, site=where, dynamic=base.dynamic,
             cast_scene=cast_scene, members=tuple(ms), t=t, t_exact=t_exact, t_arg=t_arg,
-            shape_grid=kernel_grid(orders, 1, t_arg),
+            shape_grid=grid,
             rule=_vis.SphereRule(nV, cfg.pixel_visibility_samples) if vmode == "pixel" else None,
-            method=method)
+            method=method, chunk=chunk_lanes(nV, o.n_rho, per_channel, grid[1], channels))
     return shapes, groups
 
 

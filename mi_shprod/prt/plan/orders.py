@@ -20,8 +20,8 @@ from ..common.errors import PropertyError  # noqa: F401  (raised here)
 
 # Largest SH order the integrator accepts for any component: beyond it compile
 # time and per-vertex memory (n² floats per vertex) grow steeply (first-render
-# times per order: docs/bench/README.md), so larger orders are refused rather
-# than left to run for minutes.
+# times per order: docs/bench/compile_times.md), so larger orders are refused
+# rather than left to run for minutes.
 PRT_MAX_ORDER = 32
 
 

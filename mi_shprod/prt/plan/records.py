@@ -4,7 +4,7 @@ visibility (:class:`VisibilityRecord`, viewed at this frame's order through
 :class:`VisibilityView`), the shape in this frame (:class:`ShapePlan`) and the
 groups of shading points (:class:`GroupPlan`). A record whose inputs did not
 change is shared by reference between frames; none is modified after it is made
-(the one exception is the upload memo of :attr:`VisibilityView.buffers`)."""
+(the one exception is the upload memo that :func:`view` keeps on the shared data)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -50,41 +50,53 @@ class VisibilityRecord:
 
 @dataclass(frozen=True)
 class VisibilityView:
-    """This frame's view of a shape's visibility: its data at this frame's
-    ``order`` (after caps) and whether a cap lowered it. Other attributes
-    (``mode``, ``coeffs``, ``faces``, ``grid``, ``cached``, ``time``, ...) are the data's."""
+    """This frame's view of a shape's visibility: its data (a
+    :class:`~mi_shprod.prt.transfer.visibility.ShapeVisibility`, shared across frames)
+    at this frame's ``order`` (after caps), whether a cap lowered it, and the data's
+    fields the shading reads, spelled out (plain attributes, no lookups per access).
+    ``buffers``: the per-vertex (or uv-grid) coefficient buffers at this order (None
+    for other modes), uploaded once per (shape, order) and kept on the data, one
+    order at a time (:func:`view`)."""
     data: object
     order: int
     capped: bool
-
-    def __getattr__(self, name):
-        return getattr(object.__getattribute__(self, "data"), name)
-
-    @property
-    def buffers(self):
-        """The per-vertex (or uv-grid) coefficient buffers at this frame's order,
-        uploaded once per (shape, order) and kept on the data (one order at a time)."""
-        d = self.data
-        if d.mode not in ("vertex", "uvgrid"):
-            return None
-        store = d.__dict__.setdefault("_buffers_by_order", {})
-        if self.order not in store:
-            store.clear()                  # one order at a time: no stale uploads kept
-            store[self.order] = _vis.to_buffers(d.coeffs[:, :self.order * self.order])
-        return store[self.order]
+    mode: str
+    grid: int
+    coeffs: object
+    faces: object
+    rule: object
+    time: float
+    cached: bool
+    captured: float
+    reached: bool
+    occluded_fraction: float
+    buffers: object
 
     def buffers_for_render(self):
         return self.buffers
 
     @property
     def memory_bytes(self) -> int:
-        d = self.data
-        if d.mode not in ("vertex", "uvgrid") or d.coeffs is None:
+        if self.mode not in ("vertex", "uvgrid") or self.coeffs is None:
             return 0
-        return int(d.coeffs.shape[0] * self.order * self.order * 4)
+        return int(self.coeffs.shape[0] * self.order * self.order * 4)
 
 
-@dataclass(frozen=True)
+def view(data, order: int, capped: bool) -> VisibilityView:
+    """The :class:`VisibilityView` of ``data`` at ``order``, its buffers uploaded (or
+    taken from the data's memo when this order was uploaded before)."""
+    buffers = None
+    if data.mode in ("vertex", "uvgrid"):
+        store = data.__dict__.setdefault("_buffers_by_order", {})
+        if order not in store:
+            store.clear()                  # one order at a time: no stale uploads kept
+            store[order] = _vis.to_buffers(data.coeffs[:, :order * order])
+        buffers = store[order]
+    return VisibilityView(data, order, capped, data.mode, data.grid, data.coeffs, data.faces, data.rule,
+                          data.time, data.cached, data.captured, data.reached, data.occluded_fraction, buffers)
+
+
+@dataclass(frozen=True, eq=False)
 class ShapePlan:
     """One shape in this frame: its identity (:class:`ShapeBase`), BRDF record,
     visibility record and view, this frame's orders (``orders``: a
@@ -157,15 +169,19 @@ class GroupPlan:
     shape_grid: tuple
     rule: object
     method: str
-
-    def chunk_lanes(self, channels: int, budget_floats: int = 1 << 26) -> int:
-        """Lanes shaded at once: bounds the per-lane state (SH vectors, grid rows)."""
-        per_lane = self.n_V ** 2 + (channels if self.kind == "projected" and not self.gray else 1) \
-            * self.n_rho ** 2 + 2 * self.shape_grid[1] + 64
-        return int(max(1 << 14, min(1 << 24, budget_floats // per_lane)))
+    chunk: int          # lanes shaded at once (:func:`chunk_lanes`)
 
     def describe_grid(self):
         if self.method == "gaunt":
             return "Gaunt (exact)"
         nt, nph = self.shape_grid
         return f"t={self.t}: {nt}x{nph}" + ("" if self.t == self.t_exact else f" (exact t={self.t_exact})")
+
+
+def chunk_lanes(n_V: int, n_rho: int, per_channel: bool, n_phi: int, channels: int,
+                budget_floats: int = 1 << 26) -> int:
+    """Lanes shaded at once by a group: bounds the per-lane state (SH vectors, one
+    lobe per channel for per-channel lobes, grid rows) to ``budget_floats``, within
+    [2^14, 2^24] lanes."""
+    per_lane = n_V ** 2 + (channels if per_channel else 1) * n_rho ** 2 + 2 * n_phi + 64
+    return int(max(1 << 14, min(1 << 24, budget_floats // per_lane)))

@@ -4,6 +4,26 @@ by ``max_order``, an approximate grid far below the exact bound)."""
 from __future__ import annotations
 
 
+def captured_with_direct(L) -> float:
+    r"""The fraction of the lighting's energy at order n_L that the image gets right:
+    the SH part's captured energy, with the lights shaded exactly (a split-off sun,
+    directional lights) counted as captured at the energy they would have had in SH.
+
+    A directional light of irradiance E has coefficients E·y_lm(d), so its
+    order-n truncation has energy E² Σ_{l<n} Σ_m y_lm(d)² = E² n² / (4π) per channel.
+    Where such a light carries most of the lighting, the SH residual's missing
+    energy (e.g. a sun's halo) is a small part of what the image shows, and its
+    ringing is no risk to the image: no warning then."""
+    import math
+    E = float(L.energy)
+    n = int(L.order)
+    direct = sum(float((dl.irradiance ** 2).sum()) for dl in L.direct) * n * n / (4.0 * math.pi)
+    total = E + direct
+    if not total > 0:
+        return 1.0
+    return (float(L.captured) * E + direct) / total
+
+
 def warnings(self) -> list:
     """Situations a user cannot see in the image, as ``(cause, text)`` pairs: the
     integrator warns once per cause (a relit frame with the same cause says nothing
@@ -11,14 +31,17 @@ def warnings(self) -> list:
     cfg = self.config
     L = self.lighting
     w = []
-    if cfg.light_order is None and not L.reached:
-        w.append((("lighting-energy", L.kind, L.order), f"lighting order n_L={L.order} captures {100 * L.captured:.1f}% of the lighting's "
-                 f"energy, less than the {100 * (1 - cfg.tolerance):.1f}% that tolerance={cfg.tolerance} "
-                 "asks (a compact bright source such as a sun?): expect ringing"
-                 + ("" if cfg.light_window != "none" else "; light_window='hann' reduces it")
-                 + ("; sun_threshold (e.g. 50) shades a sun exactly instead" if L.kind == "envmap"
-                    and cfg.sun_threshold == 0 else "")
-                 + ("" if cfg.clamp_negative else ", and negative radiance since clamp_negative is off")))
+    if cfg.light_order is None and not L.reached and captured_with_direct(L) < 1.0 - cfg.tolerance:
+        split = "" if not L.direct else (f" (with the {len(L.direct)} light(s) shaded exactly counted as "
+                                         f"captured: {100 * captured_with_direct(L):.1f}%)")
+        w.append((("lighting-energy", L.kind, L.order),
+                  f"lighting order n_L={L.order} captures {100 * L.captured:.1f}% of the SH lighting's "
+                  f"energy{split}, less than the {100 * (1 - cfg.tolerance):.1f}% that "
+                  f"tolerance={cfg.tolerance} asks (a compact bright source such as a sun?): expect ringing"
+                  + ("" if cfg.light_window != "none" else "; light_window='hann' reduces it")
+                  + ("; sun_threshold (e.g. 50) shades a sun exactly instead" if L.kind == "envmap"
+                     and cfg.sun_threshold == 0 else "")
+                  + ("" if cfg.clamp_negative else ", and negative radiance since clamp_negative is off")))
     for e in self.entries:
         lim = [x for x, hit in (("n_rho", e.brdf_auto and not e.brdf_reached and not e.brdf_capped),
                                 ("n_V", e.vis_auto and not e.vis.reached and not e.vis.capped)) if hit]

@@ -79,7 +79,7 @@ class Shader:
             M = dr.width(idx)
             if M == 0:
                 continue
-            chunk = g.chunk_lanes(self.channels)
+            chunk = g.chunk
             for s0 in range(0, M, chunk):
                 sub = idx if M <= chunk else dr.gather(
                     mi.UInt32, idx, dr.opaque(mi.UInt32, s0) + dr.arange(mi.UInt32, min(M, s0 + chunk) - s0))

@@ -294,7 +294,7 @@ def _shade_vertices(shader, g, geo, V, cam):
     import mitsuba as mi
     import drjit as dr
     M = geo.count
-    chunk = g.chunk_lanes(shader.channels)
+    chunk = g.chunk
     out = None
     for s0 in range(0, M, chunk):
         m = min(M, s0 + chunk) - s0
