@@ -63,6 +63,7 @@ import time
 import numpy as np
 
 from . import validation as V
+from .diskcache import write_atomically
 from .validation.scenefiles import (UsageError, check_output, check_scene_file,  # noqa: F401
                                    default_relight_axis, demo_scene_dict, envmap_param, envmap_up,
                                    load_scene_file, pick_variant, user_error)
@@ -89,16 +90,9 @@ def check_image_path(path: str, option: str = "-o") -> str:
 
 
 def _write_atomic(bitmap, path: str):
-    """Write a Bitmap through a temporary file in the same folder (same extension, so
-    Mitsuba picks the same format) and rename it: a failed write leaves no partial file."""
-    root, ext = os.path.splitext(path)
-    tmp = f"{root}.tmp{os.getpid()}{ext}"
-    try:
-        bitmap.write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    """Write a Bitmap so that a failed write leaves no partial file
+    (:func:`mi_shprod.diskcache.write_atomically`)."""
+    write_atomically(path, bitmap.write)
 
 
 def write_images(img, path: str, aovs=()) -> tuple[str, str]:

@@ -300,6 +300,22 @@ def command(clear: bool = False, directory: str | None = None) -> tuple[list[str
             + (" (counted against the cap; --clear removes them)" if tmps else "")] + tmps, st
 
 
+def write_atomically(path, write):
+    """``write(tmp)`` to a temporary file beside ``path`` (same folder, ``path`` +
+    ``.tmp<pid>`` + the same extension, so format-by-extension writers pick the same
+    format), then rename it to ``path``: a reader never sees a half-written file, and
+    a failed write removes its temporary file. The one way the project writes files
+    others may read concurrently (cache references, scene assets, images, exports)."""
+    path = os.fspath(path)
+    tmp = f"{path}.tmp{os.getpid()}{os.path.splitext(path)[1]}"
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
 class Hasher:
     """Incremental SHA-256 over strings, numbers and arrays (dtype and shape included)."""
 

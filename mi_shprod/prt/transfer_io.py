@@ -64,6 +64,7 @@ import numpy as np
 
 from .transfer import visibility as _vis
 from .transfer.brdf import diffuse_lobe
+from ..diskcache import write_atomically
 from ..product import product
 from ..sh import MAX_ORDER, SQRT4PI, check_order
 
@@ -236,15 +237,10 @@ def export_transfer(integrator, path, order=None) -> dict:
         s = data["shapes"][m["name"]]
         for a in ARRAYS:
             arrays[f"{m['key']}.{a}"] = s[a]
-    path = os.fspath(path)
-    tmp = f"{path}.tmp{os.getpid()}"
-    try:
-        with open(tmp, "wb") as f:
+    def write(tmp):
+        with open(tmp, "wb") as f:      # a file object: np.savez adds no extension
             np.savez(f, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    write_atomically(os.fspath(path), write)
     return data
 
 

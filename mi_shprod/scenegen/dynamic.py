@@ -71,7 +71,8 @@ import numpy as np
 
 from . import envmaps, meshes
 from . import relight
-from .relight import ENV_ID, relight_envmap_coeffs, teapot_vertex_count, write_atomically
+from .relight import ENV_ID, relight_envmap_coeffs, teapot_vertex_count
+from ..diskcache import write_atomically
 
 __all__ = ["CONFIGS", "DEFAULT_FRAMES", "ENV_ID", "GEN_VERSION", "GROUND_ID", "PAPER_FPS", "Config", "Shape", "Animator",
            "config_names", "get_config", "dynamic_ids", "vertex_counts", "paper_row", "asset_paths",

@@ -55,6 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import envmaps, meshes
+from ..diskcache import write_atomically
 
 __all__ = ["GEOMETRIES", "MATERIALS", "ENV_ID", "GEN_VERSION", "Geometry", "config_names",
            "parse_config", "relight_scene", "write_relight_xml", "vertex_counts", "integrator_props",
@@ -159,15 +160,6 @@ def relight_envmap_coeffs(order: int) -> np.ndarray:
     return envmaps.design_bandlimited(
         order, lobes=[(d(40.0, -135.0), kappa, (4.0, 3.5, 2.8)), (d(20.0, 60.0), 0.6 * kappa, (0.5, 0.7, 1.1))],
         sky=(0.25, 0.32, 0.45), ground=(0.08, 0.07, 0.06), floor=0.02, window=True)
-
-
-def write_atomically(path, write):
-    """``write(tmp)`` to a temporary file beside ``path``, then rename it to ``path``:
-    a concurrent reader (another test process, a parallel benchmark) never sees a
-    half-written asset."""
-    tmp = f"{path}.tmp{os.getpid()}{os.path.splitext(path)[1]}"
-    write(tmp)
-    os.replace(tmp, path)
 
 
 def asset_paths(geometry: str, asset_dir: str | None = None) -> dict:

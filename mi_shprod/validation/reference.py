@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from ..diskcache import Hasher, cache_dir as _cache_dir, enforce_cap, touch
+from ..diskcache import Hasher, cache_dir as _cache_dir, enforce_cap, touch, write_atomically
 from .metrics import mask3
 from .scenes import FORMAT_VERSION, load_scene, scene_key
 
@@ -166,10 +166,8 @@ def reference(scene, spp: int = 128, seeds=DEFAULT_SEEDS, *, max_depth: int = 2,
     ref = Reference(np.stack(imgs), spp, seeds, secs, key, path, cached=False, max_depth=max_depth)
     if cache and path is not None:
         os.makedirs(os.path.dirname(path), exist_ok=True)
-        tmp = path + f".tmp{os.getpid()}.npz"
-        np.savez_compressed(tmp, images=ref.images, spp=ref.spp, seeds=np.array(seeds),
-                            seconds=secs, max_depth=max_depth)
-        os.replace(tmp, path)
+        write_atomically(path, lambda tmp: np.savez_compressed(
+            tmp, images=ref.images, spp=ref.spp, seeds=np.array(seeds), seconds=secs, max_depth=max_depth))
         try:
             enforce_cap(_cache_dir(cache_dir), keep=(path,))
         except OSError:

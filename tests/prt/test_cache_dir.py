@@ -322,3 +322,23 @@ def test_without_a_variant_cache_warnings_go_to_stderr_once(tmp_path):
         r.stderr
     r = run_cli("--info", "--dir", str(tmp_path), env_extra={"MI_SHPROD_CACHE_MAX_MB": "lots"})
     assert r.returncode == 0 and r.stderr.count("MI_SHPROD_CACHE_MAX_MB='lots'") == 1, r.stderr
+
+
+def test_write_atomically_leaves_no_partial_file(tmp_path):
+    """A failed write removes its temporary file and keeps the old content; a good
+    one replaces the file whole (the temporary file has the target's extension)."""
+    target = tmp_path / "out.npz"
+    target.write_bytes(b"old")
+    seen = []
+
+    def bad(tmp):
+        seen.append(tmp)
+        with open(tmp, "wb") as f:
+            f.write(b"half")
+        raise OSError("disk full")
+    with pytest.raises(OSError, match="disk full"):
+        C.write_atomically(str(target), bad)
+    assert target.read_bytes() == b"old" and not os.path.exists(seen[0])
+    assert seen[0].endswith(".npz") and os.path.dirname(seen[0]) == str(tmp_path)
+    C.write_atomically(target, lambda tmp: open(tmp, "wb").write(b"new"))
+    assert target.read_bytes() == b"new" and sorted(os.listdir(tmp_path)) == ["out.npz"]

@@ -179,7 +179,11 @@ def test_gaunt_path_truncation_matches_sphgrid_where_it_binds():
     assert _rel(lo, s) > 1e-3          # bands 2 of the lighting matter: q = 2 would be wrong
 
 
-def test_static_lattice_interpolates_the_cast_visibility_at_its_nodes():
+@pytest.mark.parametrize("moved", [False, True])
+def test_static_lattice_interpolates_the_cast_visibility_at_its_nodes(moved):
+    """The lattice of a dynamic shape's static shadows sits around its *moved* field
+    (cell centres of the cube about the posed centre) and its interpolation at those
+    nodes is the visibility cast there."""
     scene = _scene()
     static = VI.sub_scene([s for s in scene.shapes() if s.id() == "floor"])
     cfg = Config(static_shadows="lattice", visibility_order=4, visibility_samples=256)
@@ -189,15 +193,20 @@ def test_static_lattice_interpolates_the_cast_visibility_at_its_nodes():
 
     d = type("D", (), {})()
     d.field = type("F", (), {"grid": Grid})()
-    d.pose = RG.Pose()
+    t = np.array([0.9, -0.4, 0.35]) if moved else np.zeros(3)
+    c = np.cos(0.7)
+    d.pose = RG.Pose(np.array([[c, -np.sin(0.7), 0], [np.sin(0.7), c, 0], [0, 0, 1]]) if moved else None, t)
     d.entry = type("B", (), {"shape": next(iter(scene.shapes())), "name": "ball"})()
     DY.static_lattice(cfg, static, 1e-4, d)
     assert d.static_term is not None and d.static_order == 4
-    nodes, _ = DY.lattice_nodes(Grid.center, Grid.radius)
+    centre = d.pose.apply(Grid.center)
+    np.testing.assert_allclose(d.static_term[2], centre, atol=1e-12)
+    nodes, _ = DY.lattice_nodes(centre, Grid.radius)
     got = np.array(FL.lattice_lanes(d.static_term, mi.Point3f(*(nodes[:, j].astype(np.float32)
                                                                  for j in range(3)))))
     Nn = np.tile([0.0, 0.0, 1.0], (len(nodes), 1))
     want, _ = VI.project_points(static, nodes, Nn, 4, VI.SphereRule(4, 256), 1e-4, two_sided=True)
+    assert np.abs(want[:, 1:]).max() > 1e-2          # the floor shadows the nodes unevenly
     np.testing.assert_allclose(got.T, want[:, :16], atol=1e-5)
 
 
