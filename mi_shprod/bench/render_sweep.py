@@ -117,7 +117,7 @@ def _uniq(vals):
 
 
 def describe_state(state):
-    """Orders and grids actually used (from the integrator's PRTScene)."""
+    """Orders and grids actually used (from the integrator's frame plan)."""
     ents = state.entries
     nV = [(e.vis.order if e.vis.mode != "none" else 1) for e in ents]
     nR = [e.brdf_order for e in ents]

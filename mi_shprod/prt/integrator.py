@@ -49,9 +49,11 @@ Load scenes with ``mi.load_file(path, optimize=False)`` to keep shape ids
 
 Changing the scene between frames the Mitsuba way (``params = mi.traverse(scene)``,
 ``params[...] = ...``, ``params.update()``) is noticed at O(1) cost per frame (see
-``mi_shprod.changes``) and redoes only what depends on the change: the lighting
+``mi_shprod.prt.common.fingerprints``) and redoes only what depends on the change: the lighting
 for emitter parameters, one shape's BRDF for its BSDF parameters, visibility for
-geometry. Moving shapes: name them in ``dynamic`` (shadow fields, ``mi_shprod.prt.plan.dynamic``).
+geometry (the frame's plan, ``integ.plan``, shares every record that did not change;
+``integ.changes`` says, typed, what the frame redid; a warning is given once per
+cause). Moving shapes: name them in ``dynamic`` (shadow fields, ``mi_shprod.prt.plan.dynamic``).
 Each gets an occlusion field around its rest pose; the other shapes' visibility is
 precomputed against the static shapes only, and each frame the fields of the
 dynamic shapes in range join the product at their own orders (``oof_orders``):

@@ -2,7 +2,7 @@ r"""Export / import of per-vertex PRT transfer vectors (``.npz``), for use outsi
 Mitsuba (a game engine, numpy).
 
 After a render with ``shprt`` (``integrator.state`` is the frame's
-:class:`~mi_shprod.prt.plan.frame.PRTScene`), :func:`export_transfer` writes one
+:class:`~mi_shprod.prt.plan.frame.FramePlan`), :func:`export_transfer` writes one
 ``.npz`` holding, for every mesh whose visibility is per vertex (mode
 ``'vertex'``) or that nothing occludes (mode ``'none'``):
 

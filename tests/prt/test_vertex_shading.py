@@ -304,7 +304,7 @@ def test_product_lanes_per_frame_equal_the_vertex_count_independent_of_spp(ico, 
     """Vertex mode evaluates one product lane per vertex per frame, whatever the spp
     and the number of passes; pixel mode one per camera hit. Within a render() call
     the colours are shared by all passes; the next call recomputes them unless
-    nothing changed (same PRTScene, same camera), when they are reused."""
+    nothing changed (same frame plan, same camera), when they are reused."""
     rec = LaneRecorder(monkeypatch)
     vertices = 2562 + 2601
     d = scene_dict(ico(4), w=32, h=24)

@@ -16,7 +16,7 @@ fingerprint exists: equal fingerprints mean the very same variables, hence the
 same contents. (A false "changed" — a new variable with equal contents — only
 costs a recomputation; a false "unchanged" cannot happen.)
 
-Which component depends on what (see :mod:`mi_shprod.integrator`):
+Which component depends on what (see :mod:`mi_shprod.prt.plan.changes`):
 
 * lighting: the environment emitter's parameters (``data``, ``scale``,
   ``to_world``, ...);
