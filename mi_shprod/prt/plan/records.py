@@ -72,14 +72,10 @@ class VisibilityView:
     occluded_fraction: float
     buffers: object
 
-    def buffers_for_render(self):
-        return self.buffers
-
     @property
     def memory_bytes(self) -> int:
-        if self.mode not in ("vertex", "uvgrid") or self.coeffs is None:
-            return 0
-        return int(self.coeffs.shape[0] * self.order * self.order * 4)
+        """Bytes of this frame's buffers (at this frame's order)."""
+        return self.data.memory_bytes(self.order)
 
 
 def view(data, order: int, capped: bool) -> VisibilityView:

@@ -388,8 +388,9 @@ class ShapeVisibility:
 
     ``mode``: 'none' (unoccluded: V ≡ 1, nothing stored), 'vertex' (per-vertex
     buffers), 'uvgrid' (buffers at the nodes of an analytic shape's (u, v) grid,
-    interpolated at ``si.uv``), 'pixel' (render-time). ``order``: SH order used at
-    render time.
+    interpolated at ``si.uv``), 'pixel' (render-time). ``order``: SH order as
+    chosen (a frame's plan views it at its capped order and holds the uploaded
+    buffers: :class:`mi_shprod.prt.plan.records.VisibilityView`).
     """
 
     def __init__(self, mode, order, coeffs=None, faces=None, rule=None, seconds=0.0,
@@ -405,20 +406,14 @@ class ShapeVisibility:
         self.captured = captured
         self.reached = reached
         self.occluded_fraction = occluded_fraction
-        self.capped = False
-        self.buffers = None
 
-    def buffers_for_render(self):
-        """Per-vertex coefficient buffers truncated to ``order`` (cached)."""
-        if self.buffers is None and self.mode in ("vertex", "uvgrid"):
-            self.buffers = to_buffers(self.coeffs[:, :self.order * self.order])
-        return self.buffers
-
-    @property
-    def memory_bytes(self) -> int:
+    def memory_bytes(self, order: int | None = None) -> int:
+        """Bytes of the render-time buffers at ``order`` (default: the chosen order):
+        n² float32 coefficients per vertex or grid node; 0 for other modes."""
         if self.mode not in ("vertex", "uvgrid") or self.coeffs is None:
             return 0
-        return int(self.coeffs.shape[0] * self.order * self.order * 4)
+        n = self.order if order is None else int(order)
+        return int(self.coeffs.shape[0] * n * n * 4)
 
     def __repr__(self):
         return f"ShapeVisibility({self.mode}, order={self.order})"
