@@ -307,3 +307,38 @@ def test_fields_are_cached_per_settings_and_reused_by_a_fresh_integrator(tmp_pat
     assert _rel(img_c, img_a) > 1e-3
     # the summary reports each field (order, grid, memory)
     assert "OOF order 6" in c.summary() and "shells" in c.summary()
+
+
+def test_objects_meeting_in_new_combinations_compile_no_kernel():
+    """Kernels depend on the orders, never on which objects are near which: after
+    warm-up frames that show each group lanes far from every field, near one, and
+    both, moving the objects into combinations never seen before (both fields over
+    the same floor lanes, the ball wholly inside the knot's field, one object alone
+    far away) launches no kernel outside Dr.Jit's in-memory cache."""
+    import drjit as dr
+    scene = _scene(res=(24, 18))
+    integ = mi.load_dict(_props(dynamic="ball, knot", oof_extent=2.0, static_shadows="none"))
+    rest_b, rest_k = _rest(scene, "ball"), _rest(scene, "knot")
+    I = np.eye(3)
+
+    def frame(tb, tk):
+        _move(scene, "ball", I, np.asarray(tb, float), rest_b)
+        _move(scene, "knot", I, np.asarray(tk, float), rest_k)
+        dr.kernel_history_clear()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            _render(scene, integ)
+            hist = dr.kernel_history()
+        return [(k.get("size"), k.get("operation_count")) for k in hist
+                if str(k.get("type")).endswith("JIT") and not k.get("cache_hit")]
+
+    # warm-up: at rest (floor lanes near one field each), the ball resting on the
+    # knot above the floor (the two partly near each other), both far away
+    for tb, tk in (((0, 0, 0), (0, 0, 0)), ((1.2, 0.6, 0.5), (0, 0, 0)), ((20, 0, 0), (-20, 0, 0))):
+        frame(tb, tk)
+    for tb, tk in (((1.0, 0.5, -0.2), (0, 0, 0)), ((20, 0, 0), (0, 0, 0)), ((0, 0, 0), (-20, 0, 0)),
+                   ((0.6, 0.3, -0.2), (-0.5, -0.2, 0.0))):
+        compiled = frame(tb, tk)
+        assert compiled == [], (tb, tk, compiled)
+        if tb[0] != 20 and tk[0] != -20:
+            # the floor (V = 1 against the static shapes) near a field: L, rho and both fields
+            assert max(integ.timings["lanes_by_k"]) == 2 + 2

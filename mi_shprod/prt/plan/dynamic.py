@@ -20,10 +20,10 @@ spherical grid of those orders (``grid_t`` an approximate one):
   moved bounding cube, recast when it moves, or none);
 * ``V_j`` is the object occlusion field (:mod:`.oof`) of dynamic shape j (never
   its own), looked up at x in j's rest frame and rotated to world by j's pose.
-  Shading points beyond j's field (``oof_extent`` bounding radii) skip it: lanes
-  are split by the set of fields they are in range of, and each set is integrated
-  with only its inputs (:mod:`mi_shprod.prt.shading.fields`), so a lane far from
-  every dynamic shape pays what static PRT pays.
+  A shading point beyond every field (``oof_extent`` bounding radii) skips them
+  all and pays what static PRT pays; one in range of at least one field gets every
+  field, those beyond their range reading V ≡ 1 (:mod:`mi_shprod.prt.shading.fields`),
+  so which objects are near which never selects a kernel.
 
 Frames
 ------

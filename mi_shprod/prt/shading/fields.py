@@ -49,27 +49,31 @@ class FieldInputs:
         if not others:
             self._count(2 + (V is not None) + len(base), M)
             return [(None, si, V, base)]
-        code = mi.UInt32(0)
-        for j, d in enumerate(others):
-            code |= dr.select(_oof.in_range(d.field, d.pose, si.p), mi.UInt32(1 << j), mi.UInt32(0))
-        codes = np.asarray(code, dtype=np.uint32)
-        if codes.shape[0] != M:
-            codes = np.broadcast_to(codes, (M,))
-        present = np.unique(codes)
-        if len(present) == 1:
-            c = int(present[0])
-            extra = [_oof.lookup(d.field, d.pose, si.p) for j, d in enumerate(others) if c >> j & 1]
-            self._count(2 + (V is not None) + len(base) + len(extra), M)
-            return [(None, si, V, base + extra)]
+        near = mi.Bool(False)
+        for d in others:
+            near |= _oof.in_range(d.field, d.pose, si.p)
+        flags = np.asarray(near, dtype=bool)
+        if flags.shape[0] != M:
+            flags = np.broadcast_to(flags, (M,))
+        k_far = 2 + (V is not None) + len(base)
         out = []
-        for c in present.tolist():
-            sel = np.flatnonzero(codes == c).astype(np.uint32)
+        for in_range in (False, True):
+            # every batch is gathered, also when it holds all lanes, and none is one
+            # lane wide (it would trace as scalars): the same kernels for every mix
+            sel = np.flatnonzero(flags == in_range).astype(np.uint32)
+            if sel.size == 0:
+                continue
+            if sel.size == 1:
+                sel = np.repeat(sel, 2)
             idx = mi.UInt32(aligned(sel, np.uint32))
             sig = dr.gather(type(si), si, idx)
             Vg = None if V is None else [dr.gather(mi.Float, v, idx) for v in V]
             bg = [[dr.gather(mi.Float, v, idx) for v in b] for b in base]
-            extra = [_oof.lookup(d.field, d.pose, sig.p) for j, d in enumerate(others) if c >> j & 1]
-            self._count(2 + (Vg is not None) + len(bg) + len(extra), len(sel))
+            extra = [_oof.lookup(d.field, d.pose, sig.p) for d in others] if in_range else []
+            # materialized here, so that the product kernel sees plain arrays whatever
+            # else is pending: its code is the same in every frame
+            dr.eval(sig, Vg, bg, extra)
+            self._count(k_far + len(extra), int(np.count_nonzero(flags == in_range)))
             out.append((idx, sig, Vg, bg + extra))
         return out
 
