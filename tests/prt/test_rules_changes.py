@@ -47,3 +47,12 @@ def test_describe_in_words():
         .describe() == ("visibility recomputed: floor; moved: ball; rebuilt (non-rigid): ring; reused: lighting")
     assert Changes(lighting=P, visibility=frozenset({"x"})).describe() == \
         "lighting re-projected; visibility recomputed: x"
+
+
+def test_redone_in_words():
+    assert Changes(first=True, brdfs=frozenset({"a"})).redone() == []
+    assert Changes().redone() == [] and Changes(lighting=R | S).redone() == []
+    assert Changes(lighting=P, brdfs=frozenset({"b", "a"}), visibility=frozenset({"f"}),
+                   moved=frozenset({"m"}), rebuilt=frozenset({"r"})).redone() == [
+        "lighting re-projected", "BRDF recomputed: a, b", "visibility recomputed: f", "moved: m",
+        "rebuilt (non-rigid): r"]

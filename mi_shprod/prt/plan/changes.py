@@ -88,19 +88,24 @@ class Changes:
             out.append("visibility")
         return out
 
+    def redone(self) -> list:
+        """What this frame recomputed (not on the first frame), in words."""
+        if self.first:
+            return []
+        parts = ["lighting re-projected"] if self.lighting & Lighting.REPROJECTED else []
+        for label, names in (("BRDF recomputed", self.brdfs), ("visibility recomputed", self.visibility),
+                             ("moved", self.moved), ("rebuilt (non-rigid)", self.rebuilt)):
+            if names:
+                parts.append(f"{label}: {', '.join(sorted(names))}")
+        return parts
+
     def describe(self) -> str:
         """One line: what changed and what was reused."""
         if self.first:
             return "first frame: everything computed (or loaded from the disk cache)"
         if self.none:
             return "nothing changed"
-        parts = []
-        if self.lighting & Lighting.REPROJECTED:
-            parts.append("lighting re-projected")
-        for label, names in (("BRDF recomputed", self.brdfs), ("visibility recomputed", self.visibility),
-                             ("moved", self.moved), ("rebuilt (non-rigid)", self.rebuilt)):
-            if names:
-                parts.append(f"{label}: {', '.join(sorted(names))}")
+        parts = self.redone()
         reused = self.reused()
         if reused:
             parts.append("reused: " + ", ".join(reused))

@@ -126,8 +126,9 @@ def summary(self) -> str:
     reused = self.changes.reused()
     if reused:
         notes.append("reused from the previous frame: " + ", ".join(reused))
-    if not self.changes.first:
-        notes.append("this frame: " + self.changes.describe())
+    redone = self.changes.redone()
+    if redone:
+        notes.append("this frame: " + "; ".join(redone))
     lines += _dynamic_lines(self)
     lines.append(f"  groups: {len(self.groups)} (orders / BSDF path); "
                  f"precompute total {self.timings.get('precompute', 0):.2f} s "
