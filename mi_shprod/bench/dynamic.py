@@ -123,12 +123,13 @@ def lanes_text(lanes_by_k) -> str:
 
 def kernel_stats(hist) -> dict:
     """One frame's Dr.Jit kernel history: JIT kernels launched, compiled (in neither
-    cache), loaded from disk, code generation + compile seconds of those not in
-    memory, summed execution seconds."""
+    cache), loaded from disk (Dr.Jit reports those with ``cache_hit`` and
+    ``cache_disk`` set), code generation + compile seconds of those not in memory,
+    summed execution seconds."""
     jit = [k for k in hist if str(k.get("type")).endswith("JIT")]
-    miss = [k for k in jit if not k.get("cache_hit")]
-    return dict(kernels=len(jit), compiled=sum(not k.get("cache_disk") for k in miss),
-                loaded=sum(bool(k.get("cache_disk")) for k in miss),
+    miss = [k for k in jit if not k.get("cache_hit") or k.get("cache_disk")]
+    return dict(kernels=len(jit), compiled=sum(not k.get("cache_hit") for k in jit),
+                loaded=sum(bool(k.get("cache_disk")) for k in jit),
                 compile_s=1e-3 * sum(float(k.get("codegen_time") or 0.0) + float(k.get("backend_time") or 0.0)
                                      for k in miss),
                 exec_s=1e-3 * sum(float(k.get("execution_time") or 0.0) for k in jit))

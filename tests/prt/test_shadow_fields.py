@@ -314,7 +314,7 @@ def test_objects_meeting_in_new_combinations_compile_no_kernel():
     warm-up frames that show each group lanes far from every field, near one, and
     both, moving the objects into combinations never seen before (both fields over
     the same floor lanes, the ball wholly inside the knot's field, one object alone
-    far away) launches no kernel outside Dr.Jit's in-memory cache."""
+    far away) launches no kernel this process had not launched before."""
     import drjit as dr
     scene = _scene(res=(24, 18))
     integ = mi.load_dict(_props(dynamic="ball, knot", oof_extent=2.0, static_shadows="none"))
@@ -328,8 +328,10 @@ def test_objects_meeting_in_new_combinations_compile_no_kernel():
         with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
             _render(scene, integ)
             hist = dr.kernel_history()
+        # new to this process: compiled, or loaded from Dr.Jit's disk cache (which
+        # reports cache_hit too), so a warm disk cache cannot hide a new kernel
         return [(k.get("size"), k.get("operation_count")) for k in hist
-                if str(k.get("type")).endswith("JIT") and not k.get("cache_hit")]
+                if str(k.get("type")).endswith("JIT") and (not k.get("cache_hit") or k.get("cache_disk"))]
 
     # warm-up: at rest (floor lanes near one field each), the ball resting on the
     # knot above the floor (the two partly near each other), both far away
