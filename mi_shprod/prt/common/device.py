@@ -1,6 +1,6 @@
 r"""Host data on its way into Dr.Jit kernels, without recompiling them.
 
-Two rules, measured by the shadow-field benchmark's kernel diffs:
+Three rules, measured by the shadow-field benchmark's kernel diffs and kernel history:
 
 * Dr.Jit wraps numpy memory without a copy and records its alignment in the
   kernels it generates: arrays that land at random alignments compile the same
@@ -9,6 +9,9 @@ Two rules, measured by the shadow-field benchmark's kernel diffs:
   position compiles a new kernel. :func:`kernel_scalars` makes them kernel
   *variables* from one upload (one ``dr.opaque`` per scalar would launch one tiny
   kernel each, hundreds per moved frame).
+* A width-1 array traces as a scalar, so the same computation on one lane
+  compiles other kernels than on many: :func:`lane_index` never makes a lane
+  selection one wide.
 """
 from __future__ import annotations
 
@@ -22,3 +25,15 @@ def kernel_scalars(values):
     import mitsuba as mi
     from ...forms import kernel_scalars as _scalars
     return _scalars(mi.Float, values)
+
+
+def lane_index(selection):
+    """The lanes ``selection`` (host integer indices, at least one) as a UInt32 index
+    for gathers and scatters, never one lane wide: a single lane is repeated (its
+    scatter then writes the same value twice)."""
+    import numpy as np
+    import mitsuba as mi
+    sel = np.asarray(selection, dtype=np.uint32).reshape(-1)
+    if sel.size == 1:
+        sel = np.repeat(sel, 2)
+    return mi.UInt32(aligned(sel, np.uint32))

@@ -155,8 +155,8 @@ class FramePlan:
 class _Build:
     """The mutable state of one :func:`update` call (never seen outside it)."""
 
-    def __init__(self, cfg, scene, cache, previous):
-        self.cfg, self.scene, self.cache, self.prev = cfg, scene, cache, previous
+    def __init__(self, cfg, scene, cache):
+        self.cfg, self.scene, self.cache = cfg, scene, cache
         self.timings = {}
         self.notes = []                  # extra warnings of this frame: (cause, text)
         self.geometry_hash = None
@@ -178,8 +178,7 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
         return previous, Changes()
     t0 = time.perf_counter()
     cfg = config
-    b = _Build(cfg, scene, previous.cache if previous is not None else Cache(cfg.cache_dir, cfg.cache),
-               previous)
+    b = _Build(cfg, scene, previous.cache if previous is not None else Cache(cfg.cache_dir, cfg.cache))
     prev = previous
     channels = max(1, dr.size_v(mi.Spectrum))
 
@@ -225,7 +224,8 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
         light = lighting.truncated(window=cfg.light_window)
 
     # 6. groups: the previous frame's, by reference, when every record and order is the same
-    if _same_shapes_and_orders(prev, same_shapes, brdfs, vis, fo, dyn):
+    same_records = _same_shapes_and_orders(prev, same_shapes, brdfs, vis, fo, dyn)
+    if same_records:
         shapes, groups = list(prev.shapes), dict(prev.groups)
     else:
         shapes, groups = _groups(cfg, scene, bases, brdfs, vis, fo, dyn, lighting, channels)
@@ -245,10 +245,9 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
                      groups=MappingProxyType(groups), dynamic=dyn, geometry_hash=b.geometry_hash,
                      shape_hashes=tuple(b.shape_hashes), eps=b.eps, changes=changes, warnings=(),
                      timings=b.timings)
-    # 8. warnings (the previous frame's when nothing they read changed)
-    if (prev is not None and len(shapes) == len(prev.shapes) and all(a is b for a, b in zip(shapes, prev.shapes))
-            and lighting.order == prev.lighting.order
-            and lighting.captured == prev.lighting.captured and lighting.reached == prev.lighting.reached):
+    # 8. warnings (the previous frame's when nothing they read changed: the same shape
+    # and group records and a lighting that captures as much)
+    if same_records and lighting.captured == prev.lighting.captured and lighting.reached == prev.lighting.reached:
         warnings = tuple(w for w in prev.warnings if w not in prev.notes)
     else:
         warnings = tuple(_summary.warnings(plan))

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..common.device import aligned
+from ..common.device import lane_index
 from ..transfer import oof as _oof
 from ..transfer import visibility as _vis
 
@@ -59,13 +59,11 @@ class FieldInputs:
         out = []
         for in_range in (False, True):
             # every batch is gathered, also when it holds all lanes, and none is one
-            # lane wide (it would trace as scalars): the same kernels for every mix
-            sel = np.flatnonzero(flags == in_range).astype(np.uint32)
+            # lane wide (lane_index): the same kernels for every mix
+            sel = np.flatnonzero(flags == in_range)
             if sel.size == 0:
                 continue
-            if sel.size == 1:
-                sel = np.repeat(sel, 2)
-            idx = mi.UInt32(aligned(sel, np.uint32))
+            idx = lane_index(sel)
             sig = dr.gather(type(si), si, idx)
             Vg = None if V is None else [dr.gather(mi.Float, v, idx) for v in V]
             bg = [[dr.gather(mi.Float, v, idx) for v in b] for b in base]

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ..common.device import aligned
+from ..common.device import lane_index
 from ..transfer import brdf as _brdf
 from ..transfer import visibility as _vis
 from ...sh import SQRT4PI
@@ -80,8 +80,8 @@ class Shader:
             M = dr.width(idx)
             if M == 0:
                 continue
-            if M == 1:      # one hit: two lanes (a width-1 array traces as a scalar: other kernels)
-                idx, M = mi.UInt32(aligned(np.repeat(np.asarray(idx, dtype=np.uint32), 2), np.uint32)), 2
+            if M == 1:      # one hit: two lanes (lane_index: a width-1 array traces as a scalar)
+                idx, M = lane_index(np.asarray(idx)), 2
             chunk = g.chunk
             for s0 in range(0, M, chunk):
                 sub = idx if M <= chunk else dr.gather(
