@@ -34,8 +34,17 @@ environment (precomputed per mesh vertex, or on an analytic shape's (u, v) grid,
 and interpolated) and ρ the shape's BSDF slice; each at
 its own order, multiplied and integrated by ``mi_shprod.product_integral``.
 Shading points are grouped by their orders and each group runs on its own exact
-grid. Light that arrives through other surfaces (interreflection) is not
-included: compare against ``path`` with ``max_depth = 2``.
+grid. Light bounced between surfaces (interreflection) is added as precomputed
+transfer, linear in the lighting (``mi_shprod.prt.transfer.indirect``): a
+transfer vector per node and channel for diffuse receivers, the bounced incident
+radiance at its own order n_I (a matrix [n_I², n_L²] per node) for glossy ones,
+shaded with ∫ L_ind ρ beside ∫ L V ρ. ``max_depth`` has ``path``'s meaning and
+default (-1: all bounces), so ``shprt`` and ``path`` in one scene file render the
+same light transport; the summary says how many bounces were added and what each
+added. Not carried: glossy senders' highlights (a sender reflects as a diffuse
+surface of its directional albedo), light reflected by a surface's back side,
+bounced light on shapes with render-time visibility, and, with ``dynamic``
+shapes, bounced light to, from or blocked by the dynamic shapes.
 
 Distant lighting only: an ``envmap``, ``constant`` or ``sunsky`` environment
 through SH, and what SH cannot carry shaded exactly at each hit with a shadow ray

@@ -41,9 +41,13 @@ File layout (``k`` = the shape's index in ``meta["shapes"]``)
 ``shape{k}.faces``        uint32  [F, 3]   vertex indices
 ``shape{k}.visibility``   float32 [V, n_V²]
 ``shape{k}.transfer``     float32 [V, p²]
+``shape{k}.transfer_indirect`` float32 [C, V, p²]  the interreflected transfer per channel
+                          (present when the render had ``max_depth`` -1 or >= 3; its
+                          columns above the render's n_L are zero)
 
 ``meta``: ``format`` (:data:`FORMAT`), ``version`` (:data:`VERSION`), ``formula``,
-``conventions`` (the SH conventions of :mod:`mi_shprod.sh`: real orthonormal SH,
+``interreflection`` (``max_depth``, ``bounces``, ``n_L``, ``added``: what each bounce
+added), ``conventions`` (the SH conventions of :mod:`mi_shprod.sh`: real orthonormal SH,
 flat index ``l*l + l + m``, world z-up directions), ``orders`` (``n_L``,
 ``transfer``), ``lighting`` (``kind``, ``order``, ``window``, ``channels``,
 ``coeffs`` [C, n_L²]: the coefficients the render used), ``geometry_hash``,
@@ -69,11 +73,14 @@ from ..product import product
 from ..sh import MAX_ORDER, SQRT4PI, check_order
 
 FORMAT = "mi_shprod.transfer"
-VERSION = 1
-FORMULA = ("L_o,c(v) = a_c * sum_i L_c,i * T_v,i: outgoing radiance of a diffuse vertex v "
-           "(albedo a_c per channel c) lit by distant lighting of SH coefficients L_c; "
+VERSION = 2
+READS = (1, 2)          # version 1: no interreflected part
+FORMULA = ("L_o,c(v) = a_c * sum_i L_c,i * (T_v,i + T_ind_c,v,i): outgoing radiance of a diffuse "
+           "vertex v (albedo a_c per channel c) lit by distant lighting of SH coefficients L_c; "
            "T_v = order-p SH coefficients of V_v(w) * max(0, n_v.w) / pi (V_v: binary "
-           "visibility of vertex v at order n_V, n_v: its shading normal)")
+           "visibility of vertex v at order n_V, n_v: its shading normal); T_ind_c,v: the "
+           "interreflected transfer of channel c (meta interreflection.bounces bounces; absent "
+           "or zero with max_depth <= 2)")
 CONVENTIONS = {
     "basis": "real spherical harmonics, orthonormal on the sphere: integral y_i y_j dOmega = delta_ij "
              "(so integral F dOmega = 2 sqrt(pi) f_0 and integral F G dOmega = <f, g>)",
@@ -110,6 +117,7 @@ def _key(k, what):
 
 
 ARRAYS = ("positions", "normals", "faces", "visibility", "transfer")
+OPTIONAL = ("transfer_indirect",)     # [C, V, p²] float32, with interreflection
 
 
 # ---------------------------------------------------------------------------
@@ -158,6 +166,10 @@ def build_transfer(integrator, order=None) -> dict:
     light = np.asarray(state.light, dtype=np.float64)          # what the render used (window included)
     shapes, metas, skipped, notes = {}, [], [], []
     dyn = bool(getattr(state.config, "dynamic", None))
+    ind = getattr(state, "indirect", None)
+    tr = ind.transfer if ind is not None else None
+    if tr is not None and order > tr.n_L:
+        notes.append(f"the interreflected transfer has order n_L={tr.n_L}: its columns above are zero")
     for e in state.entries:
         v = e.vis
         if v is None or v.mode not in ("vertex", "none"):
@@ -194,6 +206,13 @@ def build_transfer(integrator, order=None) -> dict:
                           "faces": np.ascontiguousarray(F, dtype=np.uint32),
                           "visibility": Vc, "transfer": np.ascontiguousarray(T, dtype=np.float32),
                           "n_V": n_V}
+        if tr is not None:
+            Ti = np.zeros((light.shape[0], P.shape[0], order * order), np.float32)
+            got = tr.of_shape(e.index)
+            if got is not None:
+                m = min(order * order, got.shape[2])
+                Ti[:, :, :m] = got[:, :, :m]
+            shapes[e.name]["transfer_indirect"] = Ti
         metas.append({"name": e.name, "key": f"shape{k}", "index": int(e.index),
                       "geometry_hash": str(state.shape_hashes[e.index]), "mode": v.mode,
                       "n_V": n_V, "n_rho": int(n_rho), "brdf_order": int(e.brdf_order),
@@ -211,7 +230,14 @@ def build_transfer(integrator, order=None) -> dict:
                      "outside SH: they are not in the lighting coefficients")
     if dyn:
         notes.append("the scene has dynamic shapes: the static shapes' visibility ignores them")
+    if tr is not None and L.direct:
+        notes.append("the render's bounced light also carried the exact lights (sun, directional) through "
+                     "their SH projection; shade_transfer with the file's lighting does not include them")
+    inter = {"max_depth": int(state.config.max_depth), "bounces": int(tr.bounces) if tr is not None else 0,
+             "n_L": int(tr.n_L) if tr is not None else None,
+             "added": [float(a) for a in tr.added] if tr is not None else []}
     meta = {"format": FORMAT, "version": VERSION, "formula": FORMULA, "conventions": _conventions(),
+            "interreflection": inter,
             "orders": {"n_L": n_L, "transfer": int(order)},
             "lighting": {"kind": str(L.kind), "order": n_L, "window": str(state.config.light_window),
                          "channels": int(light.shape[0]), "coeffs": light.tolist()},
@@ -235,8 +261,9 @@ def export_transfer(integrator, path, order=None) -> dict:
     arrays = {"meta": np.array(json.dumps(data["meta"], sort_keys=True))}
     for m in data["meta"]["shapes"]:
         s = data["shapes"][m["name"]]
-        for a in ARRAYS:
-            arrays[f"{m['key']}.{a}"] = s[a]
+        for a in ARRAYS + OPTIONAL:
+            if a in s:
+                arrays[f"{m['key']}.{a}"] = s[a]
     def write(tmp):
         with open(tmp, "wb") as f:      # a file object: np.savez adds no extension
             np.savez(f, **arrays)
@@ -284,8 +311,9 @@ def load_transfer(path) -> dict:
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise _bad(path, f"format {meta.get('format') if isinstance(meta, dict) else '?'!r}, "
                    f"expected {FORMAT!r}")
-    if meta.get("version") != VERSION:
-        raise _bad(path, f"format version {meta.get('version')!r}; this mi_shprod reads version {VERSION}")
+    if meta.get("version") not in READS:
+        raise _bad(path, f"format version {meta.get('version')!r}; this mi_shprod reads versions "
+                   f"{', '.join(map(str, READS))}")
     try:
         p = int(meta["orders"]["transfer"])
         light = np.asarray(meta["lighting"]["coeffs"], dtype=np.float64)
@@ -320,6 +348,16 @@ def load_transfer(path) -> dict:
             raise _bad(path, f"shape '{name}': {Vn} vertices, the metadata says {m.get('vertices')}")
         if s["faces"].size and int(s["faces"].max()) >= Vn:
             raise _bad(path, f"shape '{name}': a face index is >= the vertex count {Vn}")
+        for a in OPTIONAL:
+            if f"{key}.{a}" in files:
+                Ti = files[f"{key}.{a}"]
+                if Ti.ndim != 3 or Ti.shape[1:] != (Vn, p * p) or Ti.shape[0] != light.shape[0] \
+                        or Ti.dtype != np.float32:
+                    raise _bad(path, f"shape '{name}': '{a}' is {Ti.dtype} {list(Ti.shape)}, expected "
+                               f"float32 [{light.shape[0]}, {Vn}, {p * p}]")
+                if not np.all(np.isfinite(Ti)):
+                    raise _bad(path, f"shape '{name}': '{a}' contains NaN or Inf")
+                s[a] = Ti
         s["n_V"] = n_V
         shapes[name] = s
     return {"meta": meta, "lighting": light, "shapes": shapes}
@@ -354,5 +392,11 @@ def shade_transfer(data, light_coeffs=None, albedo=1.0, clamp=False):
     k = min(T.shape[1], L.shape[1])
     if int(round(math.sqrt(L.shape[1]))) ** 2 != L.shape[1]:
         raise ValueError(f"shade_transfer: light_coeffs must be [C, n²], got shape {L.shape}")
-    out = (T[:, :k] @ L[:, :k].T) * np.asarray(albedo, dtype=np.float64)
+    out = T[:, :k] @ L[:, :k].T                                     # [V, C]
+    Ti = data.get("transfer_indirect")
+    if Ti is not None:                                              # the bounced light, per channel
+        Ti = np.asarray(Ti, dtype=np.float64)
+        for c in range(out.shape[1]):
+            out[:, c] += Ti[min(c, Ti.shape[0] - 1), :, :k] @ L[c, :k]
+    out = out * np.asarray(albedo, dtype=np.float64)
     return np.maximum(out, 0.0) if clamp else out

@@ -49,7 +49,7 @@ def _scene():
 
 
 def _shprt(aovs="", **kw):
-    d = {"type": "shprt", "light_order": 4, "visibility_orders": f"floor:{N_V_FLOOR}, ball:{N_V_BALL}",
+    d = {"type": "shprt", "max_depth": 2, "light_order": 4, "visibility_orders": f"floor:{N_V_FLOOR}, ball:{N_V_BALL}",
          "cache": False, "progress": False, "visibility_samples": 16384, "aovs": aovs}
     d.update(kw)
     return mi.load_dict(d)
@@ -213,7 +213,7 @@ def test_transfer_matches_ray_cast_reference(setup):
 
 def test_bad_aov_name_is_a_clear_error():
     with pytest.raises(Exception) as ex:
-        mi.load_dict({"type": "shprt", "aovs": "visibility, albedo"})
+        mi.load_dict({"type": "shprt", "max_depth": 2, "aovs": "visibility, albedo"})
     msg = str(ex.value)
     assert "'aovs'" in msg and "albedo" in msg and "visibility, transfer, orders" in msg
     with pytest.raises(PropertyError, match="given twice"):

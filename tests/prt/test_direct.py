@@ -53,7 +53,7 @@ def _sky_env():
 
 
 def _vs_path(scene, **props):
-    integ = mi.load_dict({"type": "shprt", "cache": False, "progress": False, "visibility_samples": 1024,
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False, "progress": False, "visibility_samples": 1024,
                           **props})
     mask = V.shape_map(scene).interior
     ref = V.reference(scene, spp=256, seeds=4, cache=False)
@@ -131,7 +131,7 @@ def test_directional_and_sunsky_match_path(kind):
 def test_directional_only_scene_and_relit_sun(tmp_path):
     key = {"type": "directional", "direction": [-0.4, 0.3, -0.8], "irradiance": 3.0}
     scene = _scene(key)
-    integ = mi.load_dict({"type": "shprt", "cache": False, "progress": False})
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False, "progress": False})
     img = np.array(mi.render(scene, integrator=integ, spp=2))
     ref = np.array(mi.render(scene, integrator=mi.load_dict({"type": "direct", "emitter_samples": 1,
                                                                   "bsdf_samples": 0}), spp=2))
@@ -140,7 +140,7 @@ def test_directional_only_scene_and_relit_sun(tmp_path):
     assert integ.state.lighting.kind == "none"
     # a rotated envmap with its sun split off: the sun turns with it (no re-projection)
     scene = _scene(_sky_env())
-    integ = mi.load_dict({"type": "shprt", "cache": False, "progress": False, "sun_threshold": 50.0,
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False, "progress": False, "sun_threshold": 50.0,
                           "light_order": 8, "visibility_order": 6})
     np.array(mi.render(scene, integrator=integ, spp=1))
     params = mi.traverse(scene)
@@ -148,7 +148,7 @@ def test_directional_only_scene_and_relit_sun(tmp_path):
     params.update()
     relit = np.array(mi.render(scene, integrator=integ, spp=1))
     assert integ.state.changes.lighting.relit
-    fresh_integ = mi.load_dict({"type": "shprt", "cache": False, "progress": False, "sun_threshold": 50.0,
+    fresh_integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False, "progress": False, "sun_threshold": 50.0,
                                 "light_order": 8, "visibility_order": 6})
     fresh = np.array(mi.render(scene, integrator=fresh_integ, spp=1))
     np.testing.assert_allclose(integ.state.lighting.direct[0].direction,

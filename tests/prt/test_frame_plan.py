@@ -142,7 +142,7 @@ def _scene(ball_bsdf=None, env_scale=1.0):
 
 
 def _render(scene, **props):
-    integ = mi.load_dict({"type": "shprt", "cache": False, "progress": False, "visibility_samples": 256,
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False, "progress": False, "visibility_samples": 256,
                           **props})
     return np.array(mi.render(scene, integrator=integ, spp=1, seed=0)), integ
 
@@ -214,7 +214,7 @@ def test_static_lattice_interpolates_the_cast_visibility_at_its_nodes(moved):
 
 def test_plan_reuses_unchanged_records_by_reference_and_types_its_changes():
     scene = _scene(ball_bsdf={"type": "roughconductor", "alpha": 0.5})
-    integ = mi.load_dict({"type": "shprt", "cache": False, "progress": False, "light_order": 4,
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False, "progress": False, "light_order": 4,
                           "visibility_order": 4, "visibility_samples": 256})
     mi.render(scene, integrator=integ, spp=1)
     p0 = integ.state
@@ -262,7 +262,7 @@ def test_plan_reuses_unchanged_records_by_reference_and_types_its_changes():
 def test_warnings_are_given_once_per_cause(caplog):
     """A relit frame with the same cause does not warn again; a new cause does."""
     scene = _scene()
-    integ = mi.load_dict({"type": "shprt", "cache": False, "progress": False, "light_order": 2,
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False, "progress": False, "light_order": 2,
                           "visibility_order": 2, "brdf_order": 2, "grid_t": 1, "visibility_samples": 64})
     with caplog.at_level(logging.WARNING, logger="mi_shprod"):
         mi.render(scene, integrator=integ, spp=1)
@@ -321,7 +321,7 @@ def test_an_error_inside_mi_render_is_said_through_mitsubas_logger():
     logger.add_appender(catch)
     try:
         with pytest.raises(Exception) as ex:
-            mi.render(scene, integrator=mi.load_dict({"type": "shprt", "cache": False}), spp=1)
+            mi.render(scene, integrator=mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False}), spp=1)
     finally:
         logger.remove_appender(catch)
     assert "area light" in str(ex.value.__cause__)

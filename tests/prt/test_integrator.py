@@ -102,7 +102,7 @@ def test_load_from_xml_and_render(tmp_path):
 
 @needs_assets
 def test_load_dict_orders_groups_and_exact_grids():
-    integ = {"type": "shprt", "light_order": 3, "visibility_order": 3, "brdf_orders": "ball:4",
+    integ = {"type": "shprt", "max_depth": 2, "light_order": 3, "visibility_order": 3, "brdf_orders": "ball:4",
              "visibility_samples": 128, "cache": False, "progress": False}
     scene = occluded_scene(integ)
     img = render(scene)
@@ -127,13 +127,13 @@ def test_load_dict_orders_groups_and_exact_grids():
 ])
 def test_bad_property_values_name_the_property(name, value):
     with pytest.raises(Exception) as ex:
-        mi.load_dict({"type": "shprt", name: value})
+        mi.load_dict({"type": "shprt", "max_depth": 2, name: value})
     assert name in str(ex.value)
 
 
 def test_unknown_property_is_rejected():
     with pytest.raises(Exception, match="lightorder"):
-        mi.load_dict({"type": "shprt", "lightorder": 3})
+        mi.load_dict({"type": "shprt", "max_depth": 2, "lightorder": 3})
 
 
 def test_config_parsing():
@@ -148,7 +148,7 @@ def test_config_parsing():
 
 @needs_assets
 def test_override_of_unknown_shape_id():
-    scene = occluded_scene({"type": "shprt", "brdf_orders": "teapot:11", "cache": False})
+    scene = occluded_scene({"type": "shprt", "max_depth": 2, "brdf_orders": "teapot:11", "cache": False})
     with pytest.raises(IG.PropertyError) as ex:
         scene.integrator().prepare_scene(scene)
     assert "brdf_orders" in str(ex.value) and "teapot" in str(ex.value) and "optimize=False" in str(ex.value)
@@ -157,12 +157,12 @@ def test_override_of_unknown_shape_id():
 def test_specular_bsdf_and_point_light_errors():
     scene = mi.load_dict({"type": "scene", "sensor": sensor(), "env": {"type": "constant"},
                           "vase": {"type": "sphere", "bsdf": {"type": "dielectric"}},
-                          "integrator": {"type": "shprt"}})
+                          "integrator": {"type": "shprt", "max_depth": 2}})
     with pytest.raises(ValueError) as ex:
         scene.integrator().prepare_scene(scene)
     assert "vase" in str(ex.value) and "SmoothDielectric" in str(ex.value)
     scene = mi.load_dict({"type": "scene", "sensor": sensor(), "lamp": {"type": "point"},
-                          "ball": {"type": "sphere"}, "integrator": {"type": "shprt"}})
+                          "ball": {"type": "sphere"}, "integrator": {"type": "shprt", "max_depth": 2}})
     with pytest.raises(Exception) as ex:
         mi.render(scene)
     msg = str(ex.value) + str(ex.value.__cause__)
@@ -183,7 +183,7 @@ def test_constant_environment_on_unoccluded_diffuse_sphere(variant, shape):
     ball["bsdf"] = {"type": "diffuse", "reflectance": {"type": "rgb", "value": a.tolist()}}
     scene = mi.load_dict({"type": "scene", "sensor": sensor(origin=(0, -4, 0), target=(0, 0, 0)),
                           "env": {"type": "constant", "radiance": {"type": "rgb", "value": c.tolist()}},
-                          "ball": ball, "integrator": {"type": "shprt", "cache": False}})
+                          "ball": ball, "integrator": {"type": "shprt", "max_depth": 2, "cache": False}})
     img = render(scene)
     st = scene.integrator().state
     e = st.entries[0]
@@ -197,7 +197,7 @@ def test_constant_environment_on_unoccluded_diffuse_sphere(variant, shape):
 
 @needs_assets
 def test_gaunt_and_sphgrid_agree_to_float32_rounding(tmp_path):
-    base = {"type": "shprt", "light_order": 4, "visibility_order": 3, "brdf_orders": "ball:4",
+    base = {"type": "shprt", "max_depth": 2, "light_order": 4, "visibility_order": 3, "brdf_orders": "ball:4",
             "visibility_samples": 128, "cache_dir": str(tmp_path), "progress": False}
     scene = occluded_scene()
     a = render(scene, mi.load_dict({**base, "method": "sphgrid"}))
@@ -212,7 +212,7 @@ def test_gaunt_and_sphgrid_agree_to_float32_rounding(tmp_path):
 
 @needs_assets
 def test_cache_hit_reproduces_the_image(tmp_path):
-    props = {"type": "shprt", "visibility_order": 4, "light_order": 3, "visibility_samples": 256,
+    props = {"type": "shprt", "max_depth": 2, "visibility_order": 4, "light_order": 3, "visibility_samples": 256,
              "cache_dir": str(tmp_path), "progress": False}
     scene = occluded_scene(glossy=False)
     i1 = mi.load_dict(props)
@@ -233,7 +233,7 @@ def test_cache_hit_reproduces_the_image(tmp_path):
 @needs_assets
 def test_auto_visibility_and_matching_the_path_tracer(tmp_path):
     scene = occluded_scene(glossy=False)
-    integ = mi.load_dict({"type": "shprt", "cache_dir": str(tmp_path), "progress": False,
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache_dir": str(tmp_path), "progress": False,
                           "visibility_samples": 512})
     img = render(scene, integ, spp=4)
     st = integ.state
@@ -250,17 +250,17 @@ def test_auto_visibility_and_matching_the_path_tracer(tmp_path):
 def test_variant_changes_and_scalar_error():
     mi.set_variant("scalar_rgb")
     with pytest.raises(Exception, match="JIT variant"):
-        mi.load_dict({"type": "shprt"})
+        mi.load_dict({"type": "shprt", "max_depth": 2})
     mi.set_variant("llvm_ad_mono")
     scene = mi.load_dict({"type": "scene", "sensor": sensor(8, 6), "env": {"type": "constant"},
-                          "ball": {"type": "sphere"}, "integrator": {"type": "shprt", "cache": False}})
+                          "ball": {"type": "sphere"}, "integrator": {"type": "shprt", "max_depth": 2, "cache": False}})
     img = np.array(mi.render(scene))
     assert np.all(np.isfinite(img)) and img.max() > 0
     mi.set_variant("llvm_ad_spectral")
     with pytest.raises(Exception, match="RGB"):
-        mi.load_dict({"type": "shprt"})
+        mi.load_dict({"type": "shprt", "max_depth": 2})
     mi.set_variant("llvm_ad_rgb")
-    assert isinstance(mi.load_dict({"type": "shprt"}), IG.integrator_class())
+    assert isinstance(mi.load_dict({"type": "shprt", "max_depth": 2}), IG.integrator_class())
     assert "light_order" in IG.integrator_class().__doc__
 
 

@@ -60,7 +60,7 @@ def scene_dict(floor_kind="rectangle", ball_bsdf=None, env=None, **extra):
 
 
 def shprt(**props):
-    return mi.load_dict({"type": "shprt", "progress": False, "visibility_samples": 256,
+    return mi.load_dict({"type": "shprt", "max_depth": 2, "progress": False, "visibility_samples": 256,
                          "pixel_visibility_samples": 256, **props})
 
 

@@ -25,7 +25,7 @@ def test_auto_method_per_group_matches_sphgrid():
         "ball": {"type": "ply", "filename": SPHERE_PLY, "to_world": T().translate([0, 0, 0.6]).scale(0.5),
                  "bsdf": {"type": "roughconductor", "alpha": 0.3}},
         "floor": {"type": "rectangle", "to_world": T().scale(3)}}, optimize=False)
-    props = {"type": "shprt", "cache": False, "progress": False, "light_order": 4, "visibility_order": 4,
+    props = {"type": "shprt", "max_depth": 2, "cache": False, "progress": False, "light_order": 4, "visibility_order": 4,
              "brdf_orders": "ball:8"}
     auto = mi.load_dict({**props, "method": "auto"})
     img = np.array(mi.render(scene, integrator=auto, spp=2))

@@ -39,7 +39,7 @@ def _scene():
 
 
 def _shprt(**kw):
-    return mi.load_dict({"type": "shprt", "light_order": 6, "visibility_order": 6, "cache": False,
+    return mi.load_dict({"type": "shprt", "max_depth": 2, "light_order": 6, "visibility_order": 6, "cache": False,
                          "progress": False, "visibility_samples": 256, **kw})
 
 

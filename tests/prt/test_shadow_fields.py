@@ -143,7 +143,7 @@ def _scene(analytic=False, res=(40, 30)):
 
 
 def _props(**kw):
-    d = {"type": "shprt", "light_order": 5, "visibility_order": 6, "cache": False, "progress": False,
+    d = {"type": "shprt", "max_depth": 2, "light_order": 5, "visibility_order": 6, "cache": False, "progress": False,
          "visibility_samples": 512, "oof_shells": 12, "oof_directions": 24}
     d.update(kw)
     return d

@@ -59,7 +59,7 @@ def _scene():
 def _shprt(**kw):
     # brdf_order 16 = n_L + n_V - 1: the render's cosine lobe is then exact too, so
     # shprt's vertex colours and a·T·L are the same integral (check 3)
-    props = {"type": "shprt", "cache": False, "progress": False, "shading": "vertex",
+    props = {"type": "shprt", "max_depth": 2, "cache": False, "progress": False, "shading": "vertex",
              "light_order": N_L, "visibility_order": N_V, "brdf_order": N_L + N_V - 1,
              "visibility_samples": VIS_SAMPLES}
     props.update(kw)

@@ -36,7 +36,7 @@ def _scene():
 
 
 def _shprt(**kw):
-    return mi.load_dict({"type": "shprt", "progress": False, "light_order": 5, "visibility_order": 7,
+    return mi.load_dict({"type": "shprt", "max_depth": 2, "progress": False, "light_order": 5, "visibility_order": 7,
                          "visibility_samples": 1024, "pixel_visibility_samples": 1024, **kw})
 
 

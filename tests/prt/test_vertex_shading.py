@@ -66,7 +66,7 @@ def scene_dict(ball_ply=None, bsdf=DIFFUSE, plane=True, **kw):
 
 
 def shprt(**kw):
-    props = {"type": "shprt", "cache": False, "progress": False, "light_order": 5,
+    props = {"type": "shprt", "max_depth": 2, "cache": False, "progress": False, "light_order": 5,
              "visibility_order": 6, "visibility_samples": 512}
     props.update(kw)
     return mi.load_dict(props)
@@ -410,5 +410,5 @@ def test_bsdf_gradients_flow_through_the_vertex_colours(ico):
 
 def test_bogus_shading_is_refused_naming_the_property():
     with pytest.raises(Exception) as ex:
-        mi.load_dict({"type": "shprt", "shading": "bogus"})
+        mi.load_dict({"type": "shprt", "max_depth": 2, "shading": "bogus"})
     assert "shading" in str(ex.value) and "pixel" in str(ex.value) and "vertex" in str(ex.value)

@@ -201,7 +201,7 @@ def test_knot_over_ground_matches_path(knot_files, knot_env, path_refs, winding,
     if winding not in path_refs:
         path_refs[winding] = VA.reference(sc, spp=128, seeds=range(1001, 1005), cache=False)
     ref = path_refs[winding]
-    integ = mi.load_dict({"type": "shprt", "light_order": 5, "visibility_order": 8, "brdf_order": 6,
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "light_order": 5, "visibility_order": 8, "brdf_order": 6,
                           "pixel_visibility": "all" if mode == "pixel" else "",
                           "cache": False, "progress": False})
     est = VA.prt_estimate(sc, integ, spp=16, seeds=range(2))

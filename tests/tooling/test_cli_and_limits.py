@@ -41,19 +41,19 @@ def test_cuda_variant_without_a_gpu_says_so():
 @pytest.mark.parametrize("name", ["light_order", "visibility_order", "brdf_order", "max_order"])
 def test_orders_beyond_the_measured_limit_are_refused(name):
     with pytest.raises(Exception) as ex:
-        mi.load_dict({"type": "shprt", name: 33})
+        mi.load_dict({"type": "shprt", "max_depth": 2, name: 33})
     assert name in str(ex.value) and "32" in str(ex.value)
-    mi.load_dict({"type": "shprt", name: 32})          # the limit itself is accepted
+    mi.load_dict({"type": "shprt", "max_depth": 2, name: 32})          # the limit itself is accepted
 
 
 def test_grid_t_far_below_the_exact_bound_warns():
     scene = mi.load_dict({"type": "scene", "env": {"type": "constant"},
                           "ball": {"type": "sphere", "bsdf": {"type": "roughconductor"}},
                           "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8}}})
-    integ = mi.load_dict({"type": "shprt", "grid_t": 1, "brdf_orders": "ball:6", "cache": False})
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "grid_t": 1, "brdf_orders": "ball:6", "cache": False})
     integ.prepare_scene(scene)
     assert "WARNING: grid_t=1 is far below the exact bound" in integ.last_summary
-    near = mi.load_dict({"type": "shprt", "grid_t": 5, "brdf_orders": "ball:6", "cache": False})
+    near = mi.load_dict({"type": "shprt", "max_depth": 2, "grid_t": 5, "brdf_orders": "ball:6", "cache": False})
     near.prepare_scene(scene)                               # exact t = 6: close, no warning
     assert "WARNING" not in near.last_summary
 
@@ -101,7 +101,7 @@ def test_render_refuses_an_unknown_image_extension_before_rendering(tmp_path):
 def test_integrator_summary_is_a_documented_method():
     scene = mi.load_dict({"type": "scene", "env": {"type": "constant"}, "ball": {"type": "sphere"},
                           "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8}}})
-    integ = mi.load_dict({"type": "shprt", "cache": False})
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False})
     mi.render(scene, integrator=integ)
     assert integ.summary() == integ.last_summary and "n_L=" in integ.summary()
     assert integ.summary.__doc__ and "timings" in integ.summary.__doc__

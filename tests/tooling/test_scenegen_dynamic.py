@@ -89,7 +89,7 @@ def test_integrator_props_name_existing_ids(config):
 
 def test_balls_props():
     assert D.integrator_props("balls3_n9_37k") == {
-        "type": "shprt", "shading": "vertex", "dynamic": "ball3, ball5, ball9",
+        "type": "shprt", "max_depth": 2, "shading": "vertex", "dynamic": "ball3, ball5, ball9",
         "oof_orders": "ball3:3, ball5:5, ball9:9", "light_order": 9, "visibility_order": 9,
         "brdf_order": 9, "method": "sphgrid", "grid_t": "exact"}
 

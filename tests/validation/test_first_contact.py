@@ -42,7 +42,7 @@ def test_scanned_like_mesh_under_a_sharp_sun_matches_path(tmp_path):
         "scan": {"type": "ply", "filename": scanned_like(tmp_path), "to_world": T().translate([0, 0, 0.75]).scale(0.6),
                  "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.6, 0.5]}}},
         "floor": {"type": "rectangle", "to_world": T().scale(3)}}, optimize=False)
-    integ = mi.load_dict({"type": "shprt", "cache": False, "progress": False, "sun_threshold": 50.0})
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False, "progress": False, "sun_threshold": 50.0})
     mask = V.shape_map(scene).interior
     ref = V.reference(scene, spp=256, seeds=4, cache=False)
     m = V.compare(V.prt_estimate(scene, integ, spp=4, seeds=range(2)), ref, mask)

@@ -35,7 +35,7 @@ def _scene():
 
 def test_relit_frames_match_path_as_well_as_the_unchanged_frame():
     scene = _scene()
-    integ = mi.load_dict({"type": "shprt", "light_order": 5, "visibility_order": 10, "brdf_order": 6,
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "light_order": 5, "visibility_order": 10, "brdf_order": 6,
                           "cache": False, "progress": False, "visibility_samples": 4096})
     mask = V.shape_map(scene).interior
     params = mi.traverse(scene)

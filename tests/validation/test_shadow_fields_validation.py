@@ -55,7 +55,7 @@ def _move(params, key, rest, R, t):
 
 
 def _props(**kw):
-    d = {"type": "shprt", "light_order": 5, "visibility_order": 8, "brdf_order": 4, "cache": False,
+    d = {"type": "shprt", "max_depth": 2, "light_order": 5, "visibility_order": 8, "brdf_order": 4, "cache": False,
          "progress": False, "visibility_samples": 2048}
     d.update(kw)
     return mi.load_dict(d)

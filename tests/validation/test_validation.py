@@ -63,7 +63,7 @@ def say(*a):
 
 def prt(**props):
     """A shprt integrator with the test cache and no progress bars."""
-    return mi.load_dict({"type": "shprt", "progress": False, "cache_dir": CACHE, **props})
+    return mi.load_dict({"type": "shprt", "max_depth": 2, "progress": False, "cache_dir": CACHE, **props})
 
 
 def ref_of(scene, **params):

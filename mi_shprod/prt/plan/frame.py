@@ -23,6 +23,8 @@ The steps of :func:`update`, each a function below:
    shapes, the static shapes' against the static scene only (:func:`_visibility`);
 5. orders: every override and cap once, :func:`mi_shprod.prt.plan.orders.orders_for`;
 6. groups: shading points sharing (visibility mode, orders, BRDF path, site);
+   then the interreflected transfer (``max_depth``: :mod:`.indirect`), reused while
+   the geometry, BSDFs and lighting order are the same, and this frame's view of it;
 7. dynamic shapes: their static-shadow lattices where they moved
    (:mod:`mi_shprod.prt.plan.dynamic`);
 8. warnings: situations a user cannot see in the image (:func:`.summary.warnings`).
@@ -37,6 +39,7 @@ from types import MappingProxyType
 import numpy as np
 
 from . import dynamic as _dynamic
+from . import indirect as _indirect
 from . import orders as _orders
 from . import summary as _summary
 from .records import (BRDFRecord, GroupPlan, ShapeBase, ShapePlan, VisibilityRecord,  # noqa: F401
@@ -104,7 +107,8 @@ class FramePlan:
     ``shapes``: :class:`ShapePlan` per shape in scene order; ``groups``: key →
     :class:`GroupPlan`; ``dynamic``: the dynamic shapes' state or None;
     ``warnings``: ``(cause, text)`` pairs (``notes``: those about this frame only,
-    e.g. a non-rigid rebuild); ``changes``: what this frame redid."""
+    e.g. a non-rigid rebuild); ``changes``: what this frame redid; ``indirect``: the
+    bounced light (an :class:`~.indirect.IndirectView`) or None."""
     config: Config
     fps: SceneFingerprints
     cache: Cache
@@ -122,6 +126,7 @@ class FramePlan:
     warnings: tuple
     notes: tuple = ()
     timings: dict = field(default_factory=dict)
+    indirect: object = None     # an IndirectView (:mod:`.indirect`), None with max_depth <= 2
 
     @property
     def entries(self):
@@ -230,6 +235,18 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
     else:
         shapes, groups = _groups(cfg, scene, bases, brdfs, vis, fo, dyn, lighting, channels)
 
+    # 6b. interreflection: the transfer (the previous frame's while its inputs are the
+    # same) and this frame's view of it (the previous one's under the same lighting)
+    t3 = time.perf_counter()
+    prev_ind = prev.indirect if prev is not None else None
+    ind_rec = _indirect.record(cfg, dyn.static_scene if dyn is not None else scene, shapes, fps,
+                               lighting.order, channels, b.cache, b.eps, b.shape_hashes,
+                               prev_ind.record if prev_ind is not None else None,
+                               _progress_bar() if cfg.progress else None)
+    ind_view = _indirect.view(ind_rec, light, lighting.direct, prev_ind)
+    redid_indirect = ind_rec is not None and (prev_ind is None or prev_ind.record is not ind_rec)
+    b.timings["indirect"] = time.perf_counter() - t3 if redid_indirect else 0.0
+
     # 7. dynamic shapes: the static-shadow lattices of those that moved
     if dyn is not None:
         _dynamic.frame_fields(cfg, dyn, b.eps, same_geometry)
@@ -244,10 +261,11 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
                      lighting=lighting, light=light, shapes=tuple(shapes),
                      groups=MappingProxyType(groups), dynamic=dyn, geometry_hash=b.geometry_hash,
                      shape_hashes=tuple(b.shape_hashes), eps=b.eps, changes=changes, warnings=(),
-                     timings=b.timings)
+                     timings=b.timings, indirect=ind_view)
     # 8. warnings (the previous frame's when nothing they read changed: the same shape
     # and group records and a lighting that captures as much)
-    if same_records and lighting.captured == prev.lighting.captured and lighting.reached == prev.lighting.reached:
+    if same_records and lighting.captured == prev.lighting.captured and lighting.reached == prev.lighting.reached \
+            and not redid_indirect:
         warnings = tuple(w for w in prev.warnings if w not in prev.notes)
     else:
         warnings = tuple(_summary.warnings(plan))

@@ -9,8 +9,11 @@ values (:func:`convert`), so a property is added or changed in one place.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Any, Callable
+
+import numpy as np
 
 from . import orders as _o
 from .orders import PropertyError
@@ -21,6 +24,7 @@ CHANNELS = {
     "visibility": ("visibility",),
     "transfer": ("transfer",),
     "orders": ("orders.nL", "orders.nV", "orders.nrho"),
+    "indirect": ("indirect.R", "indirect.G", "indirect.B"),
 }
 NAMES = tuple(CHANNELS)
 
@@ -117,6 +121,17 @@ STATIC_SHADOWS = ("lattice", "none")
 NONRIGID = ("recompute", "error")
 
 
+def _max_depth(value, name):
+    """``path``'s ``max_depth``: -1 (all bounces) or an integer >= 0."""
+    if isinstance(value, str) and re.fullmatch(r"\s*[+-]?\d+\s*", value):
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) < -1:
+        raise PropertyError(f"shprt: property '{name}' must be -1 (all bounces) or an integer >= 0 "
+                            f"(path's meaning: 1 = emitters only, 2 = direct light, 3 = one bounce, "
+                            f"...), got {value!r}")
+    return int(value)
+
+
 def _dynamic_ids(value, name):
     ids = _o.parse_id_list(value, name)
     if ids is True:
@@ -125,6 +140,25 @@ def _dynamic_ids(value, name):
     return ids
 
 TABLE = (
+    Prop("max_depth", "|int|", -1, _max_depth,
+         "Longest light path, in ``path``'s meaning, so that ``shprt`` and ``path`` in one "
+         "scene file render the same light transport: ``-1`` all bounces, ``0`` nothing, "
+         "``1`` only directly visible emitters, ``2`` direct light (the product ∫ L V ρ "
+         "alone), ``3`` one interreflection bounce, and so on. Bounced light is "
+         "precomputed transfer, linear in the lighting (``mi_shprod.prt.transfer.indirect``): "
+         "relighting still costs one product per shading point. With ``-1`` bounces are "
+         "added until one adds less than ``tolerance`` (||T_b|| / ||T_0||; the summary "
+         "says how many and what each added). No Russian roulette (the sum is "
+         "deterministic), so there is no ``rr_depth``.", "-1"),
+    Prop("indirect_samples", "|int|", 512, _int(16, 1 << 16),
+         "Directions per node of the interreflection gather (a full-sphere rule; the half "
+         "above the node's horizon is cast, one ray each).", "512"),
+    Prop("indirect_order", "|int| or |string|", "auto", _order,
+         "SH order n_I of the bounced incident radiance at glossy receivers (a transfer "
+         "matrix [n_I², n_L²] per node and channel), or ``auto``: the smallest order "
+         "capturing ``1 - tolerance`` of its energy, at most 6 and at most the shape's "
+         "n_ρ (∫ L_ind ρ sees no band of L_ind above ρ's). Diffuse receivers need none "
+         "(a transfer vector per node and channel).", "``auto``"),
     Prop("light_order", "|int| or |string|", "auto", _order,
          "SH order n_L (bands 0..n_L-1) of the environment lighting, or ``auto``: the "
          "smallest order capturing ``1 - tolerance`` of the lighting's energy (its SH "
@@ -281,7 +315,9 @@ TABLE = (
          "coefficients and the clamped-cosine lobe ρ, 1 for an unoccluded point; not "
          "clamped, so values outside [0, 1] show truncation ringing of a too-low n_V), "
          "``orders`` (channels ``orders.nL``, ``orders.nV``, ``orders.nrho``: the orders "
-         "of the hit's group, as the summary reports them). All are 0 on misses and "
+         "of the hit's group, as the summary reports them), ``indirect`` (channels "
+         "``indirect.R``, ``indirect.G``, ``indirect.B``: the radiance the bounced light adds "
+         "at the hit, part of the image's; 0 with ``max_depth`` <= 2). All are 0 on misses and "
          "filtered like the image (pixels straddling shapes average). They reuse the "
          "shading's visibility (V per vertex interpolated at the hit, also with "
          "``shading = 'vertex'``; render-time V at the hit; no extra ray). With "

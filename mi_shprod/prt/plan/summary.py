@@ -49,6 +49,23 @@ def warnings(self) -> list:
             w.append((("max-order", e.name, tuple(lim)),
                       f"shape '{e.name}': auto {' and '.join(lim)} limited by max_order={cfg.max_order} "
                       "(tolerance not reached)"))
+    view = getattr(self, "indirect", None)
+    if view is not None:
+        rec = view.record
+        if rec.excluded:
+            w.append((("indirect-excluded", rec.excluded),
+                      f"interreflection: {', '.join(rec.excluded)} receive(s) no bounced light (visibility "
+                      "at render time, no nodes to tabulate it at); their own reflected light still "
+                      "reaches the others once, unshadowed"))
+        if rec.dynamic:
+            w.append((("indirect-dynamic", rec.dynamic),
+                      f"interreflection among static shapes only: the dynamic shapes ({', '.join(rec.dynamic)}) "
+                      "neither receive, send nor block bounced light"))
+        if not view.transfer.converged:
+            w.append((("indirect-converged", view.transfer.bounces),
+                      f"interreflection: {view.transfer.bounces} bounces (the most added) still add "
+                      f"{100 * view.transfer.added[-1]:.1f}%, more than tolerance={cfg.tolerance}: the "
+                      "image is darker than all bounces"))
     if cfg.grid_t is not None:
         low = sorted({g.t_exact for g in self.groups.values() if 2 * g.t < g.t_exact})
         if low:
@@ -130,13 +147,43 @@ def summary(self) -> str:
     if redone:
         notes.append("this frame: " + "; ".join(redone))
     lines += _dynamic_lines(self)
+    lines += transport_lines(self)
     lines.append(f"  groups: {len(self.groups)} (orders / BSDF path); "
                  f"precompute total {self.timings.get('precompute', 0):.2f} s "
                  f"(lighting {self.timings.get('lighting', 0):.2f}, BRDF {self.timings.get('brdf', 0):.2f}, "
-                 f"visibility {self.timings.get('visibility', 0):.2f})")
+                 f"visibility {self.timings.get('visibility', 0):.2f}"
+                 + (f", interreflection {self.timings.get('indirect', 0):.2f}" if self.indirect is not None else "")
+                 + ")")
     lines += ["  WARNING: " + w for _, w in self.warnings]
     lines += ["  " + n for n in notes]
     return "\n".join(lines)
+
+def transport_lines(self) -> list:
+    """What light transport the frame models: ``max_depth``, the interreflection
+    bounces and what each added, the transfer's size and cost, and what is not
+    carried (said here, not left for the user to find)."""
+    cfg = self.config
+    d = cfg.max_depth
+    if d in (0, 1):
+        return [f"  light transport: max_depth={d}: " + ("nothing rendered" if d == 0 else
+                                                        "directly visible emitters only")]
+    view = self.indirect
+    if view is None:
+        return [f"  light transport: max_depth={d}: direct light only (∫ L V ρ; no interreflection: "
+                "path at its default max_depth=-1 also carries the light bounced between surfaces)"]
+    tr = view.transfer
+    how = "all bounces, until one adds less than tolerance" if d < 0 else f"{d - 2} bounce(s)"
+    added = ", ".join(f"+{100 * a:.1f}%" for a in tr.added[:8]) + (", ..." if len(tr.added) > 8 else "")
+    out = [f"  light transport: max_depth={d} ({how}): direct + {tr.bounces} interreflection bounce(s) "
+           f"({added} of the direct transfer, ||T_b||/||T_0||) at {tr.nodes} nodes"
+           + (f", n_I={tr.n_I} at glossy receivers" if tr.n_I else "")
+           + f"; {cfg.indirect_samples} directions per node, {tr.rays} rays; {tr.seconds:.2f} s"
+           + (" [cache]" if tr.cached else "") + f", {_fmt_bytes(tr.memory_bytes())}",
+           "  not carried: glossy senders' highlights (a sender reflects as a diffuse surface of its "
+           "directional albedo), light reflected by a surface's back side, Dirac (mirror) paths of "
+           "bounced light; the bounced part of an exact sun goes through its SH projection at n_L"]
+    return out
+
 
 def _dynamic_lines(self) -> list:
     """Rows of the dynamic shapes (shadow fields): field order, grid, memory, pose."""

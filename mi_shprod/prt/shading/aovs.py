@@ -22,6 +22,12 @@ The ``aovs`` property names a comma-separated list of
 * ``orders`` (channels ``orders.nL``, ``orders.nV``, ``orders.nrho``): the orders
   (n_L, n_V, n_ρ) of the group of shading points the hit belongs to (n_V = 1 for
   unoccluded shapes), as the summary table reports them.
+* ``indirect`` (channels ``indirect.R``, ``indirect.G``, ``indirect.B``): the
+  radiance the interreflected light adds at the hit (a part of the image's
+  radiance, before ``clamp_negative``; :mod:`mi_shprod.prt.transfer.indirect`),
+  0 where ``max_depth <= 2`` or the shape receives none. For ``shading = 'vertex'``
+  it is shaded at the hit (the image interpolates the vertices' colours). A
+  monochrome variant writes its one channel to all three.
 
 Every channel is 0 where the camera ray misses. Channel names follow Mitsuba's
 AOV naming (``name`` for one channel, ``name.X`` for the channels of a vector:
@@ -61,12 +67,14 @@ class AOVSink:
         self.aovs = tuple(aovs)
         self.channels = channel_names(self.aovs)
         self.buffers = {c: dr.zeros(mi.Float, width) for c in self.channels}
+        self.wants_indirect = "indirect" in self.aovs
 
-    def add(self, state, g, si, V, idx):
+    def add(self, state, g, si, V, idx, bounced=None):
         """Write the AOVs of group ``g`` at the points ``si`` (gathered from the
-        camera lanes ``idx``) with their visibility lanes ``V`` (None: V ≡ 1)."""
+        camera lanes ``idx``) with their visibility lanes ``V`` (None: V ≡ 1) and
+        the radiance the bounced light adds (``bounced``: Spectrum or None: 0)."""
         import drjit as dr
-        vals = values(state, g, si, V, self.aovs)
+        vals = values(state, g, si, V, self.aovs, bounced)
         for c in self.channels:
             dr.scatter(self.buffers[c], vals[c], idx)
         dr.eval(*self.buffers.values())
@@ -76,7 +84,7 @@ class AOVSink:
         return [self.buffers[c] for c in self.channels]
 
 
-def values(state, g, si, V, aovs) -> dict:
+def values(state, g, si, V, aovs, bounced=None) -> dict:
     """channel -> Float (one lane per point of ``si``) of the AOVs ``aovs`` of group
     ``g`` (module docstring)."""
     import mitsuba as mi
@@ -91,6 +99,13 @@ def values(state, g, si, V, aovs) -> dict:
         elif a == "orders":
             for c, n in zip(CHANNELS["orders"], (g.n_L, g.n_V, g.n_rho)):
                 out[c] = dr.full(mi.Float, float(n), M)
+        elif a == "indirect":
+            for j, c in enumerate(CHANNELS["indirect"]):
+                if bounced is None:
+                    out[c] = dr.zeros(mi.Float, M)
+                else:
+                    k = min(j, dr.size_v(mi.Spectrum) - 1)
+                    out[c] = mi.Float(bounced[k]) if dr.size_v(mi.Spectrum) > 1 else mi.Float(bounced[0])
     return out
 
 

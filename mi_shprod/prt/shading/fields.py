@@ -27,12 +27,13 @@ class FieldInputs:
         self.dyn = dyn
         self.lanes_by_k = {}
 
-    def batches(self, g, si, V):
-        """``[(idx, si, V, extra)]``: the lanes of ``si`` split by the set of fields in
-        range. ``idx``: the batch's lanes (UInt32), or None when one batch holds all
-        lanes (then ``si`` and ``V`` are the caller's); ``V``: V_self (rotated to world
-        for a dynamic shape's precomputed V); ``extra``: the further visibility
-        inputs (lists of SH Floats, each at its own order)."""
+    def batches(self, g, si, V, carry=None):
+        """``[(idx, si, V, extra, carry)]``: the lanes of ``si`` split by the set of
+        fields in range. ``idx``: the batch's lanes (UInt32), or None when one batch
+        holds all lanes (then ``si``, ``V`` and ``carry`` are the caller's); ``V``:
+        V_self (rotated to world for a dynamic shape's precomputed V); ``extra``: the
+        further visibility inputs (lists of SH Floats, each at its own order);
+        ``carry``: per-lane Floats that go along (the bounced light), or None."""
         import mitsuba as mi
         import drjit as dr
         dyn = self.dyn
@@ -48,7 +49,7 @@ class FieldInputs:
         M = dr.width(si)
         if not others:
             self._count(2 + (V is not None) + len(base), M)
-            return [(None, si, V, base)]
+            return [(None, si, V, base, carry)]
         near = mi.Bool(False)
         for d in others:
             near |= _oof.in_range(d.field, d.pose, si.p)
@@ -67,12 +68,13 @@ class FieldInputs:
             sig = dr.gather(type(si), si, idx)
             Vg = None if V is None else [dr.gather(mi.Float, v, idx) for v in V]
             bg = [[dr.gather(mi.Float, v, idx) for v in b] for b in base]
+            cg = None if carry is None else [dr.gather(mi.Float, v, idx) for v in carry]
             extra = [_oof.lookup(d.field, d.pose, sig.p) for d in others] if in_range else []
             # materialized here, so that the product kernel sees plain arrays whatever
             # else is pending: its code is the same in every frame
-            dr.eval(sig, Vg, bg, extra)
+            dr.eval(sig, Vg, bg, extra, cg)
             self._count(k_far + len(extra), int(np.count_nonzero(flags == in_range)))
-            out.append((idx, sig, Vg, bg + extra))
+            out.append((idx, sig, Vg, bg + extra, cg))
         return out
 
     def _count(self, k, lanes):

@@ -42,6 +42,7 @@ class Shader:
             from .fields import FieldInputs
             self.fields = FieldInputs(plan.dynamic)
         self.has_direct = bool(plan.lighting.direct) or any(e.brdf.dirac for e in plan.shapes)
+        self.indirect = plan.indirect      # an IndirectView, or None (max_depth <= 2)
 
     # ------------------------------------------------------------------ camera rays
     def radiance(self, scene, ray, active=True, vertex=None, aovs=None):
@@ -57,6 +58,8 @@ class Shader:
         import drjit as dr
         plan = self.plan
         active = mi.Bool(active)
+        if self.config.max_depth == 0:        # path's max_depth = 0: no light at all
+            return dr.zeros(mi.Spectrum, dr.width(active)), active & False
         pi = scene.ray_intersect_preliminary(ray, coherent=True, active=active)
         si = pi.compute_surface_interaction(ray, mi.RayFlags.All, active)
         valid = active & si.is_valid()
@@ -66,6 +69,8 @@ class Shader:
             result = dr.select(miss, plan.env.eval(si, miss), result)
         prim_uv = mi.Point2f(pi.prim_uv)
         dr.eval(si, prim_uv, result, valid)
+        if self.config.max_depth == 1:        # emitters only: surfaces reflect nothing
+            return result, valid
         if vertex is not None:
             result = vertex.interpolate(si, prim_uv, valid, result)
             dr.eval(result)
@@ -89,11 +94,18 @@ class Shader:
                 sig = dr.gather(mi.SurfaceInteraction3f, si, sub)
                 uvg = dr.gather(mi.Point2f, prim_uv, sub)
                 V = self.visibility_lanes(g, scene, sig, uvg)
+                ind = self.indirect_lanes(g, sig, uvg)
                 if aovs is not None:   # the same visibility lanes feed the AOVs and the shading
-                    aovs.add(plan, g, sig, V, sub)
+                    bounced = None
+                    if aovs.wants_indirect:
+                        col, bounced = self.shade_points(g, sig, V, ind, split=True)
+                    aovs.add(plan, g, sig, V, sub, bounced)
                     if interpolated:
                         continue
-                col = self.shade_points(g, sig, V)
+                    if not aovs.wants_indirect:
+                        col = self.shade_points(g, sig, V, ind)
+                else:
+                    col = self.shade_points(g, sig, V, ind)
                 if self.config.clamp_negative:
                     col = dr.maximum(col, 0.0)
                 dr.scatter(result, col, sub)
@@ -128,30 +140,63 @@ class Shader:
             V = vals if V is None else [dr.select(m, a, b) for a, b in zip(vals, V)]
         return V
 
+    def indirect_lanes(self, g, si, uv):
+        """This frame's bounced light at the points ``si`` of group ``g`` (None when
+        no member receives any): per lane, C Floats ``E_c`` (diffuse: the reflected
+        radiance is ``a_c E_c``) or C·n_I² Floats (glossy: the incident radiance's SH,
+        channel-major), blended from the members' nodes like their visibility
+        (barycentrics ``uv``, or the (u, v) grid); 0 on members without nodes."""
+        import drjit as dr
+        view = self.indirect
+        if view is None:
+            return None
+        members = [e for e in g.members if e.index in view.buffers]
+        if not members:
+            return None
+        out = None
+        for e in members:
+            bufs = view.buffers[e.index]
+            m = True if len(g.members) == 1 else si.shape == e.ptr
+            vals = _vis.interpolate_uv(bufs, e.vis.grid, si.uv, m) if e.vis.mode == "uvgrid" else \
+                _vis.interpolate(bufs, e.vis.faces, si.prim_index, uv, m)
+            out = vals if out is None else [dr.select(m, a, b) for a, b in zip(vals, out)]
+        return out
+
     # ------------------------------------------------------------------ products
-    def shade_points(self, g, si, V):
+    def shade_points(self, g, si, V, ind=None, split=False):
         """Exitant radiance (Spectrum, not clamped) of group ``g`` at the points ``si``
         (``si.wi`` toward the viewer, in the shading frame; ``si.shape`` set) with
-        visibility ``V``; with dynamic shapes, their fields join the product per
-        batch of lanes that share the fields in range."""
+        visibility ``V`` and bounced light ``ind`` (:meth:`indirect_lanes`, or None);
+        with dynamic shapes, their fields join the product per batch of lanes that
+        share the fields in range. ``split``: return ``(radiance, its bounced part)``."""
         import mitsuba as mi
         import drjit as dr
         if self.fields is None:
-            return self._product(g, si, V, ())
-        batches = self.fields.batches(g, si, V)
+            res = self._product(g, si, V, (), ind)
+            return res if split else res[0]
+        batches = self.fields.batches(g, si, V, ind)
         if len(batches) == 1 and batches[0][0] is None:
-            _, s, v, extra = batches[0]
-            return self._product(g, s, v, extra)
+            _, s, v, extra, bi = batches[0]
+            res = self._product(g, s, v, extra, bi)
+            return res if split else res[0]
         out = dr.zeros(mi.Spectrum, dr.width(si))
-        for idx, s, v, extra in batches:
-            dr.scatter(out, self._product(g, s, v, extra), idx)
-            dr.eval(out)
-        return out
+        bounced = dr.zeros(mi.Spectrum, dr.width(si)) if split else None
+        for idx, s, v, extra, bi in batches:
+            col, part = self._product(g, s, v, extra, bi)
+            dr.scatter(out, col, idx)
+            if split:
+                dr.scatter(bounced, part, idx)
+            dr.eval(out) if bounced is None else dr.eval(out, bounced)
+        return (out, bounced) if split else out
 
-    def _product(self, g, si, V, extra):
-        """∫ L V Π extra ρ dΩ per channel at the points ``si`` (``V``: n_V² Floats or
-        None for V ≡ 1; ``extra``: further visibility factors, lists of SH Floats at
-        any orders), times the albedo for diffuse groups."""
+    def _product(self, g, si, V, extra, ind=None):
+        """``(radiance, bounced part)`` at the points ``si``: ∫ L V Π extra ρ dΩ per
+        channel (``V``: n_V² Floats or None for V ≡ 1; ``extra``: further visibility
+        factors, lists of SH Floats at any orders) plus the bounced light ``ind``
+        (diffuse: ``E_c``; glossy: ∫ L_ind,c ρ_c dΩ, the inner product over the bands
+        both have, min(n_I, n_ρ): the generalized product of two inputs at p = 1),
+        times the albedo for diffuse groups. The bounced part is zero (Spectrum) or
+        None without ``ind``."""
         import mitsuba as mi
         import drjit as dr
         C = self.channels
@@ -175,13 +220,30 @@ class Shader:
             albedo = si.bsdf().eval_diffuse_reflectance(si, lit)
             I = self._integrals(g, V, [lobe], shared=True, extra=extra)
             out = mi.Spectrum(*[albedo[c] * I[c] for c in range(C)])
-            return dr.select(lit, out, 0.0)
+            part = None
+            if ind is not None:      # the nodes hold the front side's bounced light only
+                part = dr.select(front, mi.Spectrum(*[albedo[c] * ind[c] for c in range(C)]), 0.0)
+                out = out + part
+            return dr.select(lit, out, 0.0), (None if part is None else dr.select(lit, part, 0.0))
         rho = _brdf.project_lobe(si, g.n_rho, samples=self.config.brdf_samples, kappa=g.kappa)
         if g.gray:
             I = self._integrals(g, V, [rho[0]], shared=True, extra=extra)
         else:
             I = self._integrals(g, V, rho, shared=False, extra=extra)
-        return mi.Spectrum(*I)
+        if ind is None:
+            return mi.Spectrum(*I), None
+        n_I = self.indirect.transfer.n_I
+        q = min(n_I, g.n_rho) ** 2
+        part = []
+        for c in range(C):
+            lobe = rho[0] if g.gray else rho[c]
+            Lc = ind[c * n_I * n_I:(c + 1) * n_I * n_I]
+            acc = Lc[0] * lobe[0]
+            for i in range(1, q):
+                acc = dr.fma(Lc[i], lobe[i], acc)
+            part.append(acc)
+        part = mi.Spectrum(*part)
+        return mi.Spectrum(*I) + part, part
 
     def _integrals(self, g, V, lobes, shared, extra=()):
         """∫ L_c V Π extra ρ dΩ per channel c. ``lobes``: [ρ] (shared by channels) or [ρ_c].

@@ -266,7 +266,7 @@ class VertexShader:
             geo = self._geometry.get(gkey) or _Geometry(g.members)
             geo_cache[gkey] = geo
             V = self._group_visibility(g, vis_cache)
-            colours = _shade_vertices(shader, g, geo, V, cam)
+            colours = _shade_vertices(shader, g, geo, V, cam, _group_indirect(shader, g))
             lanes += geo.count
             items += [_Item(e, geo.faces[e.index], colours, geo.offsets[e.index]) for e in g.members]
         self._geometry, self._visibility = geo_cache, vis_cache      # only what this frame used
@@ -289,8 +289,34 @@ class VertexShader:
         return bufs
 
 
-def _shade_vertices(shader, g, geo, V, cam):
-    """Exitant radiance (Spectrum, width = the group's vertex count) at the vertices."""
+def _group_indirect(shader, g):
+    """The bounced light at the group's vertices (members concatenated, as
+    :class:`_Geometry` orders them): the frame's per-node values
+    (:class:`~mi_shprod.prt.plan.indirect.IndirectView`), 0 for members without
+    nodes; None when no member has any."""
+    import mitsuba as mi
+    view = shader.indirect
+    if view is None or not any(e.index in view.values for e in g.members):
+        return None
+    if len(g.members) == 1:
+        return view.buffers[g.members[0].index]
+    first = next(view.values[e.index] for e in g.members if e.index in view.values)
+    width = first.shape[0] * (first.shape[2] if first.ndim == 3 else 1)
+    parts = []
+    for e in g.members:
+        n = int(e.shape.vertex_count())
+        v = view.values.get(e.index)
+        if v is None:
+            parts.append(np.zeros((width, n), np.float32))
+        else:
+            parts.append(v if v.ndim == 2 else v.transpose(0, 2, 1).reshape(-1, n))
+    arr = np.concatenate(parts, axis=1)
+    return [mi.Float(aligned(row)) for row in arr]
+
+
+def _shade_vertices(shader, g, geo, V, cam, ind=None):
+    """Exitant radiance (Spectrum, width = the group's vertex count) at the vertices
+    (``ind``: their bounced light, :func:`_group_indirect`)."""
     import mitsuba as mi
     import drjit as dr
     M = geo.count
@@ -311,7 +337,8 @@ def _shade_vertices(shader, g, geo, V, cam):
         si.t = mi.Float(1.0)
         si.wi = si.sh_frame.to_local(cam.toward(si.p))
         Vc = None if V is None else (V if m == M else [dr.gather(mi.Float, v, idx) for v in V])
-        col = shader.shade_points(g, si, Vc)
+        Ic = None if ind is None else (ind if m == M else [dr.gather(mi.Float, v, idx) for v in ind])
+        col = shader.shade_points(g, si, Vc, Ic)
         if shader.config.clamp_negative:
             col = dr.maximum(col, 0.0)
         if m == M:

@@ -38,3 +38,24 @@ def geometry_hashes(scene):
     computed only when :mod:`mi_shprod.prt.common.fingerprints` saw the geometry change."""
     shapes = [shape_geometry_hash(s) for s in scene.shapes()]
     return Hasher("scene-geometry", sorted(shapes)).hexdigest(), shapes
+
+
+def bsdf_content_hash(bsdf) -> str:
+    """Hash of a BSDF's content: its plugin class and every traversed parameter's
+    value (reflectances, roughness, texture data): what the bounced light depends on
+    beyond geometry."""
+    import mitsuba as mi
+    import drjit as dr
+    h = Hasher("bsdf-content")
+    if bsdf is None:
+        return h.hexdigest()
+    h.update(str(bsdf.class_name()))
+    params = mi.traverse(bsdf)
+    for k in sorted(params.keys()):
+        v = params[k]
+        if hasattr(v, "matrix"):
+            v = v.matrix
+        if dr.is_array_v(v):
+            v = np.asarray(dr.detach(v))
+        h.update((k, v))
+    return h.hexdigest()

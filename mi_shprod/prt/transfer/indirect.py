@@ -1,0 +1,391 @@
+r"""Interreflected transfer: the light that reaches a surface after one or more bounces,
+precomputed as a function *linear in the SH lighting* (Sloan et al. 2002), so that a
+relit frame still costs one product per shading point.
+
+Nodes
+-----
+The bounced light is tabulated at *nodes*: the vertices of the meshes whose
+visibility is per vertex and the (u, v)-grid nodes of the analytic receivers (the
+same points, normals and interpolation as their visibility:
+:mod:`mi_shprod.prt.transfer.visibility`). A hit between nodes takes the barycentric
+blend of its triangle's three vertices, or the bilinear blend of its four grid nodes.
+
+Bounces (diffuse transfer, one vector per node and colour channel)
+------------------------------------------------------------------
+With ``y`` the SH basis at the lighting's order n_L and ``n`` the node's normal:
+
+    T_0(x)      = ∫ V(x, ω) max(0, n·ω)/π y(ω) dω                  (direct; channel-free)
+    T_{b+1,c}(x) = ∫ (1 − V(x, ω)) max(0, n·ω)/π a_c(h) T_{b,c}(h) dω   (h: the hit toward ω)
+
+so a diffuse receiver of albedo ``a_c(x)`` reflects ``a_c(x) (T_0 + Σ_{b=1}^{B} T_{b,c}) · L_c``
+after ``B`` bounces (``max_depth = B + 2`` in ``path``'s counting). The integrals are
+one quadrature per node (the :class:`~.visibility.SphereRule` of ``samples``
+directions, upper hemisphere cast, one ray each); the hits become a sparse
+operator ``W_c`` (``T_{b+1,c} = W_c T_{b,c}``), applied once per bounce.
+
+Glossy receivers (incident radiance, a matrix per node and channel)
+-------------------------------------------------------------------
+A glossy receiver needs the *incident* bounced radiance, not an irradiance:
+
+    L_ind,c(x, ω) ≈ Σ_{i < n_I²} y_i(ω) (M_c(x) L_c)_i,
+    M_c(x)[i, :] = ∫ (1 − V(x, ω)) y_i(ω) a_c(h) Σ_{b=0}^{B−1} T_{b,c}(h) dω
+
+an SH function of its own low order ``n_I`` (indirect light is smooth), shaded beside
+the direct product with the generalized product ∫ L_ind ρ at differing orders.
+
+What is approximated (stated, not hidden)
+-----------------------------------------
+* every sender reflects as a diffuse surface of its *directional albedo*
+  ``a_c(h) = ∫ f(ω_h, ω) cos dω`` toward the receiver (:data:`ALBEDO_SAMPLES`
+  stratified ``bsdf.sample`` weights at the hit, textures included; exact for
+  ``diffuse``); a glossy sender's view-dependent highlight is not carried;
+* senders reflect from their front side (the side their normal faces): a hit on
+  a surface's back reflects nothing (Mitsuba's one-sided BSDFs do the same);
+* a hit on a shape without nodes (render-time visibility, or one that nothing
+  occludes) reflects its *unshadowed* direct light ``a_c max(0, n·ω)/π`` once,
+  and no higher bounce (exact for a shape that sees nothing else);
+* the quadrature of ``samples`` directions per node: structured, not noisy, error
+  O(1/√samples) on the step edges of V; the blend between nodes: O(h²).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..common.device import aligned
+from ..common import spectra as _spectra
+from ...sh import eval_sh
+from . import brdf as _brdf
+from . import visibility as _vis
+
+MAX_BOUNCES = 32        # all bounces (max_depth = -1): the most added before giving up on the tolerance
+ALBEDO_SAMPLES = 16     # stratified BSDF samples per hit estimating a glossy sender's albedo
+MAX_INDIRECT_ORDER = 6  # auto n_I looks no further
+AUTO_SUBSET = 4096      # glossy nodes that choose an auto n_I
+
+
+@dataclass(frozen=True)
+class NodeShape:
+    """A shape whose bounced light is tabulated: its index in the scene's shape list,
+    the shape, 'vertex' (mesh vertices) or 'uvgrid' (``grid``: N, the (N+1)² nodes of
+    its (u, v) grid) and whether it is a glossy receiver (it needs ``M``)."""
+    index: int
+    shape: object
+    mode: str
+    grid: int
+    glossy: bool
+
+
+@dataclass(frozen=True, eq=False)
+class IndirectTransfer:
+    """The interreflected transfer of a scene (module docstring), lighting independent.
+
+    ``shapes``: the :class:`NodeShape` s; ``offsets``: first node of each;
+    ``T``: float32 [C, nodes, n_L²] (Σ_{b>=1} T_b, per channel); ``M``: float32
+    [C, glossy nodes, n_I², n_L²] (or None); ``glossy_rows``: per glossy shape index,
+    its first row in ``M``; ``bounces``: bounces summed; ``added``: per bounce, the
+    largest over channels of ||T_b|| / ||T_0|| (Frobenius); ``converged``: False when
+    all bounces were asked for and :data:`MAX_BOUNCES` ended the sum first."""
+    shapes: tuple
+    offsets: tuple
+    counts: tuple
+    n_L: int
+    n_I: int
+    T: np.ndarray
+    M: object
+    glossy_rows: dict
+    bounces: int
+    added: tuple
+    converged: bool
+    n_I_captured: float = 1.0
+    rays: int = 0
+    hits: int = 0
+    seconds: float = 0.0
+    cached: bool = False
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def nodes(self) -> int:
+        return int(sum(self.counts))
+
+    def memory_bytes(self) -> int:
+        return int(self.T.nbytes + (self.M.nbytes if self.M is not None else 0))
+
+    def of_shape(self, index):
+        """The diffuse interreflected transfer of the node shape with scene index
+        ``index``: float32 [C, nodes, n_L²], or None when it has no nodes."""
+        for s, o, n in zip(self.shapes, self.offsets, self.counts):
+            if s.index == index:
+                return self.T[:, o:o + n]
+        return None
+
+    def apply(self, light) -> dict:
+        """Per node shape index: its bounced light under ``light`` [C, n_L²]: for a
+        diffuse receiver ``E`` float32 [C, nodes] (``T_c · L_c``, the reflected
+        radiance is ``a_c · E_c``); for a glossy one ``L_ind`` float32
+        [C, nodes, n_I²] (``M_c L_c``)."""
+        L = np.asarray(light, dtype=np.float32)
+        C = self.T.shape[0]
+        k = self.n_L * self.n_L
+        Lk = np.zeros((L.shape[0], k), np.float32)
+        m = min(k, L.shape[1])
+        Lk[:, :m] = L[:, :m]
+        out = {}
+        for s, o, n in zip(self.shapes, self.offsets, self.counts):
+            if s.glossy and self.M is not None:
+                r = self.glossy_rows[s.index]
+                out[s.index] = np.stack([self.M[c, r:r + n] @ Lk[min(c, Lk.shape[0] - 1)] for c in range(C)])
+            else:
+                out[s.index] = np.stack([self.T[c, o:o + n] @ Lk[min(c, Lk.shape[0] - 1)] for c in range(C)])
+        return out
+
+
+def node_points(ns: NodeShape):
+    """Positions, unit normals [N, 3] and faces ([F, 3] or None) of a node shape, as
+    its visibility uses them."""
+    if ns.mode == "vertex":
+        return _vis.mesh_vertex_data(ns.shape)
+    P, Nn = _vis.uv_grid_points(ns.shape, ns.grid)
+    return P, Nn, None
+
+
+def _hits(scene, node_shapes, faces, offsets, P, Nn, dirs, eps, channels, albedo_samples):
+    """Cast the rays (node, direction) with n·ω > 0 and read back, per ray: node,
+    direction index, whether it escaped, and for hits: the node-shape index (−1: a
+    shape without nodes), up to 4 sender nodes and weights, the hit's shading normal
+    and the sender's albedo per channel (0 from a surface's back)."""
+    import mitsuba as mi
+    import drjit as dr
+    cos = Nn @ dirs.T                              # [B, S]
+    b_idx, k_idx = np.nonzero(cos > 0)
+    R = b_idx.size
+    if R == 0:
+        return None
+    o = P[b_idx] + Nn[b_idx] * eps
+    d = dirs[k_idx]
+    ray = mi.Ray3f(mi.Point3f(*(aligned(o[:, j]) for j in range(3))),
+                   mi.Vector3f(*(aligned(d[:, j]) for j in range(3))))
+    pi = scene.ray_intersect_preliminary(ray, coherent=False)
+    si = pi.compute_surface_interaction(ray, mi.RayFlags.All)
+    valid = si.is_valid()
+    sid = dr.full(mi.Int32, -1, R)
+    for i, ns in enumerate(node_shapes):
+        sid = dr.select(valid & (si.shape == mi.ShapePtr(ns.shape)), i, sid)
+    front = valid & (mi.Frame3f.cos_theta(si.wi) > 0)
+    bsdf = si.bsdf(ray)
+    ctx = mi.BSDFContext()
+    K = max(1, int(albedo_samples))
+    g = int(math.ceil(math.sqrt(K)))
+    acc = dr.zeros(mi.Spectrum, R)
+    for k in range(K):
+        s2 = mi.Point2f(((k % g) + 0.5) / g, ((k // g) % g + 0.5) / g)
+        _, w = bsdf.sample(ctx, si, mi.Float((k + 0.5) / K), s2, front)
+        acc += dr.select(front, w, 0.0)
+    albedo = acc / K
+    n = si.sh_frame.n
+    dr.eval(valid, sid, albedo, n, pi.prim_uv, pi.prim_index, si.uv)
+    hit = np.asarray(valid, dtype=bool)
+    out = {"node": b_idx, "dir": k_idx, "cos": cos[b_idx, k_idx], "hit": hit}
+    h = np.nonzero(hit)[0]
+    A = np.asarray(albedo, dtype=np.float32)
+    A = A.reshape(1, -1) if A.ndim == 1 else A
+    A = np.broadcast_to(A, (max(channels, A.shape[0]), R))[:channels] if A.shape[0] == 1 else A[:channels]
+    out["albedo"] = np.ascontiguousarray(A[:, h].T)          # [H, C]
+    sh = np.asarray(sid, dtype=np.int64)[h]
+    out["shape"] = sh
+    free = h[sh < 0]                                      # hits on shapes without nodes: their normal
+    out["normal"] = np.stack([np.asarray(n[j])[free] for j in range(3)], -1).astype(np.float32)
+    prim = np.asarray(pi.prim_index, dtype=np.int64)[h]
+    b1 = np.asarray(pi.prim_uv.x, dtype=np.float64)[h]
+    b2 = np.asarray(pi.prim_uv.y, dtype=np.float64)[h]
+    uu = np.asarray(si.uv.x, dtype=np.float64)[h]
+    vv = np.asarray(si.uv.y, dtype=np.float64)[h]
+    nbr = np.zeros((h.size, 4), np.int64)
+    wts = np.zeros((h.size, 4), np.float64)
+    for i, ns in enumerate(node_shapes):
+        m = sh == i
+        if not m.any():
+            continue
+        off = offsets[i]
+        if ns.mode == "vertex":
+            f = faces[i][prim[m]]
+            nbr[m, :3] = f + off
+            wts[m, 0], wts[m, 1], wts[m, 2] = 1.0 - b1[m] - b2[m], b1[m], b2[m]
+            nbr[m, 3] = nbr[m, 0]
+        else:
+            N = ns.grid
+            x = np.clip(uu[m], 0, 1) * N
+            y = np.clip(vv[m], 0, 1) * N
+            i0 = np.minimum(np.floor(x).astype(np.int64), N - 1)
+            j0 = np.minimum(np.floor(y).astype(np.int64), N - 1)
+            wx, wy = x - i0, y - j0
+            r00 = i0 * (N + 1) + j0 + off
+            nbr[m] = np.stack([r00, r00 + 1, r00 + N + 1, r00 + N + 2], -1)
+            wts[m] = np.stack([(1 - wx) * (1 - wy), (1 - wx) * wy, wx * (1 - wy), wx * wy], -1)
+    out["nbr"], out["wts"] = nbr.astype(np.int32), np.clip(wts, 0.0, 1.0).astype(np.float32)
+    return out
+
+
+def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: float,
+               bounces: int | None, tolerance: float, n_I=None, n_I_cap: int = MAX_INDIRECT_ORDER,
+               albedo_samples: int = ALBEDO_SAMPLES, batch_rays: int = 1 << 21, progress=None):
+    """The :class:`IndirectTransfer` of ``node_shapes`` (:class:`NodeShape`) in ``scene``.
+
+    ``bounces``: the number of bounces B (>= 1), or None for all: bounces are added
+    until one adds less than ``tolerance`` (||T_b|| / ||T_0||; that bounce included)
+    or :data:`MAX_BOUNCES`. ``n_I``: the glossy receivers' order (None: auto, the
+    smallest capturing ``1 − tolerance`` of the energy of M over a subset of glossy
+    nodes, at most ``n_I_cap``). ``samples``: directions of the full-sphere rule
+    (half of them cast per node, those above its horizon)."""
+    import scipy.sparse as sp
+    t0 = time.perf_counter()
+    rule = _vis.SphereRule(1, samples)
+    dirs, wdir = rule.dirs, rule.weights
+    k = n_L * n_L
+    Y = eval_sh(n_L, dirs)                                          # [S, n_L²]
+    pts = [node_points(ns) for ns in node_shapes]
+    P = np.concatenate([p[0] for p in pts]) if pts else np.zeros((0, 3))
+    Nn = np.concatenate([p[1] for p in pts]) if pts else np.zeros((0, 3))
+    faces = [p[2] for p in pts]
+    counts = tuple(int(p[0].shape[0]) for p in pts)
+    offsets = tuple(int(x) for x in np.concatenate([[0], np.cumsum(counts)])[:-1]) if pts else ()
+    Nnodes = P.shape[0]
+    glossy_idx = [i for i, ns in enumerate(node_shapes) if ns.glossy]
+    gmask = np.zeros(Nnodes, bool)
+    for i in glossy_idx:
+        gmask[offsets[i]:offsets[i] + counts[i]] = True
+    T0 = np.zeros((Nnodes, k), np.float64)
+    chunks = []
+    step = max(1, batch_rays // max(1, rule.size // 2))
+    bar = progress(total=Nnodes, desc="interreflection", unit="node", leave=False) \
+        if progress is not None and Nnodes > step else None
+    rays = 0
+    for s0 in range(0, Nnodes, step):
+        sl = slice(s0, min(Nnodes, s0 + step))
+        h = _hits(scene, node_shapes, faces, offsets, P[sl], Nn[sl], dirs, eps, channels, albedo_samples)
+        if bar is not None:
+            bar.update(sl.stop - sl.start)
+        if h is None:
+            continue
+        rays += h["node"].size
+        a = wdir[h["dir"]] * h["cos"] / math.pi                     # w_k cos/π per ray
+        esc = ~h["hit"]
+        E = np.zeros((sl.stop - sl.start, rule.size))
+        E[h["node"][esc], h["dir"][esc]] = a[esc]
+        T0[sl] = E @ Y
+        hm = h["hit"]
+        chunks.append({"recv": h["node"][hm] + s0, "dir": h["dir"][hm], "a": a[hm],
+                       "w": wdir[h["dir"][hm]], "shape": h["shape"], "nbr": h["nbr"], "wts": h["wts"],
+                       "albedo": h["albedo"], "normal": h["normal"]})
+    if bar is not None:
+        bar.close()
+    cat = {key: np.concatenate([c[key] for c in chunks]) if chunks else None for key in
+           ("recv", "dir", "a", "w", "shape", "nbr", "wts", "albedo", "normal")}
+    H = 0 if cat["recv"] is None else int(cat["recv"].size)
+    C = channels
+    T_ind = np.zeros((C, Nnodes, k), np.float32)
+    senders = np.zeros((C, Nnodes, k), np.float32)              # Σ_{b<B} T_b (glossy receivers' input)
+    added = []
+    converged = True
+    if H:
+        noded = cat["shape"] >= 0
+        rows = np.repeat(cat["recv"][noded], 4)
+        cols = cat["nbr"][noded].ravel()
+        free = ~noded
+        Tu = _brdf.diffuse_lobe(n_L, cat["normal"].astype(np.float64)) if free.any() else None   # unshadowed
+    norm0 = max(float(np.linalg.norm(T0)), 1e-30)
+    per_channel_added = []
+    for c in range(C):
+        Tb = T0
+        acc = np.zeros_like(T0)
+        snd = T0.copy()
+        ratios = []
+        if H:
+            alb = cat["albedo"][:, c].astype(np.float64)
+            vals = ((cat["a"] * alb)[noded][:, None] * cat["wts"][noded]).ravel()
+            W = sp.csr_matrix((vals, (rows, cols)), shape=(Nnodes, Nnodes))
+            U = np.zeros_like(T0)
+            if Tu is not None:
+                np.add.at(U, cat["recv"][free], (cat["a"] * alb)[free][:, None] * Tu)
+            b = 0
+            while True:
+                b += 1
+                Tb = W @ Tb + (U if b == 1 else 0.0)
+                acc += Tb
+                r = float(np.linalg.norm(Tb)) / norm0
+                ratios.append(r)
+                if bounces is not None and b >= bounces:
+                    break
+                if bounces is None and (r < tolerance or b >= MAX_BOUNCES):
+                    converged = converged and r < tolerance
+                    break
+                snd += Tb
+            if bounces is not None and b < bounces:
+                pass
+        T_ind[c] = acc
+        senders[c] = snd
+        per_channel_added.append(ratios)
+    nb = max((len(r) for r in per_channel_added), default=0)
+    added = tuple(max((r[i] for r in per_channel_added if i < len(r)), default=0.0) for i in range(nb))
+    B = bounces if bounces is not None else nb
+    # glossy receivers: their incident bounced radiance, M_c at order n_I
+    M, grows, captured, nI = None, {}, 1.0, int(n_I or 1)
+    if glossy_idx:
+        row = 0
+        for i in glossy_idx:
+            grows[node_shapes[i].index] = row
+            row += counts[i]
+        gnode = np.cumsum(gmask) - 1                            # global node -> glossy row
+        nG = int(gmask.sum())
+        sel = np.zeros(0, np.int64)
+        if H:
+            sel = np.nonzero(gmask[cat["recv"]])[0]
+
+        def incident(order, rows_of):
+            """M [C, len(rows_of), order², k] for the glossy rows ``rows_of`` (sorted)."""
+            want = np.zeros(nG, bool)
+            want[rows_of] = True
+            out = np.zeros((C, rows_of.size, order * order, k), np.float32)
+            if not sel.size:
+                return out
+            s = sel[want[gnode[cat["recv"][sel]]]]
+            if not s.size:
+                return out
+            remap = np.full(nG, -1, np.int64)
+            remap[rows_of] = np.arange(rows_of.size)
+            fi = np.nonzero(free)[0]
+            piece = 1 << 17
+            for p0 in range(0, s.size, piece):          # bounded memory: hits in pieces
+                sp_ = s[p0:p0 + piece]
+                rr = remap[gnode[cat["recv"][sp_]]]
+                r0, r1 = int(rr.min()), int(rr.max()) + 1      # hits come sorted by receiver
+                Yi = eval_sh(order, dirs[cat["dir"][sp_]]) * cat["w"][sp_][:, None]   # [h, order²]
+                nd = cat["shape"][sp_] >= 0
+                Rm = sp.csr_matrix((np.ones(sp_.size), (rr - r0, np.arange(sp_.size))), shape=(r1 - r0, sp_.size))
+                for c in range(C):
+                    Bh = np.zeros((sp_.size, k))
+                    for j in range(4):
+                        Bh[nd] += cat["wts"][sp_[nd], j][:, None] * senders[c][cat["nbr"][sp_[nd], j]]
+                    if (~nd).any():
+                        Bh[~nd] = Tu[np.searchsorted(fi, sp_[~nd])]
+                    Bh *= cat["albedo"][sp_, c][:, None]
+                    for i in range(order * order):
+                        out[c, r0:r1, i, :] += Rm @ (Yi[:, i:i + 1] * Bh)
+            return out
+        if n_I is None:
+            sub = np.unique(np.linspace(0, nG - 1, min(nG, AUTO_SUBSET)).astype(np.int64))
+            Ms = incident(n_I_cap, sub)
+            bands = np.zeros(n_I_cap)
+            for l in range(n_I_cap):
+                bands[l] = float((Ms[:, :, l * l:(l + 1) * (l + 1), :].astype(np.float64) ** 2).sum())
+            nI, captured, _ = _spectra.order_from_spectrum(bands, bands.sum(), tolerance, n_I_cap)
+        nI = max(1, min(int(nI), int(n_I_cap)))
+        M = incident(nI, np.arange(nG))
+    return IndirectTransfer(
+        shapes=tuple(node_shapes), offsets=offsets, counts=counts, n_L=n_L, n_I=nI if glossy_idx else 0,
+        T=T_ind, M=M, glossy_rows=grows, bounces=int(B), added=added, converged=converged,
+        n_I_captured=float(captured), rays=int(rays), hits=H, seconds=time.perf_counter() - t0,
+        extra={"T0": T0.astype(np.float32)})
