@@ -6,19 +6,26 @@ r"""The command line: ``python -m mi_shprod {render,demo,validate,relight,cache}
   a new one with the scene file's ``shprt_*`` properties and the ``--set``
   values), writes an EXR and a PNG, prints the per-shape orders and grids and the
   time of every stage. ``--reference`` also renders Mitsuba's ``path`` integrator
-  with ``max_depth = 2`` (direct lighting, the integrand PRT computes) through
-  :func:`mi_shprod.validation.reference` (``--ref-spp`` samples per pixel in all,
-  split over ``--ref-seeds`` ≥ 2 seeds so the reference's own noise is known;
-  cached on disk unless ``--no-ref-cache``) and prints the error and the speed
-  ratio.
+  at the ``max_depth`` of the ``shprt`` integrator rendered (``path``'s meaning;
+  default -1, all bounces) through :func:`mi_shprod.validation.reference`
+  (``--ref-spp`` samples per pixel in all, split over ``--ref-seeds`` ≥ 2 seeds so
+  the reference's own noise is known; cached on disk unless ``--no-ref-cache``) and
+  prints the error and the speed ratio
+  (:func:`mi_shprod.validation.report.reference_comparison`). Where that
+  ``max_depth`` interreflects (-1 or ≥ 3), ``shprt`` renders once more with the same
+  properties and ``max_depth = 2`` (direct light only; ``<out>_direct.exr/png``),
+  and its error against the same reference is printed beside, so the output says
+  what interreflection buys.
 * ``demo`` (:func:`demo`): ``render`` of the default scene (scene (a) in
   :func:`mi_shprod.validation.scenes_dir`) with the reference. Where the scenes
   folder is missing (a non-editable install without ``$MI_SHPROD_SCENES``), it
   says where the scenes are expected and how to point at them, and renders the
   built-in scene :func:`demo_scene_dict` instead.
 * ``validate [SCENE]``: :func:`mi_shprod.validation.side_by_side_report`, the
-  README picture PRT | reference | difference with its numbers (SCENE: a file or
-  a short name ``a``, ``a_sky``, ``b``, ``c``; default ``a``).
+  README picture with its numbers: ``shprt`` with and without interreflection
+  (``max_depth`` as the scene file sets it, and 2) over their differences from
+  ``path`` at the same ``max_depth`` (SCENE: a file or a short name ``a``,
+  ``a_sky``, ``b``, ``c``; default ``a``).
 * ``relight SCENE.xml`` (:func:`relight_file`): an animation of the scene's one
   ``envmap`` emitter (:func:`envmap_param`) rotating ``--rotate`` degrees about
   ``--axis`` (default: :func:`~mi_shprod.validation.scenefiles.default_relight_axis`,
@@ -64,6 +71,8 @@ import numpy as np
 
 from . import validation as V
 from .diskcache import write_atomically
+from .validation.prt_renders import integrator_properties
+from .validation.report import reference_comparison
 from .validation.scenefiles import (UsageError, check_output, check_scene_file,  # noqa: F401
                                    default_relight_axis, demo_scene_dict, envmap_param, envmap_up,
                                    load_scene_file, pick_variant, user_error)
@@ -237,8 +246,8 @@ def render_file(scene_path, out: str | None = None, spp: int | None = None,
     name = name or (os.path.basename(scene_path) if is_file else "scene")
     out = out or os.path.join("out", os.path.splitext(name)[0] + ".exr")
     stem = os.path.splitext(check_image_path(out))[0]      # all before any rendering
-    check_output(out, also=[stem + ".exr", stem + ".png"] + ([stem + "_ref.exr", stem + "_ref.png"]
-                                                               if reference else []))
+    check_output(out, also=[stem + ".exr", stem + ".png"] + (
+        [stem + x for x in ("_ref.exr", "_ref.png", "_direct.exr", "_direct.png")] if reference else []))
     if is_file:
         check_scene_file(scene_path)
     say, v = _start(variant, out_stream, quiet)
@@ -248,7 +257,8 @@ def render_file(scene_path, out: str | None = None, spp: int | None = None,
     # shprt properties the scene file keeps as <default name="shprt_NAME" .../>
     # (see scenes/README.md), overridden by explicit props
     file_props = _file_props(scene_path) if is_file else {}
-    integ = _integrator(scene, {**file_props, **(props or {})})
+    used = {**file_props, **(props or {})}
+    integ = _integrator(scene, used)
     film = scene.sensors()[0].film()
     W, H = (int(x) for x in film.crop_size())
     spp_eff = spp or scene.sensors()[0].sampler().sample_count()
@@ -266,28 +276,10 @@ def render_file(scene_path, out: str | None = None, spp: int | None = None,
     report = {"scene": scene_path if is_file else name, "variant": v, "spp": spp_eff,
               "timings": dict(integ.timings), "seconds": secs, "out": [exr, png],
               "summary": integ.last_summary}
-    if reference:
-        hide = bool(getattr(integ, "config", None) and integ.config.hide_emitters)
-        k, per = V.split_spp(ref_spp, ref_seeds)
-        ref = V.reference(scene_path, spp=per, seeds=k, hide_emitters=hide, cache=ref_cache)
-        rexr, rpng = write_images(ref, os.path.splitext(out)[0] + "_ref.exr")
-        smap = V.shape_map(scene)
-        mask = smap.objects if smap.objects.any() else None
-        m = V.compare(img, ref, mask)
-        shading = integ.timings.get("shading", secs)
-        say(f"reference: path, max_depth=2 (direct lighting), {k} seeds x {per} spp = {ref.total_spp} spp: "
-            f"{ref.seconds:.3f} s{' (loaded from the cache)' if ref.cached else ''} -> {rexr}")
-        where = (f"{m['pixels']} object pixels (wholly covered by shapes; background excluded)"
-                 if mask is not None else f"all {m['pixels']} pixels (no pixel is wholly covered by a shape)")
-        say(f"error vs reference over {where}: relative MSE {m['rel_mse']:.3e}, "
-            f"PSNR {m['psnr']:.2f} dB (linear, peak = reference max); reference noise alone: relative MSE "
-            f"{m['noise_rel_mse']:.3e}")
-        say(f"mean RGB shprt {np.round(m['mean_rgb'], 4).tolist()} vs reference "
-            f"{np.round(m['ref_mean_rgb'], 4).tolist()} (mean error {100 * m['mean_err']:+.2f} %)")
-        say(f"speed: reference / shprt = {ref.seconds / secs:.1f}x (total incl. precompute), "
-            f"{ref.seconds / max(shading, 1e-9):.1f}x (shading only)")
-        report.update(reference_seconds=ref.seconds, reference_spp=ref.total_spp, reference_cached=ref.cached,
-                      metrics=m, reference_out=[rexr, rpng])
+    if reference:                       # path at integ's max_depth; with interreflection also max_depth=2
+        own = used or integrator_properties(scene_path)      # the props integ was made with
+        report.update(reference_comparison(say, scene_path, scene, img, integ, own, spp_eff, secs, stem,
+                                           write_images, ref_spp, ref_seeds, ref_cache))
     return report
 
 
@@ -297,8 +289,9 @@ def render_file(scene_path, out: str | None = None, spp: int | None = None,
 def demo(spp: int = 16, ref_spp: int = 1024, variant: str | None = None, out: str | None = None,
          ref_seeds: int = 4, ref_cache: bool = True) -> dict:
     """The README's main job: render the default scene (scene (a)) with shprt and
-    compare with the path tracer (direct lighting); prints orders, grids, times and
-    errors. Falls back to :func:`demo_scene_dict`, saying so, where the scenes are
+    compare with the path tracer at the same ``max_depth`` (default -1: all bounces),
+    and with shprt without interreflection (``max_depth = 2``); prints orders, grids,
+    times and errors. Falls back to :func:`demo_scene_dict`, saying so, where the scenes are
     not found."""
     out = out or os.path.join("out", "demo.exr")
     kw = dict(out=out, spp=spp, variant=variant, reference=True, ref_spp=ref_spp, ref_seeds=ref_seeds,
@@ -516,7 +509,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spp", type=_positive_int, help="samples per pixel >= 1 (default: the scene's sampler)")
     r.add_argument("--variant", help=VARIANT_HELP)
     r.add_argument("--reference", action="store_true",
-                   help="also render path (max_depth=2) and print relative MSE, PSNR and speed ratio")
+                   help="also render path at shprt's max_depth (and, where that interreflects, shprt at "
+                        "max_depth=2) and print relative MSE, PSNR and speed ratio")
     _reference_args(r)
     r.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="shprt property, e.g. --set brdf_orders='teapot:11' --set method=gaunt "

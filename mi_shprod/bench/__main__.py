@@ -26,6 +26,9 @@ COMMANDS = {
     "dynamic": ("mi_shprod.bench.dynamic",
                 "FPS while shadow-field objects move (paper Table 2b/c: k = 4..6 inputs, n = 9..15; exact / "
                 "approximate (t = 3n-2) sphgrid, recursive), moved vs reshaded frame, error vs exact"),
+    "indirect": ("mi_shprod.bench.indirect",
+                 "interreflection (max_depth 3..6, -1): transfer precompute time and memory (bytes per node, "
+                 "peak host RSS per fresh process) at ~36k and ~100k vertices; warm and relit frames vs direct only"),
     "stability": ("mi_shprod.bench.stability",
                   "float32 vs float64 error of round trips and products up to n = 64 (where float32 breaks down)"),
     "cuda-check": ("mi_shprod.bench.cuda_check",

@@ -8,10 +8,19 @@ error, shading times). :func:`product_work` is the deterministic SH-product cost
 of a render, :func:`orders_of` the orders a render used, and
 :func:`contact_pixels` marks pixels on mesh faces with a heavily occluded vertex,
 where per-vertex visibility cannot represent a contact shadow inside the face.
+
+Interreflection: ``shprt``'s ``max_depth`` has ``path``'s meaning (default -1, all
+bounces; 2: direct light only), and every comparison renders the path-traced
+reference at the integrator's own ``max_depth``. :func:`depth_text` says in words what
+a ``max_depth`` carries, :func:`interreflects` whether it adds bounced light,
+:func:`integrator_properties` reads the properties of a scene's own ``shprt``
+integrator and :func:`direct_integrator` builds the same integrator at
+``max_depth = 2`` (the image without interreflection, shown beside the one with it).
 """
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -19,6 +28,58 @@ import numpy as np
 from .metrics import ShapeMap
 from .reference import Estimate
 from .scenes import load_scene
+
+DIRECT_DEPTH = 2        # path's max_depth of direct light only (no interreflection)
+
+
+def depth_text(max_depth) -> str:
+    """``path``'s ``max_depth`` with what it carries, for printed lines:
+    ``'max_depth=-1 (all bounces)'``, ``'max_depth=2 (direct light)'``,
+    ``'max_depth=3 (direct light + 1 bounce)'``, ..."""
+    d = int(max_depth)
+    what = {0: "nothing", 1: "emitters only", 2: "direct light"}.get(d)
+    if d < 0:
+        what = "all bounces"
+    elif what is None:
+        what = f"direct light + {d - 2} bounce{'s' if d > 3 else ''}"
+    return f"max_depth={d} ({what})"
+
+
+def interreflects(max_depth) -> bool:
+    """Whether ``max_depth`` adds light bounced between surfaces (-1 or >= 3)."""
+    d = int(max_depth)
+    return d < 0 or d > DIRECT_DEPTH
+
+
+def integrator_properties(scene, **params) -> dict | None:
+    """The properties of the ``shprt`` integrator a scene declares: of a scene file's
+    ``<integrator type="shprt">`` (its ``<default>`` values and the load ``params``
+    substituted, through ``mi.parser``), or of a scene dict's integrator entry; ``{}``
+    where the scene declares none (or another integrator), None where a file cannot be
+    parsed."""
+    import mitsuba as mi
+    if isinstance(scene, dict):
+        own = [v for v in scene.values() if isinstance(v, dict) and v.get("type") == "shprt"]
+        return {k: v for k, v in own[0].items() if k not in ("type", "id")} if own else {}
+    if not isinstance(scene, (str, os.PathLike)):
+        return {}
+    try:
+        state = mi.parser.parse_file(mi.parser.ParserConfig(mi.variant()), os.fspath(scene),
+                                     **{k: str(v) for k, v in params.items()})
+    except Exception:                   # noqa: BLE001 - the caller says it could not be read
+        return None
+    for node in state.nodes:
+        if node.type == mi.ObjectType.Integrator and node.props.plugin_name() == "shprt":
+            return {k: node.props[k] for k in node.props.keys()}
+    return {}
+
+
+def direct_integrator(props: dict):
+    """A ``shprt`` integrator with ``props`` and ``max_depth = 2``: the same
+    configuration without interreflection (its visibility comes from the disk cache
+    the first render filled)."""
+    import mitsuba as mi
+    return mi.load_dict({"type": "shprt", **dict(props), "max_depth": DIRECT_DEPTH})
 
 
 def render_prt(scene, integrator, spp: int = 4, seed: int = 0):

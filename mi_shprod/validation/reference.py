@@ -2,13 +2,24 @@ r"""Path-traced references: Mitsuba's ``path`` integrator over several seeds.
 
 What is compared
 ----------------
-PRT computes, for the first hit x of every camera ray,
-``L_o = ∫ L(ω) V(x, ω) ρ(x, ω_o, ω) dω`` -- direct lighting from the
-environment with shadows and no interreflection. Mitsuba's ``path`` integrator
-with ``max_depth = 2`` estimates exactly that integral (the camera ray's hit
-plus one bounce that reaches the environment: emitter sampling and BSDF
-sampling combined by MIS), so it is the reference (:func:`reference`). Both
-integrators see the *same* emitter: Mitsuba's bilinearly interpolated envmap.
+``shprt`` computes, for the first hit x of every camera ray, the direct lighting
+from the environment with shadows, ``∫ L(ω) V(x, ω) ρ(x, ω_o, ω) dω``, plus (with
+``max_depth`` -1 or >= 3, ``path``'s meaning; its default is -1, all bounces) the
+distant light interreflected between surfaces, as precomputed transfer
+(:mod:`mi_shprod.prt.plan.indirect`). Mitsuba's ``path`` integrator at the *same*
+``max_depth`` estimates the same light transport, so it is the reference
+(:func:`reference`, whose ``max_depth`` the comparisons of this package set to the
+integrator's: ``validate``, ``render --reference``, ``demo``, the sun report, the
+notebooks). ``max_depth = 2`` is direct light alone (the camera ray's hit plus one
+bounce that reaches the environment: emitter sampling and BSDF sampling combined by
+MIS), exactly the integral PRT computes without interreflection; it is
+:func:`reference`'s default, which the tests of the direct model use. What the
+interreflected transfer leaves out, and so where ``shprt`` at -1 stays below
+``path`` at -1: the highlights of glossy senders (a sender reflects as a diffuse
+surface of its directional albedo), light reflected by back sides, bounced light
+on shapes with render-time visibility and on ``dynamic`` shapes, Dirac (mirror)
+paths of bounced light (the summary's "not carried" line). Both integrators see the *same*
+emitter: Mitsuba's bilinearly interpolated envmap.
 The integrator projects that very function (``emitter.eval``) onto SH, so for a
 band-limited map the lighting PRT shades with differs from what the path
 tracer sees only by the part of the interpolation residual above the lighting
@@ -119,9 +130,11 @@ def reference(scene, spp: int = 128, seeds=DEFAULT_SEEDS, *, max_depth: int = 2,
               progress=None, **params) -> Reference:
     """Path-traced reference of ``scene`` (file path, dict, or loaded scene).
 
-    Renders Mitsuba's ``path`` integrator (``max_depth`` 2: direct lighting from the
-    environment with shadows) once per seed with ``spp`` samples on the scene's own
-    sensor/film/filter. ``seeds``: the seeds (at least two, distinct) or their number
+    Renders Mitsuba's ``path`` integrator once per seed with ``spp`` samples on the
+    scene's own sensor/film/filter. ``max_depth``: ``path``'s (part of the cache key);
+    pass the ``shprt`` integrator's (``integ.config.max_depth``, default -1: all
+    bounces) to compare like with like; the default 2 is direct lighting from the
+    environment with shadows (``shprt`` at ``max_depth = 2``). ``seeds``: the seeds (at least two, distinct) or their number
     k (seeds 1001..1000+k, :func:`seed_list`); :func:`split_spp` turns a total sample
     count into k and ``spp``. ``params`` are the scene file's load parameters
     (``resx``, ``resy``, ``envmap``, ...). Cached on disk unless ``cache=False`` (see

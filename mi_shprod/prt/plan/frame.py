@@ -242,7 +242,7 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
     ind_rec = _indirect.record(cfg, dyn.static_scene if dyn is not None else scene, shapes, fps,
                                lighting.order, channels, b.cache, b.eps, b.shape_hashes,
                                prev_ind.record if prev_ind is not None else None,
-                               _progress_bar() if cfg.progress else None)
+                               _progress_bar() if cfg.progress else None, exact_lights=bool(lighting.direct))
     ind_view = _indirect.view(ind_rec, light, lighting.direct, prev_ind)
     redid_indirect = ind_rec is not None and (prev_ind is None or prev_ind.record is not ind_rec)
     b.timings["indirect"] = time.perf_counter() - t3 if redid_indirect else 0.0

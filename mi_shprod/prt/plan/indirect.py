@@ -16,10 +16,12 @@ Who takes part
   send nor block bounced light, so a moved object never leaves light bounced off
   it behind (the summary says so).
 
-The lighting a frame applies the transfer to is the SH lighting plus the lights
-shaded exactly (a split-off sun, directional lights) projected at the transfer's
-order: their direct light stays exact at the hits, their bounced light goes through
-the transfer (smooth after one bounce).
+The transfer is applied to the frame's SH lighting. The lights shaded exactly (a
+split-off sun, directional lights) bounce too: their direct light stays exact at the
+hits, their first bounce is exact as well (a shadow ray per node toward the light),
+and the further bounces and the gather go through the gathered hits the transfer
+keeps for scenes with such lights (smooth after one bounce:
+:meth:`~mi_shprod.prt.transfer.indirect.IndirectTransfer.exact_light`).
 """
 from __future__ import annotations
 
@@ -30,7 +32,6 @@ import numpy as np
 from ..transfer import indirect as _ind
 from ..transfer.keys import bsdf_content_hash
 from ...diskcache import Hasher
-from ...sh import eval_sh
 
 FORMAT = 1      # of the disk-cache entries
 
@@ -56,6 +57,8 @@ class IndirectRecord:
     excluded: tuple
     dynamic: tuple
     n_I_cap: int
+    scene: object = None        # the scene rays are cast in (the exact lights' shadow rays)
+    eps: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,6 +71,7 @@ class IndirectView:
     light: np.ndarray
     values: dict
     buffers: dict
+    direct: tuple = ()      # the exact lights it bounced (directions, irradiances)
 
     @property
     def transfer(self):
@@ -78,17 +82,17 @@ class IndirectView:
         return v is not None and v.ndim == 3
 
 
-def light_input(light, direct, n_L: int) -> np.ndarray:
-    """The lighting the transfer is applied to: ``light`` [C, ≥n_L²] truncated to
-    n_L plus each exact light of irradiance E toward d as E·y(d) (a Dirac's SH)."""
+def light_input(light, n_L: int) -> np.ndarray:
+    """The SH lighting the transfer is applied to: ``light`` [C, ≥n_L²] at order n_L."""
     L = np.zeros((light.shape[0], n_L * n_L))
     m = min(L.shape[1], light.shape[1])
     L[:, :m] = light[:, :m]
-    for dl in direct or ():
-        y = eval_sh(n_L, np.asarray(dl.direction, dtype=np.float64).reshape(1, 3))[0]
-        E = np.broadcast_to(np.asarray(dl.irradiance, dtype=np.float64), (L.shape[0],))
-        L += E[:, None] * y[None, :]
     return L
+
+
+def _direct_key(direct):
+    return tuple((tuple(np.round(dl.direction, 12)), tuple(np.asarray(dl.irradiance, dtype=np.float64)))
+                 for dl in direct or ())
 
 
 def participants(cfg, shapes):
@@ -107,12 +111,14 @@ def participants(cfg, shapes):
     return nodes, excluded
 
 
-def record(cfg, scene, shapes, fps, n_L, channels, cache, eps, shape_hashes, prev=None, progress=None):
+def record(cfg, scene, shapes, fps, n_L, channels, cache, eps, shape_hashes, prev=None, progress=None,
+           exact_lights=False):
     """This frame's :class:`IndirectRecord` (None when ``max_depth`` asks for no
     bounce): ``prev``'s when its inputs are the same, else loaded or computed.
 
     ``scene``: the scene rays are cast in (the static scene with dynamic shapes);
-    ``shapes``: the frame's :class:`~.records.ShapePlan` s."""
+    ``shapes``: the frame's :class:`~.records.ShapePlan` s; ``exact_lights``: the
+    lighting has lights shaded exactly (the transfer then keeps its gathered hits)."""
     B = bounces_for(cfg.max_depth)
     if B == 0:
         return None
@@ -127,21 +133,22 @@ def record(cfg, scene, shapes, fps, n_L, channels, cache, eps, shape_hashes, pre
         n_I = n_I_cap = min(int(cfg.indirect_order), top)
     inputs = (fps.scene, tuple(fps.geometry[e.index] for e in static), tuple(fps.bsdfs[e.index] for e in static),
               tuple((n.index, n.mode, n.grid, n.glossy) for n in nodes), int(n_L), B, n_I, n_I_cap,
-              cfg.indirect_samples, cfg.tolerance if B is None else None, float(eps), channels, scene)
+              cfg.indirect_samples, cfg.tolerance if B is None else None, float(eps), channels, scene,
+              bool(exact_lights))
     if prev is not None and prev.inputs == inputs:
         return prev
     dynamic = tuple(e.name for e in shapes if e.dynamic)
     if not nodes:
         empty = _ind.IndirectTransfer((), (), (), n_L, 0, np.zeros((channels, 0, n_L * n_L), np.float32),
                                       None, {}, 0, (), True)
-        return IndirectRecord(empty, inputs, tuple(excluded), dynamic, n_I_cap)
+        return IndirectRecord(empty, inputs, tuple(excluded), dynamic, n_I_cap, scene, float(eps))
     # a stable node order (the cache's layout): by shape content, not scene order
     nodes.sort(key=lambda n: shape_hashes[n.index])
     key = Hasher("indirect", FORMAT, _ind.MAX_BOUNCES, _ind.ALBEDO_SAMPLES, _ind.AUTO_SUBSET,
                  sorted((shape_hashes[e.index], bsdf_content_hash(e.shape.bsdf())) for e in static),
                  [(shape_hashes[n.index], n.mode, n.grid, n.glossy) for n in nodes], int(n_L), B, n_I,
                  n_I_cap, cfg.indirect_samples, cfg.tolerance if B is None else None, float(eps),
-                 channels).hexdigest()
+                 channels, bool(exact_lights)).hexdigest()
     counts = [(n.grid + 1) ** 2 if n.mode == "uvgrid" else int(n.shape.vertex_count()) for n in nodes]
     expect = {"kind": "indirect", "format": FORMAT, "nodes": counts, "n_L": int(n_L), "channels": channels}
     hit = cache.load(key, expect, _check(channels, sum(counts), n_L))
@@ -154,20 +161,28 @@ def record(cfg, scene, shapes, fps, n_L, channels, cache, eps, shape_hashes, pre
             if n.glossy:
                 rows[n.index] = r
                 r += c
+        op = None
+        if exact_lights:
+            op = _ind.Operator(**{k: arrays[f"op.{k}"] for k in OPERATOR_FIELDS})
         tr = _ind.IndirectTransfer(tuple(nodes), offsets, tuple(counts), int(n_L), int(meta["n_I"]),
                                    arrays["T"], M if M is not None and M.size else None, rows,
                                    int(meta["bounces"]), tuple(meta["added"]), bool(meta["converged"]),
                                    float(meta["n_I_captured"]), int(meta["rays"]), int(meta["hits"]),
-                                   float(meta["seconds"]), cached=True)
+                                   float(meta["seconds"]), cached=True, operator=op)
     else:
         tr = _ind.precompute(scene, nodes, n_L, channels, cfg.indirect_samples, eps, B, cfg.tolerance,
-                             n_I=n_I, n_I_cap=n_I_cap, progress=progress)
+                             n_I=n_I, n_I_cap=n_I_cap, progress=progress, keep_operator=exact_lights)
         arrays = {"T": tr.T}
         arrays["M"] = tr.M if tr.M is not None else np.zeros((0,), np.float32)
+        if tr.operator is not None:
+            arrays.update({f"op.{k}": getattr(tr.operator, k) for k in OPERATOR_FIELDS})
         cache.save(key, arrays, dict(expect, n_I=tr.n_I, bounces=tr.bounces, added=list(tr.added),
                                      converged=tr.converged, n_I_captured=tr.n_I_captured, rays=tr.rays,
                                      hits=tr.hits, seconds=tr.seconds))
-    return IndirectRecord(tr, inputs, tuple(excluded), dynamic, n_I_cap)
+    return IndirectRecord(tr, inputs, tuple(excluded), dynamic, n_I_cap, scene, float(eps))
+
+
+OPERATOR_FIELDS = ("P", "N", "gnode", "gmask", "dirs") + _ind.OPERATOR_ARRAYS
 
 
 def _check(channels, nodes, n_L):
@@ -186,19 +201,24 @@ def _check(channels, nodes, n_L):
 
 def view(rec: IndirectRecord | None, light, direct, prev: IndirectView | None = None):
     """This frame's :class:`IndirectView` (None without a record): ``prev``'s when the
-    record and the lighting input are the same."""
+    record, the SH lighting and the exact lights are the same."""
     if rec is None:
         return None
-    L = light_input(np.asarray(light, dtype=np.float64), direct, rec.transfer.n_L)
-    if prev is not None and prev.record is rec and prev.light.shape == L.shape and np.array_equal(prev.light, L):
+    L = light_input(np.asarray(light, dtype=np.float64), rec.transfer.n_L)
+    key = _direct_key(direct)
+    if prev is not None and prev.record is rec and prev.light.shape == L.shape and np.array_equal(prev.light, L) \
+            and prev.direct == key:
         return prev
     import mitsuba as mi
     import drjit as dr
     from ..common.device import aligned
     values = rec.transfer.apply(L)
+    if direct and rec.transfer.operator is not None and values:
+        for idx, v in rec.transfer.exact_light(rec.scene, direct, rec.eps).items():
+            values[idx] = values[idx] + v
     buffers = {}
     for idx, v in values.items():
         flat = v if v.ndim == 2 else v.transpose(0, 2, 1).reshape(-1, v.shape[1])   # [C·n_I², nodes]
         buffers[idx] = [mi.Float(aligned(row)) for row in flat]
     dr.eval(buffers)
-    return IndirectView(rec, L, values, buffers)
+    return IndirectView(rec, L, values, buffers, key)

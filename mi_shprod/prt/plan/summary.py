@@ -181,7 +181,7 @@ def transport_lines(self) -> list:
            + (" [cache]" if tr.cached else "") + f", {_fmt_bytes(tr.memory_bytes())}",
            "  not carried: glossy senders' highlights (a sender reflects as a diffuse surface of its "
            "directional albedo), light reflected by a surface's back side, Dirac (mirror) paths of "
-           "bounced light; the bounced part of an exact sun goes through its SH projection at n_L"]
+           "bounced light"]
     return out
 
 

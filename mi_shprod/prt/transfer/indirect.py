@@ -106,13 +106,61 @@ class IndirectTransfer:
     seconds: float = 0.0
     cached: bool = False
     extra: dict = field(default_factory=dict)
+    operator: object = None
 
     @property
     def nodes(self) -> int:
         return int(sum(self.counts))
 
     def memory_bytes(self) -> int:
-        return int(self.T.nbytes + (self.M.nbytes if self.M is not None else 0))
+        return int(self.T.nbytes + (self.M.nbytes if self.M is not None else 0)
+                   + (self.operator.nbytes if self.operator is not None else 0))
+
+    def exact_light(self, scene, lights, eps: float) -> dict:
+        """The bounced light of the lights shaded exactly (a sun, directional lights:
+        :class:`~mi_shprod.prt.lighting.direct.DirectLight` s), per node shape index as
+        :meth:`apply` returns it. Their first bounce is exact: at every node a shadow
+        ray toward the light, ``a_c(h) E_c V max(0, n·d)/π`` at the senders (unshadowed
+        on shapes without nodes); the further bounces and the gather go through the
+        kept :class:`Operator` (smooth after one bounce). Requires ``keep_operator``."""
+        op = self.operator
+        if op is None:
+            raise ValueError("exact_light: the transfer was computed without keep_operator")
+        C = self.T.shape[0]
+        Nn = self.nodes
+        s0 = np.zeros((C, Nn))
+        free_src = np.zeros((C, op.free_normal.shape[0]))
+        for dl in lights:
+            d = np.asarray(dl.direction, dtype=np.float64)
+            E = np.broadcast_to(np.asarray(dl.irradiance, dtype=np.float64), (C,))
+            cos = op.N.astype(np.float64) @ d
+            lit = cos > 0
+            if lit.any():
+                lit[lit] = ~_shadowed(scene, op.P[lit], op.N[lit], d, eps)
+            s0 += E[:, None] * (np.where(lit, cos, 0.0) / math.pi)[None, :]
+            fc = np.maximum(op.free_normal.astype(np.float64) @ d, 0.0) / math.pi
+            free_src += E[:, None] * fc[None, :]
+        out_nodes = np.zeros((C, Nn))
+        senders = np.zeros((C, Nn))
+        for c in range(C):
+            x = s0[c]
+            snd = x.copy()
+            acc = np.zeros(Nn)
+            for b in range(1, self.bounces + 1):
+                x = op.bounce(x, c, free_src[c] if b == 1 else None, Nn)
+                acc += x
+                if b < self.bounces:
+                    snd += x
+            out_nodes[c], senders[c] = acc, snd
+        out = {}
+        G = op.gather(senders, free_src, self.n_I) if self.M is not None else None
+        for s, o, n in zip(self.shapes, self.offsets, self.counts):
+            if s.glossy and G is not None:
+                r = self.glossy_rows[s.index]
+                out[s.index] = G[:, r:r + n].astype(np.float32)
+            else:
+                out[s.index] = out_nodes[:, o:o + n].astype(np.float32)
+        return out
 
     def of_shape(self, index):
         """The diffuse interreflected transfer of the node shape with scene index
@@ -141,6 +189,99 @@ class IndirectTransfer:
             else:
                 out[s.index] = np.stack([self.T[c, o:o + n] @ Lk[min(c, Lk.shape[0] - 1)] for c in range(C)])
         return out
+
+
+OPERATOR_ARRAYS = ("recv", "dir", "a", "w", "shape", "nbr", "wts", "albedo", "normal")
+
+
+def _empty_hits(C):
+    return {"recv": np.zeros(0, np.int64), "dir": np.zeros(0, np.int64), "a": np.zeros(0), "w": np.zeros(0),
+            "shape": np.zeros(0, np.int64), "nbr": np.zeros((0, 4), np.int32), "wts": np.zeros((0, 4), np.float32),
+            "albedo": np.zeros((0, C), np.float32), "normal": np.zeros((0, 3), np.float32)}
+
+
+@dataclass(frozen=True, eq=False)
+class Operator:
+    """The gathered hits of the nodes (one per ray that hit a surface), kept to
+    bounce the exact lights' light: receiving node ``recv``, direction index ``dir``
+    (of ``dirs``), ``a = w cos/π`` and the rule weight ``w``, the hit shape's node-
+    shape index ``shape`` (−1: none), its 4 sender nodes ``nbr`` and weights ``wts``,
+    the sender's albedo [H, C], the shading normals of the hits on shapes without
+    nodes (``normal``) and the nodes' points ``P`` / normals ``N``; ``gnode``: the
+    glossy row of each node."""
+    P: np.ndarray
+    N: np.ndarray
+    gnode: np.ndarray
+    gmask: np.ndarray
+    dirs: np.ndarray
+    recv: np.ndarray
+    dir: np.ndarray
+    a: np.ndarray
+    w: np.ndarray
+    shape: np.ndarray
+    nbr: np.ndarray
+    wts: np.ndarray
+    albedo: np.ndarray
+    normal: np.ndarray
+
+    @property
+    def free_normal(self):
+        return self.normal
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(getattr(self, k).nbytes for k in ("P", "N", "gnode", "gmask", "recv", "dir", "a", "w",
+                                                          "shape", "nbr", "wts", "albedo", "normal")))
+
+    def _at_hits(self, x):
+        """Per hit, the blend of the node values ``x`` [nodes] at its sender nodes (0
+        on hits without nodes)."""
+        noded = self.shape >= 0
+        v = np.zeros(self.recv.size)
+        v[noded] = np.sum(self.wts[noded] * x[self.nbr[noded]], axis=1)
+        return v
+
+    def bounce(self, x, c, free_src, nodes):
+        """One bounce of the node radiances-per-albedo ``x`` [nodes] for channel c:
+        ``Σ_h a_h a_c(h) x(h)`` per receiving node, plus the hits without nodes when
+        ``free_src`` (their unshadowed source, per such hit) is given."""
+        v = self._at_hits(x)
+        if free_src is not None and free_src.size:
+            v[self.shape < 0] = free_src
+        return np.bincount(self.recv, weights=self.a * self.albedo[:, c] * v, minlength=nodes)
+
+    def gather(self, senders, free_src, n_I):
+        """The glossy receivers' incident SH [C, glossy nodes, n_I²] of the senders'
+        radiance-per-albedo ``senders`` [C, nodes] (and the hits without nodes'
+        ``free_src``)."""
+        C = senders.shape[0]
+        nG = int(self.gmask.sum())
+        out = np.zeros((C, nG, n_I * n_I))
+        sel = np.nonzero(self.gmask[self.recv])[0]
+        if not sel.size:
+            return out
+        rows = self.gnode[self.recv[sel]]
+        Y = eval_sh(n_I, self.dirs[self.dir[sel]]) * self.w[sel][:, None]
+        for c in range(C):
+            v = self._at_hits(senders[c])
+            if free_src.size:
+                v[self.shape < 0] = free_src[c]
+            val = (self.albedo[:, c] * v)[sel]
+            for i in range(n_I * n_I):
+                out[c, :, i] = np.bincount(rows, weights=Y[:, i] * val, minlength=nG)
+        return out
+
+
+def _shadowed(scene, P, Nn, d, eps):
+    """Whether rays from the points ``P`` (offset along ``Nn``) toward ``d`` hit anything."""
+    import mitsuba as mi
+    import drjit as dr
+    o = P.astype(np.float64) + Nn.astype(np.float64) * eps
+    ray = mi.Ray3f(mi.Point3f(*(aligned(o[:, j]) for j in range(3))),
+                   dr.zeros(mi.Vector3f, o.shape[0]) + mi.Vector3f(*(float(x) for x in d)))
+    hit = scene.ray_test(ray)
+    dr.eval(hit)
+    return np.asarray(hit, dtype=bool).reshape(-1)
 
 
 def node_points(ns: NodeShape):
@@ -231,7 +372,8 @@ def _hits(scene, node_shapes, faces, offsets, P, Nn, dirs, eps, channels, albedo
 
 def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: float,
                bounces: int | None, tolerance: float, n_I=None, n_I_cap: int = MAX_INDIRECT_ORDER,
-               albedo_samples: int = ALBEDO_SAMPLES, batch_rays: int = 1 << 21, progress=None):
+               albedo_samples: int = ALBEDO_SAMPLES, batch_rays: int = 1 << 21, progress=None,
+               keep_operator: bool = False):
     """The :class:`IndirectTransfer` of ``node_shapes`` (:class:`NodeShape`) in ``scene``.
 
     ``bounces``: the number of bounces B (>= 1), or None for all: bounces are added
@@ -384,7 +526,13 @@ def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: f
             nI, captured, _ = _spectra.order_from_spectrum(bands, bands.sum(), tolerance, n_I_cap)
         nI = max(1, min(int(nI), int(n_I_cap)))
         M = incident(nI, np.arange(nG))
+    op = None
+    if keep_operator:
+        op = Operator(P=P.astype(np.float32), N=Nn.astype(np.float32), gnode=np.cumsum(gmask) - 1 if glossy_idx
+                      else np.zeros(0, np.int64), gmask=gmask, dirs=dirs, **({k: cat[k] for k in OPERATOR_ARRAYS}
+                                                                             if H else _empty_hits(C)))
     return IndirectTransfer(
+        operator=op,
         shapes=tuple(node_shapes), offsets=offsets, counts=counts, n_L=n_L, n_I=nI if glossy_idx else 0,
         T=T_ind, M=M, glossy_rows=grows, bounces=int(B), added=added, converged=converged,
         n_I_captured=float(captured), rays=int(rays), hits=H, seconds=time.perf_counter() - t0,
