@@ -240,7 +240,7 @@ def run_scene(path, args, res, bench_cache, ref_cache, log):
                              f"> {args.max_first_s:.0f} s)")
             rows.append(row)
             continue
-        props = {"type": "shprt", "progress": False, "cache": True,
+        props = {"type": "shprt", "max_depth": 2, "progress": False, "cache": True,     # the reference's depth
                  "cache_dir": os.path.join(bench_cache, stem), "hide_emitters": True, **s.props}
         try:
             integ = mi.load_dict(props)
@@ -313,7 +313,7 @@ def run_fps(args, log, bench_cache):
                    spp=1, shading_points=W * H, hit_points=hits, baseline_s=base,
                    threads=args.threads_used)
         try:
-            integ = mi.load_dict({"type": "shprt", "progress": False, "cache": True,
+            integ = mi.load_dict({"type": "shprt", "max_depth": 2, "progress": False, "cache": True,
                                   "cache_dir": os.path.join(bench_cache, stem), **props})
             t0 = time.perf_counter()
             np.array(integ.render(scene, seed=0, spp=1))

@@ -397,10 +397,11 @@ def dynamic_scene(config, res=(128, 96), spp: int = 1, asset_dir: str | None = N
 def integrator_props(config, method: str = "sphgrid", grid_t: str = "exact", **extra) -> dict:
     """The ``shprt`` integrator dict of a configuration: vertex shading, its dynamic
     ids and their OOF orders, lighting / visibility / BRDF order = the
-    configuration's order (``extra`` added or overriding)."""
+    configuration's order, direct light (``max_depth = 2``: the paper's Table 2
+    setting; ``extra`` added or overriding)."""
     cfg = get_config(config)
     n, sm = cfg.order, cfg.shape_map
-    return {"type": "shprt", "shading": "vertex", "dynamic": ", ".join(cfg.dynamic_ids),
+    return {"type": "shprt", "max_depth": 2, "shading": "vertex", "dynamic": ", ".join(cfg.dynamic_ids),
             "oof_orders": ", ".join(f"{sid}:{sm[sid].oof_order}" for sid in cfg.dynamic_ids),
             "light_order": n, "visibility_order": n, "brdf_order": n, "method": method, "grid_t": grid_t,
             **extra}

@@ -193,10 +193,11 @@ def asset_paths(geometry: str, asset_dir: str | None = None) -> dict:
 
 def integrator_props(config: str, **extra) -> dict:
     """``shprt`` properties of the paper's setting: light, visibility and BRDF order all
-    equal to the configuration's order (``extra`` added, e.g. ``method='gaunt'``)."""
+    equal to the configuration's order, direct light (``max_depth = 2``, the paper's
+    Table 2) (``extra`` added or overriding, e.g. ``method='gaunt'``)."""
     geo, _ = parse_config(config)
     n = geo.order
-    return {"light_order": n, "visibility_order": n, "brdf_order": n, **extra}
+    return {"max_depth": 2, "light_order": n, "visibility_order": n, "brdf_order": n, **extra}
 
 
 def _transforms():

@@ -78,6 +78,7 @@ def _colorbar(fig, ax, vmax, label=None, cax=None):
         cb = fig.colorbar(sm, cax=cax, orientation="horizontal")
     else:
         cb = fig.colorbar(sm, ax=ax, orientation="horizontal", fraction=0.06, pad=0.03)
+    cb.set_ticks(np.linspace(-vmax, vmax, 5))          # few ticks: labels that do not overlap
     cb.ax.tick_params(labelsize=7)
     if label:
         cb.set_label(label, fontsize=7)

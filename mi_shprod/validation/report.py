@@ -85,9 +85,9 @@ def reference_comparison(say, source, scene, img, integ, props, spp: int, second
         d_secs = time.perf_counter() - t0
         dexr, dpng = write(d_img, stem + "_direct.exr", aovs=d_integ.aov_names())
         md = compare(d_img, ref, mask)
-        say(f"  without interreflection (shprt {DIRECT}, the same properties otherwise; {d_secs:.3f} s -> "
-            f"{dexr}): relative MSE {md['rel_mse']:.3e}, PSNR {md['psnr']:.2f} dB, mean error "
-            f"{100 * md['mean_err']:+.2f} % (with it: {100 * m['mean_err']:+.2f} %); {_gain(m, md)}")
+        say(f"  shprt at {DIRECT}, without interreflection (the same properties otherwise; {d_secs:.3f} s -> "
+            f"{dexr}): relative MSE {md['rel_mse']:.3e}, PSNR {md['psnr']:.2f} dB; mean error "
+            f"{100 * md['mean_err']:+.2f} % without vs {100 * m['mean_err']:+.2f} % with; {_gain(m, md)}")
         out.update(metrics_direct=md, direct_out=[dexr, dpng], direct_seconds=d_secs)
     say(f"mean RGB shprt {np.round(m['mean_rgb'], 4).tolist()} vs reference "
         f"{np.round(m['ref_mean_rgb'], 4).tolist()} (mean error {100 * m['mean_err']:+.2f} %)")
@@ -145,7 +145,7 @@ def side_by_side_report(scene_path: str | None = None, out_png: str = "docs/imag
         f"{t0.get('precompute.indirect', 0):.3f} s, shading {t0['shading']:.3f} s incl. kernel "
         f"compilation); warm render {t1['total']:.3f} s (shading {t1['shading']:.3f} s)")
     if direct:
-        say(f"shprt without interreflection ({DIRECT}, the scene file's properties otherwise): render "
+        say(f"shprt at {DIRECT}, without interreflection (the scene file's properties otherwise): render "
             f"{td['total']:.3f} s (shading {td['shading']:.3f} s)")
     say(f"reference: path, {depth_text(depth)} like shprt, {len(ref.seeds)} seeds x {ref.spp} spp "
         f"= {ref.total_spp} spp, rendered in {ref.seconds:.3f} s{' (loaded from the cache)' if ref.cached else ''}")
@@ -157,7 +157,7 @@ def side_by_side_report(scene_path: str | None = None, out_png: str = "docs/imag
     result = {"max_depth": depth}
     if direct:
         md = compare(d_img, ref, smap.interior)
-        say(f"  without interreflection ({DIRECT}): relative MSE {md['rel_mse']:.3e}, PSNR {md['psnr']:.2f} dB, "
+        say(f"  shprt at {DIRECT}, without interreflection: relative MSE {md['rel_mse']:.3e}, PSNR {md['psnr']:.2f} dB, "
             f"mean error {100 * md['mean_err']:+.3f} %; {_gain(m, md)}")
         result.update(metrics_direct=md, timings_direct=td)
     say(f"error over all {mo['pixels']} object pixels (silhouettes included): relative MSE "

@@ -6,8 +6,7 @@ it with ``shprt`` twice, the whole map through SH (``sun_threshold = 0``, at the
 auto order, which stops at ``max_order``) and with the sun pulled out and shaded
 exactly (``sun_threshold``), and with the path-traced reference at the integrators'
 ``max_depth`` (the scene file's, default -1: all bounces; ``max_depth`` overrides it
-for both, e.g. 2 for direct light only; the sun's bounced light goes through its SH
-projection); compares both with
+for both, e.g. 2 for direct light only); compares both with
 the one :func:`~mi_shprod.validation.metrics.compare` over the interior object pixels
 and writes the images over their differences
 (:func:`~mi_shprod.validation.figures.comparison_grid`) and the numbers next to it.

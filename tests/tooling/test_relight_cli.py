@@ -35,7 +35,7 @@ def test_tiny_scene_builders(tmp_path):
     assert counts == SR.vertex_counts("tiny")
     assert [e.id() for e in scene.emitters()] == [SR.ENV_ID]
     assert "env.to_world" in mi.traverse(scene)
-    assert SR.integrator_props("n15_99k_glossy") == dict(light_order=15, visibility_order=15, brdf_order=15)
+    assert SR.integrator_props("n15_99k_glossy") == dict(max_depth=2, light_order=15, visibility_order=15, brdf_order=15)
     with pytest.raises(ValueError, match="n10_45k_diffuse"):
         SR.parse_config("n10_45k_shiny")
 

@@ -156,7 +156,7 @@ TABLE = (
     Prop("indirect_order", "|int| or |string|", "auto", _order,
          "SH order n_I of the bounced incident radiance at glossy receivers (a transfer "
          "matrix [n_I², n_L²] per node and channel), or ``auto``: the smallest order "
-         "capturing ``1 - tolerance`` of its energy, at most 6 and at most the shape's "
+         "capturing ``1 - tolerance`` of its energy, at most 4 and at most the shape's "
          "n_ρ (∫ L_ind ρ sees no band of L_ind above ρ's). Diffuse receivers need none "
          "(a transfer vector per node and channel).", "``auto``"),
     Prop("light_order", "|int| or |string|", "auto", _order,

@@ -63,7 +63,7 @@ from . import visibility as _vis
 
 MAX_BOUNCES = 32        # all bounces (max_depth = -1): the most added before giving up on the tolerance
 ALBEDO_SAMPLES = 16     # stratified BSDF samples per hit estimating a glossy sender's albedo
-MAX_INDIRECT_ORDER = 6  # auto n_I looks no further
+MAX_INDIRECT_ORDER = 4  # auto n_I looks no further (memory: n_I² x n_L² floats per glossy node and channel)
 AUTO_SUBSET = 4096      # glossy nodes that choose an auto n_I
 
 
@@ -487,7 +487,8 @@ def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: f
             sel = np.nonzero(gmask[cat["recv"]])[0]
 
         def incident(order, rows_of):
-            """M [C, len(rows_of), order², k] for the glossy rows ``rows_of`` (sorted)."""
+            """M [C, len(rows_of), order², k] for the glossy rows ``rows_of`` (sorted): the
+            outer products y(ω_h) w_h ⊗ a_c(h) T(h) of the hits, summed per receiver."""
             want = np.zeros(nG, bool)
             want[rows_of] = True
             out = np.zeros((C, rows_of.size, order * order, k), np.float32)
@@ -498,24 +499,30 @@ def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: f
                 return out
             remap = np.full(nG, -1, np.int64)
             remap[rows_of] = np.arange(rows_of.size)
+            rr_all = remap[gnode[cat["recv"][s]]]                # sorted: hits come by receiver
             fi = np.nonzero(free)[0]
-            piece = 1 << 17
-            for p0 in range(0, s.size, piece):          # bounded memory: hits in pieces
-                sp_ = s[p0:p0 + piece]
-                rr = remap[gnode[cat["recv"][sp_]]]
-                r0, r1 = int(rr.min()), int(rr.max()) + 1      # hits come sorted by receiver
-                Yi = eval_sh(order, dirs[cat["dir"][sp_]]) * cat["w"][sp_][:, None]   # [h, order²]
+            o2 = order * order
+            Yw = eval_sh(order, dirs)                                      # [S, order²]
+            piece = 1 << 18                                               # hits per piece: bounded memory
+            for h0 in range(0, s.size, piece):
+                sp_ = s[h0:h0 + piece]
+                rr = rr_all[h0:h0 + piece]
+                r0, r1 = int(rr[0]), int(rr[-1]) + 1                      # hits come sorted by receiver
+                y = Yw[cat["dir"][sp_]] * cat["w"][sp_][:, None]          # [h, order²]
+                # Q[(r, i), h] = w_h y_i(ω_h): M_c[r, i, :] = Σ_h Q[(r, i), h] a_c(h) T(h)
+                Q = sp.csr_matrix((y.ravel(), ((np.repeat(rr - r0, o2) * o2 + np.tile(np.arange(o2), sp_.size)),
+                                               np.repeat(np.arange(sp_.size), o2))),
+                                  shape=((r1 - r0) * o2, sp_.size))
                 nd = cat["shape"][sp_] >= 0
-                Rm = sp.csr_matrix((np.ones(sp_.size), (rr - r0, np.arange(sp_.size))), shape=(r1 - r0, sp_.size))
+                # the blend of each hit's sender nodes (0 on hits without nodes: weights 0)
+                blend = sp.csr_matrix((cat["wts"][sp_].ravel(), (np.repeat(np.arange(sp_.size), 4),
+                                                                  cat["nbr"][sp_].ravel())), shape=(sp_.size, Nnodes))
                 for c in range(C):
-                    Bh = np.zeros((sp_.size, k))
-                    for j in range(4):
-                        Bh[nd] += cat["wts"][sp_[nd], j][:, None] * senders[c][cat["nbr"][sp_[nd], j]]
+                    Bh = blend @ senders[c]                                   # [h, k]
                     if (~nd).any():
                         Bh[~nd] = Tu[np.searchsorted(fi, sp_[~nd])]
                     Bh *= cat["albedo"][sp_, c][:, None]
-                    for i in range(order * order):
-                        out[c, r0:r1, i, :] += Rm @ (Yi[:, i:i + 1] * Bh)
+                    out[c, r0:r1] += (Q @ Bh).reshape(r1 - r0, o2, k)
             return out
         if n_I is None:
             sub = np.unique(np.linspace(0, nG - 1, min(nG, AUTO_SUBSET)).astype(np.int64))
