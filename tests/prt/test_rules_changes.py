@@ -56,3 +56,17 @@ def test_redone_in_words():
                    moved=frozenset({"m"}), rebuilt=frozenset({"r"})).redone() == [
         "lighting re-projected", "BRDF recomputed: a, b", "visibility recomputed: f", "moved: m",
         "rebuilt (non-rigid): r"]
+
+
+def test_interreflection_is_reused_redone_or_absent():
+    from mi_shprod.prt.plan.changes import Changes, Lighting
+    relit = Changes(lighting=Lighting.ROTATED, indirect=False)
+    assert "interreflected transfer" in relit.reused() and not relit.none
+    assert not any("interreflected" in p for p in relit.redone())
+    redo = Changes(indirect=True)
+    assert not redo.none and "interreflected transfer recomputed" in redo.redone()
+    assert "interreflected transfer" not in redo.reused()
+    assert Changes(indirect=False).none and Changes(indirect=None).none
+    assert "interreflected transfer" not in Changes(indirect=None).reused()
+    first = Changes(first=True, indirect=True)
+    assert first.reused() == [] and first.redone() == []

@@ -61,12 +61,13 @@ class Changes:
     visibility: frozenset = field(default_factory=frozenset)
     moved: frozenset = field(default_factory=frozenset)
     rebuilt: frozenset = field(default_factory=frozenset)
+    indirect: object = None
 
     @property
     def none(self) -> bool:
         """Nothing changed: the previous plan was reused as it is."""
         return (not self.first and self.lighting == Lighting.NONE and not self.brdfs
-                and not self.visibility and not self.moved and not self.rebuilt)
+                and not self.visibility and not self.moved and not self.rebuilt and self.indirect is not True)
 
     @property
     def visibility_reused(self) -> bool:
@@ -86,6 +87,8 @@ class Changes:
             out.append(f"lighting ({how}, not re-projected)")
         if self.visibility_reused:
             out.append("visibility")
+        if self.indirect is False:
+            out.append("interreflected transfer")
         return out
 
     def redone(self) -> list:
@@ -93,6 +96,8 @@ class Changes:
         if self.first:
             return []
         parts = ["lighting re-projected"] if self.lighting & Lighting.REPROJECTED else []
+        if self.indirect is True:
+            parts.append("interreflected transfer recomputed")
         for label, names in (("BRDF recomputed", self.brdfs), ("visibility recomputed", self.visibility),
                              ("moved", self.moved), ("rebuilt (non-rigid)", self.rebuilt)):
             if names:

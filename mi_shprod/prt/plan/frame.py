@@ -256,7 +256,7 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
 
     changes = Changes(first=prev is None, lighting=light_change, brdfs=frozenset(brdf_changed),
                       visibility=frozenset(vis_changed), moved=frozenset(moved),
-                      rebuilt=frozenset(rebuilt))
+                      rebuilt=frozenset(rebuilt), indirect=None if ind_rec is None else redid_indirect)
     plan = FramePlan(config=cfg, fps=fps, cache=b.cache, channels=channels, lighting_raw=lighting_raw,
                      lighting=lighting, light=light, shapes=tuple(shapes),
                      groups=MappingProxyType(groups), dynamic=dyn, geometry_hash=b.geometry_hash,
