@@ -22,12 +22,13 @@ emptied at the start and removed at the end), then each of ``--depths`` (default
 2. renders one frame with a direct-only ``shprt`` (``max_depth = 2``; the
    visibility loaded from the cache, except in the ``max_depth = 2`` child, which
    computes it): peak RSS ``rss_direct``;
-3. drops that integrator and renders the first frame of ``shprt`` with the
-   child's ``max_depth`` (``indirect_samples`` = ``--samples``, the visibility
+3. keeps that integrator and renders the first frame of a second ``shprt`` with
+   the child's ``max_depth`` (``indirect_samples`` = ``--samples``, the visibility
    loaded from the cache, the interreflected transfer computed: its disk-cache
    key holds the bounce count, so no run finds another's): peak RSS ``rss_peak``;
    ``rss_increase = rss_peak - rss_direct`` is the precompute's peak host memory
-   beyond a direct-only frame's. Its times: ``indirect_s``
+   beyond a direct-only frame's (the second plan's own copy of the loaded
+   visibility, n_V² floats per node, included). Its times: ``indirect_s``
    (``integ.plan.timings['indirect']``: the transfer, its disk-cache write and
    this frame's view of it), ``transfer_s`` (``IndirectTransfer.seconds``: the
    ray casting and the bounces), ``compile_s`` (Dr.Jit code generation and
@@ -38,18 +39,27 @@ emptied at the start and removed at the end), then each of ``--depths`` (default
 4. renders ``--warm`` unchanged frames (*warm*: the second and later renders),
    one untimed relit frame (kernels only a rotation needs compile there; its
    time is ``relit_first_s``) and ``--relit`` frames that each rotate the envmap
-   by a further 30 degrees about the world z axis, the Mitsuba way::
+   by a further 30 degrees about the world z axis, the Mitsuba way, each frame
+   with both integrators in alternating order (so that a comparison of the two
+   does not depend on what the shared machine did between two processes)::
 
        params = mi.traverse(scene)
        params['env.to_world'] = mi.Transform4f().rotate([0, 0, 1], 30 * (i + 1)) @ T0
        params.update()
        img = np.array(mi.render(scene, integrator=integ, spp=spp, seed=0))
 
-   each timed from setting the parameter to the image in numpy.
+   each timed from setting the parameter (a change's time counts for both) to the image in numpy, with the Dr.Jit
+   compilation inside it (kernel history): ``params.update()`` of an envmap
+   whose ``to_world`` holds new literal values compiles a small kernel for every
+   new angle (Mitsuba's, about 40 ms here), so ``relit_nocompile_ratio`` also
+   gives the relit frame without its compilation.
 
 Per row: ``warm_med_s`` / ``relit_med_s`` (medians), ``relit_warm_ratio`` =
-relit / warm (``relit_ok``: at most :data:`RELIT_LIMIT`), ``warm_vs_direct`` =
-this depth's warm frame / the ``max_depth = 2`` warm frame of the same scene.
+relit / warm (``relit_ok``: at most :data:`RELIT_LIMIT`), ``relit_update_ms``,
+``relit_compile_ms``, ``relit_prepare_ms``, ``relit_shading_s`` (the relit frame's
+parts, medians), ``warm_vs_direct`` / ``relit_vs_direct`` = this depth's warm /
+relit frame over the direct-only one's in the same process (``direct_warm_med_s``,
+``direct_relit_med_s``; 1 in the ``max_depth = 2`` row).
 ``bytes_per_node`` = ``memory_bytes() / nodes`` (nodes: the mesh vertices plus the
 floor's grid nodes) and ``rss_bytes_per_node`` = ``rss_increase / nodes``.
 
@@ -71,6 +81,7 @@ import time
 import numpy as np
 
 from . import common
+from .indirect_report import FIELDS, FRAME_COLS, PRE_COLS, RELIT_DEG, RELIT_LIMIT, _mb  # noqa: F401 (shared with the report)
 
 # name: (latitude rings, longitude segments, floor); vertices = rings * segments + 2
 SCENES = {
@@ -86,32 +97,9 @@ QUICK = dict(scenes="blob1k,blob4k_floor", depths="3,4,-1", res="64x48", spp=1, 
 GEN_VERSION = 1         # of the blob meshes (in their file names)
 ENV = os.path.join(common.REPO, "scenes", "assets", "env_bl5.exr")
 ENV_ID = "env"
-RELIT_DEG = 30.0        # the envmap's further rotation per relit frame
-RELIT_LIMIT = 2.0       # the brief: a relit frame costs at most twice a warm one
 BLOB_ALBEDO = (0.8, 0.7, 0.6)
 FLOOR_ALBEDO = (0.7, 0.7, 0.7)
 
-FIELDS = ["scene", "vertices", "floor", "nodes", "n_L", "max_depth", "bounces", "converged", "added_pct",
-          "samples", "rays", "hits", "hit_frac", "first_s", "indirect_s", "transfer_s", "compile_s",
-          "direct_prepare_s", "vis_cached", "transfer_cached", "transfer_bytes", "bytes_per_node",
-          "rss_load_mb", "rss_direct_mb", "rss_peak_mb", "rss_increase_mb", "rss_bytes_per_node",
-          "width", "height", "spp", "warm_med_s", "warm_min_s", "warm_shading_s", "relit_med_s", "relit_min_s",
-          "relit_prepare_ms", "relit_shading_s", "relit_first_s", "relit_warm_ratio", "relit_ok", "relit", "warm_vs_direct",
-          "relit_vs_direct", "threads", "wall_s", "status"]
-PRE_COLS = [("scene", "scene", None), ("vertices", "vertices", None), ("nodes", "nodes", None),
-            ("max_depth", "max_depth", None), ("bounces", "bounces", None), ("added_pct", "added[%]", None),
-            ("rays", "rays", None), ("hit_frac", "hits", "{:.1%}"), ("direct_prepare_s", "direct[s]", "{:.2f}"),
-            ("indirect_s", "indirect[s]", "{:.2f}"), ("transfer_s", "transfer[s]", "{:.2f}"),
-            ("compile_s", "compile[s]", "{:.2f}"), ("bytes_per_node", "B/node", "{:.0f}"),
-            ("transfer_bytes", "transfer[MB]", None), ("rss_direct_mb", "RSS direct[MB]", "{:.0f}"),
-            ("rss_increase_mb", "RSS +[MB]", "{:.0f}"), ("rss_bytes_per_node", "RSS+ B/node", "{:.0f}"),
-            ("status", "status", None)]
-FRAME_COLS = [("scene", "scene", None), ("max_depth", "max_depth", None), ("bounces", "bounces", None),
-              ("warm_med_s", "warm[ms]", None), ("warm_shading_s", "warm shade[ms]", None),
-              ("relit_med_s", "relit[ms]", None), ("relit_prepare_ms", "relit prep[ms]", "{:.1f}"),
-              ("relit_shading_s", "relit shade[ms]", None), ("relit_warm_ratio", "relit/warm", "{:.2f}"),
-              ("relit_ok", "<=2x", None), ("relit", "relit", None), ("warm_vs_direct", "warm/direct", "{:.2f}"),
-              ("relit_vs_direct", "relit/direct", "{:.2f}")]
 
 
 # ----------------------------------------------------------------------------- the scenes
@@ -222,8 +210,6 @@ def _rss_bytes() -> int:
     return int(r) * (1 if sys.platform == "darwin" else 1024)
 
 
-def _mb(b):
-    return None if b is None else b / 2 ** 20
 
 
 def base_row(spec) -> dict:
@@ -244,9 +230,14 @@ def run_config(spec, phase=lambda name: None) -> dict:
     variant = pick_variant(spec.get("variant"))
     mi.set_variant(variant)
     threads, _ = common.set_threads(spec.get("threads"))
+    blas = threads
+    if spec.get("blas_threads"):
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(int(spec["blas_threads"]), user_api="blas")
+        blas = int(spec["blas_threads"])
     spec = dict(spec, threads_used=threads)
     row = base_row(spec)
-    row.update(variant=variant, drjit=dr.__version__, mitsuba=mi.__version__)
+    row.update(variant=variant, drjit=dr.__version__, mitsuba=mi.__version__, blas_threads=blas)
     depth, spp = int(spec["depth"]), int(spec["spp"])
     scene = mi.load_dict(scene_dict(spec["scene"], spec["ply"], spec["res"], spp), optimize=False)
     _, key = envmap_param(scene)
@@ -268,7 +259,7 @@ def run_config(spec, phase=lambda name: None) -> dict:
 
     # 1. a direct-only frame: the baseline peak (and, in the max_depth = 2 child, the visibility)
     phase("direct frame")
-    integ = integrator(2)
+    direct = integ = integrator(2)
     t_first, _ = render(integ)
     row.update(direct_prepare_s=integ.plan.timings.get("precompute"),
                vis_cached=int(all(e.vis.cached for e in integ.state.entries)))
@@ -277,9 +268,8 @@ def run_config(spec, phase=lambda name: None) -> dict:
     if depth == 2:
         row.update(first_s=t_first, bounces=0, rss_peak_mb=_mb(rss_direct))
     else:
-        # 2. the interreflected transfer: the first frame of max_depth = depth
-        integ = None
-        gc.collect()
+        # 2. the interreflected transfer: the first frame of max_depth = depth (the direct-only
+        # integrator stays: its frames are interleaved with this one's below)
         phase("interreflection")
         integ = integrator(depth)
         dr.sync_thread()
@@ -305,36 +295,75 @@ def run_config(spec, phase=lambda name: None) -> dict:
         row["n_L"] = int(integ.plan.lighting.order)
     # 3. warm frames (nothing changed) and relit frames (the envmap turned a further 30 degrees each)
     phase("frames")
-    warm = []
-    for _ in range(int(spec["warm"])):
-        t, _ = render(integ)
-        warm.append((t, float(integ.timings.get("shading", 0.0))))
+
+    def history(fn):
+        """``(seconds, compile seconds, kernels compiled or loaded)`` of ``fn()``."""
+        dr.sync_thread()
+        dr.kernel_history_clear()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            t0 = time.perf_counter()
+            fn()
+            t = time.perf_counter() - t0
+            ks = kernel_stats(dr.kernel_history())
+        return t, ks["compile_s"], ks["compiled"] + ks["loaded"]
+
+    def frame(it, update=(0.0, 0.0, 0)):
+        """One timed frame of integrator ``it``; ``update``: the scene change before it
+        (:func:`history` of it), counted in."""
+        before = it.state
+        t, c, n = history(lambda: render(it))
+        return dict(frame_s=update[0] + t, update_s=update[0], prepare_s=float(it.timings.get("prepare", 0.0)),
+                    shading_s=float(it.timings.get("shading", 0.0)), compile_s=update[1] + c,
+                    compiled=update[2] + n, relit=int(it.state is not before and it.state.changes.lighting.relit))
+
+    def turn(angle):
+        def go():
+            params[key] = common.z_rotation(angle) @ mi.Transform4f(T0)
+            params.update()
+        return go
+
+    def pair(i, change=None):
+        """``(this depth's frame, the direct-only frame)`` after ``change`` (shared: its
+        time is in both), rendered in alternating order; one frame for max_depth 2."""
+        u = history(change) if change is not None else (0.0, 0.0, 0)
+        if integ is direct:
+            f = frame(integ, u)
+            return f, f
+        order = (integ, direct) if i % 2 == 0 else (direct, integ)
+        out = {id(it): frame(it, u) for it in order}
+        return out[id(integ)], out[id(direct)]
+
+    warm = [pair(i) for i in range(int(spec["warm"]))]
     relit = []
     try:
-        for i in range(0, int(spec["relit"]) + 1):     # i = 0: untimed (kernels only a rotation needs compile)
-            t0 = time.perf_counter()
-            params[key] = common.z_rotation(RELIT_DEG * (i + 1)) @ mi.Transform4f(T0)
-            params.update()
-            before = integ.state
-            t, _ = render(integ)
-            frame_s = time.perf_counter() - t0
-            changed = integ.state is not before
-            if i == 0:
-                row["relit_first_s"] = frame_s
-                continue
-            relit.append((frame_s, float(integ.timings.get("prepare", 0.0)), float(integ.timings.get("shading", 0.0)),
-                          int(changed and integ.state.changes.lighting.relit)))
+        first = pair(0, turn(RELIT_DEG))            # untimed: kernels only a rotation needs compile here
+        row["relit_first_s"] = first[0]["frame_s"]
+        for i in range(2, int(spec["relit"]) + 2):
+            relit.append(pair(i, turn(RELIT_DEG * i)))
     finally:
         params[key] = mi.Transform4f(T0)
         params.update()
-    wm, rm = common.median([w[0] for w in warm]), common.median([r[0] for r in relit])
-    row.update(warm_med_s=wm, warm_min_s=min(w[0] for w in warm) if warm else None,
-               warm_shading_s=common.median([w[1] for w in warm]), relit_med_s=rm,
-               relit_min_s=min(r[0] for r in relit) if relit else None,
-               relit_prepare_ms=1e3 * common.median([r[1] for r in relit]) if relit else None,
-               relit_shading_s=common.median([r[2] for r in relit]),
+    dwarm, drelit = [g for _, g in warm], [g for _, g in relit]
+    warm, relit = [f for f, _ in warm], [f for f, _ in relit]
+
+    def med(rs, k, scale=1.0):
+        return scale * common.median([r[k] for r in rs]) if rs else None
+    wm, rm = med(warm, "frame_s"), med(relit, "frame_s")
+    rest = common.median([r["frame_s"] - r["compile_s"] for r in relit]) if relit else None
+    dwm, drm = med(dwarm, "frame_s"), med(drelit, "frame_s")
+    row.update(warm_med_s=wm, warm_min_s=min(w["frame_s"] for w in warm) if warm else None,
+               warm_shading_s=med(warm, "shading_s"), warm_compiled=sum(w["compiled"] for w in warm),
+               relit_med_s=rm, relit_min_s=min(r["frame_s"] for r in relit) if relit else None,
+               relit_update_ms=med(relit, "update_s", 1e3), relit_prepare_ms=med(relit, "prepare_s", 1e3),
+               relit_shading_s=med(relit, "shading_s"), relit_compile_ms=med(relit, "compile_s", 1e3),
+               relit_compiled=sum(r["compiled"] for r in relit),
                relit_warm_ratio=rm / wm if wm and rm else None,
-               relit=f"{sum(r[3] for r in relit)}/{len(relit)}")
+               relit_warm_min_ratio=min(r["frame_s"] for r in relit) / min(w["frame_s"] for w in warm)
+               if warm and relit else None,
+               relit_nocompile_ratio=rest / wm if wm and rest else None,
+               relit=f"{sum(r['relit'] for r in relit)}/{len(relit)}",
+               direct_warm_med_s=dwm, direct_relit_med_s=drm,
+               warm_vs_direct=wm / dwm if wm and dwm else None, relit_vs_direct=rm / drm if rm and drm else None)
     row["relit_ok"] = None if row["relit_warm_ratio"] is None else int(row["relit_warm_ratio"] <= RELIT_LIMIT)
     notes = []
     if depth != 2 and row.get("transfer_cached"):
@@ -442,18 +471,13 @@ def run(args, log=common.progress):
     try:
         for s in scenes:
             log(f"{s}: {vertex_count(s)} mesh vertices{' + floor' if SCENES[s][2] else ''}")
-            base = None
             for d in depths:
                 spec = dict(scene=s, ply=plys[s], depth=d, res=res, spp=args.spp, warm=args.warm, relit=args.relit,
-                            samples=args.samples, cache_dir=cache_dir, threads=args.threads, variant=args.variant)
+                            samples=args.samples, cache_dir=cache_dir, threads=args.threads, variant=args.variant,
+                            blas_threads=args.blas_threads)
                 row = run_isolated(spec, args.run_timeout_s, log)
-                if d == 2:
-                    base = row
-                for k, b in (("warm_vs_direct", "warm_med_s"), ("relit_vs_direct", "relit_med_s")):
-                    if base and common.finite(row.get(b)) and common.finite(base.get(b)):
-                        row[k] = row[b] / base[b]
                 rows.append(row)
-                for k in ("variant", "drjit", "mitsuba"):
+                for k in ("variant", "drjit", "mitsuba", "blas_threads"):
                     if row.get(k):
                         header.setdefault(k, row[k])
                 if "threads" not in header and row.get("threads"):
@@ -471,132 +495,6 @@ def run(args, log=common.progress):
     return header, rows
 
 
-def _display(rows):
-    """Copies of the rows with the table's units (ms, MB) and '-' where a direct-only
-    row has no interreflection."""
-    out = []
-    for r in rows:
-        r = dict(r)
-        for k in ("warm_med_s", "warm_shading_s", "relit_med_s", "relit_shading_s"):
-            if common.finite(r.get(k)) is not None:
-                r[k] = f"{1e3 * r[k]:.1f}"
-        if common.finite(r.get("transfer_bytes")) is not None:
-            r["transfer_bytes"] = f"{_mb(r['transfer_bytes']):.1f}"
-        if r.get("max_depth") != 2:        # the direct-only precompute (visibility computed) is the depth-2 row's
-            r["direct_prepare_s"] = None
-        if common.finite(r.get("rays")) is not None:
-            r["rays"] = f"{r['rays'] / 1e6:.2f}M"
-        out.append(r)
-    return out
-
-
-def report(header, rows, out_dir, docs_dir=None, plot=True, file=None):
-    """The tables on stdout and in ``indirect.txt``, the CSV and the plot; copied to
-    ``docs_dir`` when given. Returns the paths written."""
-    buf, p, f = common.tee(file)
-    p(f"# mi_shprod indirect benchmark: shprt interreflection (max_depth {header['depths']}; "
-      f"{header['scenes']}), each (scene, max_depth) in a fresh process")
-    p(f"# machine: {header['cpu']}, {header['cores']} CPU cores shared with other jobs, no GPU used; Dr.Jit LLVM "
-      f"({header.get('variant', '?')}), {header.get('threads', '?')} threads; drjit {header.get('drjit', '?')}, "
-      f"mitsuba {header.get('mitsuba', '?')}; load average start {header['load_start']}, end {header['load_end']}; "
-      f"elapsed {header['elapsed_s']:.0f} s")
-    p(f"# diffuse blob (+ diffuse floor: a rectangle, bounced light on its (u, v) grid) under scenes/assets/env_bl5.exr; "
-      f"indirect_samples {header['samples']}; default tolerance; {header['res']} px, {header['spp']} spp")
-    p("")
-    p("# (a) precompute and memory of the interreflected transfer (first frame of max_depth; visibility loaded "
-      "from the run's disk cache)")
-    p("# direct: precompute of a direct-only frame (max_depth 2 row: visibility computed; other rows: loaded); "
-      "indirect = plan.timings['indirect'] (transfer + cache write + view); transfer = IndirectTransfer.seconds "
-      "(rays + bounces); compile: Dr.Jit compilation in that frame")
-    p("# added: ||T_b|| / ||T_0|| per bounce; hit: share of the cast rays that hit a surface; nodes: mesh vertices "
-      "+ floor grid nodes; B/node = memory_bytes() / nodes")
-    p("# RSS: HOST memory, peak resident set (ru_maxrss) of the child process: direct = after the direct-only frame, "
-      "+ = peak after the max_depth frame minus direct (the precompute's peak beyond a direct frame)")
-    p("")
-    common.print_table(_display(rows), PRE_COLS, file=f)
-    p("")
-    p(f"# (b) per-frame cost: warm = median of {header['warm']} unchanged frames (second and later renders); "
-      f"relit = median of {header['relit']} frames that each turn the envmap a further {RELIT_DEG:g} deg about z "
-      "(from setting params to the numpy image), after one untimed turn")
-    p(f"# relit prep / shade: integ.timings['prepare'] / ['shading'] of the relit frames; <=2x: relit/warm <= "
-      f"{RELIT_LIMIT:g}; relit: frames whose lighting was rotated; warm/direct, relit/direct: against the "
-      "max_depth 2 row of the scene")
-    p("")
-    common.print_table(_display(rows), FRAME_COLS, file=f)
-    p("")
-    p("# timings are from one run on a shared machine: compare within a table, do not take them as exact")
-    os.makedirs(out_dir, exist_ok=True)
-    paths = [os.path.join(out_dir, n) for n in ("indirect.csv", "indirect.txt")]
-    common.write_csv(paths[0], rows, FIELDS)
-    with open(paths[1], "w") as fh:
-        fh.write(buf.getvalue())
-    if plot and any(common.finite(r.get("indirect_s")) for r in rows):
-        png = os.path.join(out_dir, "indirect.png")
-        plot_indirect(header, rows, png)
-        paths.append(png)
-    return common.publish(paths, docs_dir)
-
-
-def plot_indirect(header, rows, path):
-    """Left: precompute seconds of the interreflected transfer (``indirect_s``) against
-    the bounces, a line per scene (fixed ``max_depth`` as dots, ``-1`` as a star at the
-    bounces it added). Right: the precompute's peak host memory (RSS increase) and the
-    transfer's size. Draws the rows of :func:`run` or of ``indirect.csv``; saves to
-    ``path`` (and closes the figure) when given, else returns the figure."""
-    import matplotlib
-    if "matplotlib.pyplot" not in sys.modules:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    def num(v):
-        return common.finite(v)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
-    scenes = list(dict.fromkeys(r["scene"] for r in rows))
-    for i, s in enumerate(scenes):
-        c = f"C{i}"
-        rr = [r for r in rows if r["scene"] == s and num(r.get("indirect_s")) and num(r.get("bounces"))]
-        fixed = sorted((r for r in rr if int(float(r["max_depth"])) != -1), key=lambda r: num(r["bounces"]))
-        allb = [r for r in rr if int(float(r["max_depth"])) == -1]
-        lab = f"{s} ({rr[0]['nodes'] if rr else '?'} nodes)"
-        if fixed:
-            b = [num(r["bounces"]) for r in fixed]
-            a1.plot(b, [num(r["indirect_s"]) for r in fixed], "o-", color=c, label=lab)
-            a1.plot(b, [num(r["transfer_s"]) or np.nan for r in fixed], ".:", color=c, alpha=0.7)
-            a2.plot(b, [num(r.get("rss_increase_mb")) or np.nan for r in fixed], "o-", color=c, label=f"{s}: peak RSS +")
-            a2.plot(b, [(num(r.get("transfer_bytes")) or np.nan) / 2 ** 20 for r in fixed], "s--", color=c,
-                    alpha=0.7, label=f"{s}: transfer memory_bytes")
-        for r in allb:
-            a1.plot([num(r["bounces"])], [num(r["indirect_s"])], "*", color=c, ms=14, mec="k")
-            a1.annotate("-1", (num(r["bounces"]), num(r["indirect_s"])), textcoords="offset points", xytext=(6, 6),
-                        fontsize=8)
-            a2.plot([num(r["bounces"])], [num(r.get("rss_increase_mb")) or np.nan], "*", color=c, ms=14, mec="k")
-    a1.plot([], [], "k*", ms=10, label="max_depth -1 (at its bounce count)")
-    a1.plot([], [], "k.:", label="transfer_s (rays + bounces)")
-    a1.set_xlabel("interreflection bounces (max_depth - 2)")
-    a1.set_ylabel("precompute of the transfer [s] (indirect_s)")
-    a1.set_yscale("log")
-    a1.grid(alpha=0.3, which="both")
-    a1.legend(fontsize=7)
-    a2.set_xlabel("interreflection bounces (max_depth - 2)")
-    a2.set_ylabel("host memory [MB]")
-    a2.set_yscale("log")
-    a2.grid(alpha=0.3, which="both")
-    a2.legend(fontsize=7)
-    for a in (a1, a2):
-        a.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
-    fig.suptitle(f"shprt interreflection precompute: indirect_samples {header.get('samples')}, "
-                 f"{header.get('threads')} threads ({header.get('cpu', '')}, {header.get('cores')} shared cores)",
-                 fontsize=9)
-    fig.tight_layout()
-    if path is None:
-        return fig
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return None
-
-
-# ----------------------------------------------------------------------------- CLI
-
 def build_parser(prog="python -m mi_shprod.bench indirect"):
     ap = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -612,6 +510,9 @@ def build_parser(prog="python -m mi_shprod.bench indirect"):
     ap.add_argument("--run-timeout-s", type=float,
                     help=f"give up on a (scene, max_depth) child after this many seconds "
                          f"(default {DEFAULTS['run_timeout_s']:g})")
+    ap.add_argument("--blas-threads", type=int, default=None,
+                    help="numpy's BLAS threads in the children (default: as many as --threads; the "
+                         "interreflection's per-frame view is a BLAS product)")
     ap.add_argument("--keep-kernel-cache", action="store_true",
                     help="use Dr.Jit's default on-disk kernel cache instead of a fresh temporary one "
                          "(compile_s then shows cache hits)")
@@ -633,6 +534,7 @@ def main(argv=None) -> int:
     args = _fill_defaults(build_parser().parse_args(argv))
     common.fresh_kernel_cache(args.keep_kernel_cache)   # before drjit is imported (the children inherit it)
     header, rows = run(args)
+    from .indirect_report import report           # the table and plot (imported where used)
     report(header, rows, args.out, docs_dir=args.docs or None, plot=not args.no_plot)
     return 0
 

@@ -93,21 +93,28 @@ def test_indirect_samples_and_order_are_checked():
         Config(indirect_order=0)
 
 
-def test_all_bounces_stop_at_the_first_that_adds_less_than_tolerance():
+def test_all_bounces_stop_once_two_in_a_row_add_less_than_tolerance():
     s = torus_furnace(albedo=0.9)
     node = [ind.NodeShape(0, s.shapes()[0], "vertex", 0, False)]
     eps = vis.default_eps(s)
     for tol in (0.05, 0.01):
         tr = ind.precompute(s, node, 2, 3, 256, eps, None, tol)
-        assert tr.added[-1] < tol and all(a >= tol for a in tr.added[:-1]), (tol, tr.added)
-        assert tr.bounces == len(tr.added) and tr.converged
-    fixed = ind.precompute(s, node, 2, 3, 256, eps, 2, 0.5)
+        a = tr.added
+        assert a[-1] + a[-2] < tol, (tol, a)
+        assert all(a[b] + (a[b - 1] if b else 0.0) >= tol for b in range(len(a) - 1)), (tol, a)
+        assert tr.bounces == len(a) and tr.converged
+    fixed = ind.precompute(s, node, 2, 3, 256, eps, 2, 0.5, keep_direct=True)
     assert fixed.bounces == len(fixed.added) == 2          # a fixed count ignores the tolerance
     one = ind.precompute(s, node, 2, 3, 256, eps, 1, 0.5)
     assert one.bounces == 1
-    # T_ind(2 bounces) - T_ind(1 bounce) is the second bounce alone: ||T_2|| / ||T_0||
-    d = np.linalg.norm(fixed.T[0].astype(np.float64) - one.T[0]) / np.linalg.norm(fixed.extra["T0"])
-    assert d == pytest.approx(fixed.added[1], rel=1e-3)
+    # T_ind(2 bounces) - T_ind(1 bounce) is the second bounce alone: its area-weighted
+    # size over T_0's is what 'added' reports for it
+    P, _, F = vis.mesh_vertex_data(s.shapes()[0])
+    area = ind._node_areas(node, [(P, None, F)])
+    d = fixed.T[0].astype(np.float64) - one.T[0]
+    T0 = fixed.extra["T0"].astype(np.float64)
+    r = math.sqrt(np.sum(area[:, None] * d * d) / np.sum(area[:, None] * T0 * T0))
+    assert r == pytest.approx(fixed.added[1], rel=1e-3)
 
 
 # ---------------------------------------------------------------------------- furnace
@@ -117,7 +124,7 @@ def test_white_furnace_nodes_sum_to_the_environment():
     radiance 1 everywhere, so T_0·L + T_ind·L = 1 at every node (all bounces)."""
     s = torus_furnace(albedo=1.0)
     node = [ind.NodeShape(0, s.shapes()[0], "vertex", 0, False)]
-    tr = ind.precompute(s, node, 2, 3, 1024, vis.default_eps(s), None, 1e-3)
+    tr = ind.precompute(s, node, 2, 3, 1024, vis.default_eps(s), None, 1e-3, keep_direct=True)
     L = np.zeros((3, 4))
     L[:, 0] = SQRT4PI
     total = tr.extra["T0"] @ L[0] + tr.apply(L)[0][0]

@@ -213,8 +213,12 @@ def test_bad_files_raise_clear_errors(rendered, tmp_path):
         TIO.load_transfer(short)
     old = tmp_path / "version.npz"
     _rewrite(path, old, lambda meta, a: meta.update(version=99))
-    with pytest.raises(ValueError, match=r"version\.npz.*format version 99.*reads version 1"):
+    with pytest.raises(ValueError, match=r"version\.npz.*format version 99.*reads versions 1, 2"):
         TIO.load_transfer(old)
+    v1 = tmp_path / "v1.npz"         # a version-1 file (no interreflected part) still loads
+    _rewrite(path, v1, lambda meta, a: (meta.update(version=1),
+                                        [a.pop(k) for k in list(a) if k.endswith(".transfer_indirect")]))
+    assert all("transfer_indirect" not in s for s in TIO.load_transfer(v1)["shapes"].values())
     bad = tmp_path / "shape.npz"
     _rewrite(path, bad, lambda meta, a: a.update({"shape0.transfer": a["shape0.transfer"][:, :16]}))
     with pytest.raises(ValueError, match=r"shape\.npz.*'transfer' is float32 \[\d+, 16\], expected float32 \[\d+, 25\]"):

@@ -144,7 +144,7 @@ def record(cfg, scene, shapes, fps, n_L, channels, cache, eps, shape_hashes, pre
         return IndirectRecord(empty, inputs, tuple(excluded), dynamic, n_I_cap, scene, float(eps))
     # a stable node order (the cache's layout): by shape content, not scene order
     nodes.sort(key=lambda n: shape_hashes[n.index])
-    key = Hasher("indirect", FORMAT, _ind.MAX_BOUNCES, _ind.ALBEDO_SAMPLES, _ind.AUTO_SUBSET,
+    key = Hasher("indirect", FORMAT, "stop: two bounces, area-weighted", _ind.MAX_BOUNCES, _ind.ALBEDO_SAMPLES, _ind.AUTO_SUBSET,
                  sorted((shape_hashes[e.index], bsdf_content_hash(e.shape.bsdf())) for e in static),
                  [(shape_hashes[n.index], n.mode, n.grid, n.glossy) for n in nodes], int(n_L), B, n_I,
                  n_I_cap, cfg.indirect_samples, cfg.tolerance if B is None else None, float(eps),

@@ -67,6 +67,23 @@ MAX_INDIRECT_ORDER = 4  # auto n_I looks no further (memory: n_I² x n_L² float
 AUTO_SUBSET = 4096      # glossy nodes that choose an auto n_I
 
 
+_CONTROLLER = []
+
+
+def one_blas_thread():
+    """A context in which numpy's BLAS runs on one thread: the per-frame products here
+    are small (nodes x n_L² by n_L²), and BLAS threads would compete with Dr.Jit's
+    pool for the same cores (measured: relit frames 1.4-2x slower)."""
+    import contextlib
+    try:
+        if not _CONTROLLER:
+            from threadpoolctl import ThreadpoolController
+            _CONTROLLER.append(ThreadpoolController())
+        return _CONTROLLER[0].limit(limits=1, user_api="blas")
+    except Exception:          # pragma: no cover  (threadpoolctl missing or failing)
+        return contextlib.nullcontext()
+
+
 @dataclass(frozen=True)
 class NodeShape:
     """A shape whose bounced light is tabulated: its index in the scene's shape list,
@@ -87,7 +104,7 @@ class IndirectTransfer:
     ``T``: float32 [C, nodes, n_L²] (Σ_{b>=1} T_b, per channel); ``M``: float32
     [C, glossy nodes, n_I², n_L²] (or None); ``glossy_rows``: per glossy shape index,
     its first row in ``M``; ``bounces``: bounces summed; ``added``: per bounce, the
-    largest over channels of ||T_b|| / ||T_0|| (Frobenius); ``converged``: False when
+    largest over channels of ||T_b|| / ||T_0|| (norms area-weighted over the nodes); ``converged``: False when
     all bounces were asked for and :data:`MAX_BOUNCES` ended the sum first."""
     shapes: tuple
     offsets: tuple
@@ -123,9 +140,13 @@ class IndirectTransfer:
         ray toward the light, ``a_c(h) E_c V max(0, n·d)/π`` at the senders (unshadowed
         on shapes without nodes); the further bounces and the gather go through the
         kept :class:`Operator` (smooth after one bounce). Requires ``keep_operator``."""
-        op = self.operator
-        if op is None:
+        if self.operator is None:
             raise ValueError("exact_light: the transfer was computed without keep_operator")
+        with one_blas_thread():
+            return self._exact_light(scene, lights, eps)
+
+    def _exact_light(self, scene, lights, eps: float) -> dict:
+        op = self.operator
         C = self.T.shape[0]
         Nn = self.nodes
         s0 = np.zeros((C, Nn))
@@ -175,6 +196,10 @@ class IndirectTransfer:
         diffuse receiver ``E`` float32 [C, nodes] (``T_c · L_c``, the reflected
         radiance is ``a_c · E_c``); for a glossy one ``L_ind`` float32
         [C, nodes, n_I²] (``M_c L_c``)."""
+        with one_blas_thread():
+            return self._apply(light)
+
+    def _apply(self, light) -> dict:
         L = np.asarray(light, dtype=np.float32)
         C = self.T.shape[0]
         k = self.n_L * self.n_L
@@ -270,6 +295,44 @@ class Operator:
             for i in range(n_I * n_I):
                 out[c, :, i] = np.bincount(rows, weights=Y[:, i] * val, minlength=nG)
         return out
+
+
+def _node_areas(node_shapes, pts):
+    """The surface area each node stands for: a third of its adjacent triangles'
+    areas (mesh vertices), the shape's area over its (N+1)² nodes (grid nodes)."""
+    out = []
+    for ns, (P, _, F) in zip(node_shapes, pts):
+        if F is not None and F.size:
+            A = 0.5 * np.linalg.norm(np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]]), axis=1)
+            a = np.zeros(P.shape[0])
+            for j in range(3):
+                np.add.at(a, F[:, j], A / 3.0)
+            out.append(a)
+        else:
+            total = float(np.asarray(ns.shape.surface_area()).reshape(-1)[0])
+            out.append(np.full(P.shape[0], total / max(P.shape[0], 1)))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def _operators(cat, noded, nodes, C):
+    """The bounce operators W_c (CSR, [nodes, nodes]): W_c[r, s] = Σ_h a_h a_c(h) wts_hs
+    over the hits h of receiver r on sender node s. One sparsity pattern for every
+    channel (hits sharing (r, s) merged once), a data array per channel."""
+    import scipy.sparse as sp
+    w = cat["wts"][noded]
+    keep = (w > 0).ravel()
+    rows = np.repeat(cat["recv"][noded].astype(np.int64), 4)[keep]
+    cols = cat["nbr"][noded].astype(np.int64).ravel()[keep]
+    key, inv = np.unique(rows * nodes + cols, return_inverse=True)
+    indices = (key % nodes).astype(np.int32)
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(key // nodes, minlength=nodes))]).astype(np.int64)
+    base = (cat["a"][noded][:, None] * w).ravel()[keep].astype(np.float64)
+    out = []
+    for c in range(C):
+        alb = np.repeat(cat["albedo"][noded][:, c].astype(np.float64), 4)[keep]
+        data = np.bincount(inv, weights=base * alb, minlength=key.size)
+        out.append(sp.csr_matrix((data, indices, indptr), shape=(nodes, nodes)))
+    return out
 
 
 def _shadowed(scene, P, Nn, d, eps):
@@ -373,12 +436,13 @@ def _hits(scene, node_shapes, faces, offsets, P, Nn, dirs, eps, channels, albedo
 def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: float,
                bounces: int | None, tolerance: float, n_I=None, n_I_cap: int = MAX_INDIRECT_ORDER,
                albedo_samples: int = ALBEDO_SAMPLES, batch_rays: int = 1 << 21, progress=None,
-               keep_operator: bool = False):
+               keep_operator: bool = False, keep_direct: bool = False):
     """The :class:`IndirectTransfer` of ``node_shapes`` (:class:`NodeShape`) in ``scene``.
 
     ``bounces``: the number of bounces B (>= 1), or None for all: bounces are added
-    until one adds less than ``tolerance`` (||T_b|| / ||T_0||; that bounce included)
-    or :data:`MAX_BOUNCES`. ``n_I``: the glossy receivers' order (None: auto, the
+    until two in a row together add less than ``tolerance`` (``added``: per bounce
+    ||T_b|| / ||T_0||, the norms area-weighted over the nodes, the largest over
+    channels; those bounces included) or :data:`MAX_BOUNCES`. ``n_I``: the glossy receivers' order (None: auto, the
     smallest capturing ``1 − tolerance`` of the energy of M over a subset of glossy
     nodes, at most ``n_I_cap``). ``samples``: directions of the full-sphere rule
     (half of them cast per node, those above its horizon)."""
@@ -419,60 +483,62 @@ def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: f
         E[h["node"][esc], h["dir"][esc]] = a[esc]
         T0[sl] = E @ Y
         hm = h["hit"]
-        chunks.append({"recv": h["node"][hm] + s0, "dir": h["dir"][hm], "a": a[hm],
-                       "w": wdir[h["dir"][hm]], "shape": h["shape"], "nbr": h["nbr"], "wts": h["wts"],
+        chunks.append({"recv": (h["node"][hm] + s0).astype(np.int32), "dir": h["dir"][hm].astype(np.int32),
+                       "a": a[hm].astype(np.float32), "w": wdir[h["dir"][hm]].astype(np.float32),
+                       "shape": h["shape"].astype(np.int16), "nbr": h["nbr"], "wts": h["wts"],
                        "albedo": h["albedo"], "normal": h["normal"]})
     if bar is not None:
         bar.close()
     cat = {key: np.concatenate([c[key] for c in chunks]) if chunks else None for key in
            ("recv", "dir", "a", "w", "shape", "nbr", "wts", "albedo", "normal")}
+    del chunks                                   # the hits live once from here on
     H = 0 if cat["recv"] is None else int(cat["recv"].size)
     C = channels
+    area = _node_areas(node_shapes, pts)
     T_ind = np.zeros((C, Nnodes, k), np.float32)
-    senders = np.zeros((C, Nnodes, k), np.float32)              # Σ_{b<B} T_b (glossy receivers' input)
-    added = []
-    converged = True
+    senders = np.zeros((C, Nnodes, k), np.float32) if glossy_idx else None   # Σ_{b<B} T_b (glossy input)
+    Tu, free = None, None
     if H:
         noded = cat["shape"] >= 0
-        rows = np.repeat(cat["recv"][noded], 4)
-        cols = cat["nbr"][noded].ravel()
         free = ~noded
-        Tu = _brdf.diffuse_lobe(n_L, cat["normal"].astype(np.float64)) if free.any() else None   # unshadowed
-    norm0 = max(float(np.linalg.norm(T0)), 1e-30)
-    per_channel_added = []
-    for c in range(C):
-        Tb = T0
-        acc = np.zeros_like(T0)
-        snd = T0.copy()
-        ratios = []
-        if H:
-            alb = cat["albedo"][:, c].astype(np.float64)
-            vals = ((cat["a"] * alb)[noded][:, None] * cat["wts"][noded]).ravel()
-            W = sp.csr_matrix((vals, (rows, cols)), shape=(Nnodes, Nnodes))
-            U = np.zeros_like(T0)
-            if Tu is not None:
-                np.add.at(U, cat["recv"][free], (cat["a"] * alb)[free][:, None] * Tu)
-            b = 0
-            while True:
-                b += 1
-                Tb = W @ Tb + (U if b == 1 else 0.0)
-                acc += Tb
-                r = float(np.linalg.norm(Tb)) / norm0
-                ratios.append(r)
-                if bounces is not None and b >= bounces:
-                    break
-                if bounces is None and (r < tolerance or b >= MAX_BOUNCES):
-                    converged = converged and r < tolerance
-                    break
-                snd += Tb
-            if bounces is not None and b < bounces:
-                pass
-        T_ind[c] = acc
-        senders[c] = snd
-        per_channel_added.append(ratios)
-    nb = max((len(r) for r in per_channel_added), default=0)
-    added = tuple(max((r[i] for r in per_channel_added if i < len(r)), default=0.0) for i in range(nb))
-    B = bounces if bounces is not None else nb
+        if free.any():                                              # unshadowed senders without nodes
+            Tu = _brdf.diffuse_lobe(n_L, cat["normal"].astype(np.float64))
+        W = _operators(cat, noded, Nnodes, C)
+        U = np.zeros((C, Nnodes, k))
+        if Tu is not None:
+            for c in range(C):
+                np.add.at(U[c], cat["recv"][free], (cat["a"] * cat["albedo"][:, c])[free][:, None] * Tu)
+
+    def size(T):                                                    # area-weighted norm
+        return float(np.sqrt(np.sum(area[:, None] * T * T)))
+    norm0 = max(size(T0), 1e-30)
+    added, converged = [], True
+    Tb = [T0] * C
+    acc = np.zeros((C, Nnodes, k))
+    snd = np.repeat(T0[None], C, 0) if glossy_idx else None
+    b = 0
+    while H:
+        b += 1
+        Tb = [W[c] @ Tb[c] + (U[c] if b == 1 else 0.0) for c in range(C)]
+        for c in range(C):
+            acc[c] += Tb[c]
+        added.append(max(size(t) for t in Tb) / norm0)
+        if bounces is not None and b >= bounces:
+            break
+        # all bounces: stop once two bounces in a row together add less than tolerance
+        # (light handed back and forth between two surfaces alternates in size)
+        if bounces is None and (added[-1] + (added[-2] if b > 1 else 0.0) < tolerance or b >= MAX_BOUNCES):
+            converged = added[-1] + (added[-2] if b > 1 else 0.0) < tolerance
+            break
+        if snd is not None:
+            for c in range(C):
+                snd[c] += Tb[c]
+    T_ind[:] = acc
+    if senders is not None:
+        senders[:] = snd
+    del acc, snd, Tb
+    added = tuple(added)
+    B = bounces if bounces is not None else b
     # glossy receivers: their incident bounced radiance, M_c at order n_I
     M, grows, captured, nI = None, {}, 1.0, int(n_I or 1)
     if glossy_idx:
@@ -543,4 +609,4 @@ def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: f
         shapes=tuple(node_shapes), offsets=offsets, counts=counts, n_L=n_L, n_I=nI if glossy_idx else 0,
         T=T_ind, M=M, glossy_rows=grows, bounces=int(B), added=added, converged=converged,
         n_I_captured=float(captured), rays=int(rays), hits=H, seconds=time.perf_counter() - t0,
-        extra={"T0": T0.astype(np.float32)})
+        extra={"T0": T0.astype(np.float32)} if keep_direct else {})
