@@ -47,10 +47,11 @@ def _render(scene, integ):
     return np.array(mi.render(scene, integrator=integ, spp=1, seed=0))
 
 
+@pytest.mark.parametrize("depth", [2, -1], ids=["direct", "all-bounces"])
 @pytest.mark.parametrize("change", ["rotate", "scale", "rotate+scale"])
-def test_rotated_or_rescaled_envmap_is_relit_without_reprojection(change, monkeypatch):
+def test_rotated_or_rescaled_envmap_is_relit_without_reprojection(change, depth, monkeypatch):
     scene = _scene()
-    integ = _shprt()
+    integ = _shprt(max_depth=depth)
     _render(scene, integ)
     calls = []
     orig = LG.project_lighting
@@ -64,8 +65,10 @@ def test_rotated_or_rescaled_envmap_is_relit_without_reprojection(change, monkey
     img = _render(scene, integ)
     assert calls == [] and integ.state.changes.lighting.relit
     assert integ.state.changes.visibility_reused
+    if depth != 2:          # the interreflected transfer is reused, re-applied to the new lighting
+        assert integ.state.changes.indirect is False and integ.state.indirect.transfer.bounces >= 1
     monkeypatch.undo()
-    fresh = _render(scene, _shprt())
+    fresh = _render(scene, _shprt(max_depth=depth))
     np.testing.assert_allclose(img, fresh, rtol=1e-4, atol=1e-5 * fresh.max())
     # and the relit coefficients equal a fresh projection: the rotation is exact, what
     # differs is Mitsuba's float32 envmap lookup at the rotated nodes (~1e-7 relative)
@@ -85,17 +88,19 @@ def test_swapped_bitmap_reprojects_only_the_lighting():
     np.testing.assert_allclose(img, _render(scene, _shprt()), rtol=1e-4, atol=1e-5 * img.max())
 
 
-@pytest.mark.parametrize("method", ["sphgrid", "gaunt"])
-def test_relit_frames_reuse_the_compiled_kernels(method):
+@pytest.mark.parametrize("method, depth", [("sphgrid", 2), ("gaunt", 2), ("sphgrid", -1)])
+def test_relit_frames_reuse_the_compiled_kernels(method, depth):
     """Lighting enters the kernels as opaque values: once a relit frame has run, the
     next relit frames (other rotations) compile nothing new in shprt's render, with
-    SphGrid and with the Gaunt path (its per-channel dots of V ⊗ ρ with the lighting).
+    SphGrid and with the Gaunt path (its per-channel dots of V ⊗ ρ with the lighting),
+    and with interreflection (its per-node bounced light is new data, not new code).
     (Mitsuba's own envmap update after ``params.update()`` bakes the new transform
     into one small kernel of its own; that one is run before the render and not
     counted.)"""
     import drjit as dr
     scene = _scene()
-    integ = _shprt(method=method, **({"light_order": 4, "visibility_order": 4} if method == "gaunt" else {}))
+    integ = _shprt(method=method, max_depth=depth,
+                   **({"light_order": 4, "visibility_order": 4} if method == "gaunt" else {}))
     params = mi.traverse(scene)
     missed = []
 
@@ -108,7 +113,8 @@ def test_relit_frames_reuse_the_compiled_kernels(method):
         if record:
             hist = [h for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT]
             assert hist, "no kernels launched?"
-            missed.extend(h["hash"] for h in hist if not h["cache_hit"])
+            # a kernel loaded from Dr.Jit's disk cache is new to the process as well
+            missed.extend(h["hash"] for h in hist if not h["cache_hit"] or h.get("cache_disk"))
 
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
