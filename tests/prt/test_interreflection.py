@@ -367,3 +367,17 @@ def test_render_time_visibility_shapes_are_named_as_receiving_none():
     mi.render(s, integrator=integ, spp=1)
     assert integ.plan.indirect.record.excluded == ("ball",)
     assert any("receive(s) no bounced light" in w for w in integ.plan.warning_texts())
+
+
+def test_bounce_operators_built_in_blocks_equal_one_block(monkeypatch):
+    """The operators are assembled in blocks of hits (bounded memory); a receiver's
+    hits may straddle two blocks: the transfer must not depend on the block size."""
+    s = torus_furnace(albedo=0.8)
+    node = [ind.NodeShape(0, s.shapes()[0], "vertex", 0, False)]
+    eps = vis.default_eps(s)
+    whole = ind.precompute(s, node, 3, 3, 256, eps, 3, 0.01)
+    orig = ind._operators
+    monkeypatch.setattr(ind, "_operators", lambda cat, noded, nodes, C: orig(cat, noded, nodes, C, block=37))
+    blocks = ind.precompute(s, node, 3, 3, 256, eps, 3, 0.01)
+    assert np.abs(whole.T).max() > 0.01
+    np.testing.assert_allclose(blocks.T, whole.T, rtol=1e-5, atol=1e-7)

@@ -314,25 +314,37 @@ def _node_areas(node_shapes, pts):
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def _operators(cat, noded, nodes, C):
+def _operators(cat, noded, nodes, C, block: int = 1 << 21):
     """The bounce operators W_c (CSR, [nodes, nodes]): W_c[r, s] = Σ_h a_h a_c(h) wts_hs
     over the hits h of receiver r on sender node s. One sparsity pattern for every
-    channel (hits sharing (r, s) merged once), a data array per channel."""
+    channel (hits sharing (r, s) merged once), a data array per channel; built in
+    blocks of ``block`` hits (hits come sorted by receiver), so the temporaries stay
+    bounded whatever the scene's size."""
     import scipy.sparse as sp
-    w = cat["wts"][noded]
-    keep = (w > 0).ravel()
-    rows = np.repeat(cat["recv"][noded].astype(np.int64), 4)[keep]
-    cols = cat["nbr"][noded].astype(np.int64).ravel()[keep]
-    key, inv = np.unique(rows * nodes + cols, return_inverse=True)
-    indices = (key % nodes).astype(np.int32)
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(key // nodes, minlength=nodes))]).astype(np.int64)
-    base = (cat["a"][noded][:, None] * w).ravel()[keep].astype(np.float64)
-    out = []
-    for c in range(C):
-        alb = np.repeat(cat["albedo"][noded][:, c].astype(np.float64), 4)[keep]
-        data = np.bincount(inv, weights=base * alb, minlength=key.size)
-        out.append(sp.csr_matrix((data, indices, indptr), shape=(nodes, nodes)))
-    return out
+    hits = np.nonzero(noded)[0]
+    counts = np.zeros(nodes, np.int64)
+    indices, data = [], [[] for _ in range(C)]
+    for h0 in range(0, hits.size, block):
+        h = hits[h0:h0 + block]
+        w = cat["wts"][h]
+        keep = (w > 0).ravel()
+        recv = cat["recv"][h].astype(np.int64)
+        r0 = int(recv[0])
+        rows = np.repeat(recv - r0, 4)[keep]
+        cols = cat["nbr"][h].astype(np.int64).ravel()[keep]
+        key, inv = np.unique(rows * nodes + cols, return_inverse=True)
+        indices.append((key % nodes).astype(np.int32))
+        np.add.at(counts, key // nodes + r0, 1)
+        base = (cat["a"][h][:, None] * w).ravel()[keep].astype(np.float64)
+        for c in range(C):
+            alb = np.repeat(cat["albedo"][h][:, c].astype(np.float64), 4)[keep]
+            data[c].append(np.bincount(inv, weights=base * alb, minlength=key.size))
+    # a receiver whose hits straddle two blocks appears in both, in order: the rows stay
+    # sorted and its column indices may repeat, which CSR products add up
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    idx = np.concatenate(indices) if indices else np.zeros(0, np.int32)
+    return [sp.csr_matrix((np.concatenate(d) if d else np.zeros(0), idx, indptr), shape=(nodes, nodes))
+            for d in data]
 
 
 def _shadowed(scene, P, Nn, d, eps):
