@@ -375,3 +375,14 @@ def add_output_options(ap, quick: dict):
     ap.add_argument("--docs", default=None,
                     help="copy CSV/PNG/TXT here (default docs/bench, with --quick: no copy; '' = no copy)")
     ap.add_argument("--threads", type=int, default=None, help="Dr.Jit threads (default: all cores)")
+
+
+def fill_defaults(args, quick: dict, defaults: dict):
+    """Fill the unset options of a benchmark's ``args`` from its ``quick`` or full
+    ``defaults``; ``--docs`` defaults to docs/bench for a full run and to no copy
+    for ``--quick`` (so the committed full-run tables stay)."""
+    import os
+    vars(args).update({k: v for k, v in (quick if args.quick else defaults).items() if getattr(args, k) is None})
+    if args.docs is None:
+        args.docs = "" if args.quick else os.path.join(REPO, "docs", "bench")
+    return args

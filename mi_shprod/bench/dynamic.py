@@ -624,9 +624,7 @@ def build_parser(prog="python -m mi_shprod.bench dynamic"):
 
 
 def _fill_defaults(args):
-    vars(args).update({k: v for k, v in (QUICK if args.quick else DEFAULTS).items() if getattr(args, k) is None})
-    if args.docs is None:   # --quick: no copy, so the committed full-run tables stay
-        args.docs = "" if args.quick else os.path.join(common.REPO, "docs", "bench")
+    common.fill_defaults(args, QUICK, DEFAULTS)
     if args.frames < 1 or args.warmup < 0 or args.spp < 1 or args.loop < 1:
         raise SystemExit("bench dynamic: --frames, --spp and --loop must be >= 1, --warmup >= 0")
     return args

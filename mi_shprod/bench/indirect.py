@@ -81,7 +81,7 @@ import time
 import numpy as np
 
 from . import common
-from .indirect_report import FIELDS, FRAME_COLS, PRE_COLS, RELIT_DEG, RELIT_LIMIT, _mb  # noqa: F401 (shared with the report)
+from .indirect_report import FIELDS, RELIT_DEG, RELIT_LIMIT, _mb  # noqa: F401  (shared with the report)
 
 # name: (latitude rings, longitude segments, floor); vertices = rings * segments + 2
 SCENES = {
@@ -522,9 +522,7 @@ def build_parser(prog="python -m mi_shprod.bench indirect"):
 
 
 def _fill_defaults(args):
-    vars(args).update({k: v for k, v in (QUICK if args.quick else DEFAULTS).items() if getattr(args, k) is None})
-    if args.docs is None:   # --quick: no copy, so the committed full-run tables stay
-        args.docs = "" if args.quick else os.path.join(common.REPO, "docs", "bench")
+    common.fill_defaults(args, QUICK, DEFAULTS)
     if args.warm < 1 or args.relit < 1 or args.spp < 1 or args.samples < 16:
         raise SystemExit("bench indirect: --warm, --relit and --spp must be >= 1, --samples >= 16")
     return args

@@ -13,14 +13,20 @@ def shape_geometry_hash(shape) -> str:
     own traversed parameters (mesh buffers, ``to_world`` of analytic shapes; not
     those of its BSDF or emitter)."""
     import mitsuba as mi
-    import drjit as dr
     from ..common.fingerprints import NESTED
     h = Hasher("shape-geometry")
     flipped = bool(shape.has_flipped_normals()) if shape.is_mesh() else False
     h.update((shape.id(), shape.class_name(), flipped))
-    params = mi.traverse(shape)
+    _hash_params(h, mi.traverse(shape), skip=NESTED)
+    return h.hexdigest()
+
+
+def _hash_params(h, params, skip=()):
+    """Feed every traversed parameter's name and value (transforms as matrices, arrays
+    detached) to the hasher ``h``, in name order, except names starting with ``skip``."""
+    import drjit as dr
     for k in sorted(params.keys()):
-        if k.startswith(NESTED):
+        if skip and k.startswith(skip):
             continue
         v = params[k]
         if hasattr(v, "matrix"):
@@ -28,7 +34,6 @@ def shape_geometry_hash(shape) -> str:
         if dr.is_array_v(v):
             v = np.asarray(dr.detach(v))
         h.update((k, v))
-    return h.hexdigest()
 
 
 def geometry_hashes(scene):
@@ -45,17 +50,9 @@ def bsdf_content_hash(bsdf) -> str:
     value (reflectances, roughness, texture data): what the bounced light depends on
     beyond geometry."""
     import mitsuba as mi
-    import drjit as dr
     h = Hasher("bsdf-content")
     if bsdf is None:
         return h.hexdigest()
     h.update(str(bsdf.class_name()))
-    params = mi.traverse(bsdf)
-    for k in sorted(params.keys()):
-        v = params[k]
-        if hasattr(v, "matrix"):
-            v = v.matrix
-        if dr.is_array_v(v):
-            v = np.asarray(dr.detach(v))
-        h.update((k, v))
+    _hash_params(h, mi.traverse(bsdf))
     return h.hexdigest()
