@@ -381,3 +381,30 @@ def test_bounce_operators_built_in_blocks_equal_one_block(monkeypatch):
     blocks = ind.precompute(s, node, 3, 3, 256, eps, 3, 0.01)
     assert np.abs(whole.T).max() > 0.01
     np.testing.assert_allclose(blocks.T, whole.T, rtol=1e-5, atol=1e-7)
+
+
+def test_sender_albedo_is_read_from_its_texture():
+    """A floor textured half black, half white bounces onto a ball above its white half
+    as a uniform white floor does there, and onto one above the black half nearly nothing."""
+    def scene(floor_bsdf, x):
+        return mi.load_dict({
+            "type": "scene",
+            "ball": {"type": "sphere", "center": [x, 0, 0.3], "radius": 0.3,
+                     "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.5}}},
+            "floor": {"type": "rectangle", "to_world": T().scale(3.0), "bsdf": floor_bsdf},
+            "env": {"type": "constant"}}, optimize=False)
+    half = np.zeros((8, 8, 3), np.float32)
+    half[:, 4:] = 1.0                                     # u >= 0.5 (x > 0): white
+    tex = {"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(half), "filter_type": "nearest"}}
+    white = {"type": "diffuse", "reflectance": {"type": "rgb", "value": 1.0}}
+
+    def ball_light(bsdf, x):
+        s = scene(bsdf, x)
+        integ = shprt(analytic_grid=24, max_depth=3)
+        mi.render(s, integrator=integ, sensor=mi.load_dict({"type": "perspective", "film": {
+            "type": "hdrfilm", "width": 4, "height": 4}}), spp=1)
+        ball = next(e.index for e in integ.plan.shapes if e.name == "ball")
+        return float(integ.plan.indirect.values[ball].mean())
+    on_white, uniform, on_black = ball_light(tex, 1.5), ball_light(white, 1.5), ball_light(tex, -1.5)
+    assert on_white == pytest.approx(uniform, rel=0.05)
+    assert on_black < 0.1 * uniform
