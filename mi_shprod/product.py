@@ -42,7 +42,9 @@ path changes rounding, and the scale is a detached (piecewise constant) factor,
 so gradients are those of the unscaled maths. Checking and rerunning (rather than
 always scaling SoA inputs, which must read every coefficient before the row loop)
 was chosen by measurement (docs/bench/products_README.md).
-The rerun happens only for inputs of extreme range. The scaled products stay in
+The rerun happens only for inputs of extreme range. ``method='gaunt'`` / ``'auto'``
+run the same check on their Gaunt result and leave a call with a flagged lane to
+SphGrid's scaled path (exact too). The scaled products stay in
 range while ``k · log2(4 n² / 3.5) < 128`` in float32 (up to k = 10 inputs at
 n = 64, broadcast ones included); beyond that an overflow can still give NaN.
 
@@ -450,9 +452,38 @@ def _gaunt_or_none(coeffs, method, t):
     if bcast:
         return _bilinear(P), P  # None on flagged lanes: SphGrid's dynamic-range handling
     from .baselines.recursive import gaunt_triple_integral
+    if P.kind != "numpy" and not can_synchronize():
+        return None, P          # no range check possible here: SphGrid's scaled path
     out = gaunt_triple_integral(*coeffs)
+    # the range check SphGrid does (forms.extreme_lanes): a call with a lane whose Gaunt
+    # sum overflowed or whose inputs may underflow is left to SphGrid's scaled path
+    if P.kind != "numpy":
+        import drjit as dr
+        dr.eval(out)
+        flat = out.array if dr.is_tensor_v(out) else out
+        flag = extreme_lanes([cols for _, cols in P.lane], [flat], P.Float)
+        if flag is not None and bool(dr.any(flag)):
+            return None, P
+    elif _numpy_extreme(coeffs, out):
+        return None, P
     # the same result dtype as SphGrid's (float32 unless an input is float64)
     return (_cast(out, _np_dtype(P)) if isinstance(out, np.ndarray) else out), P
+
+
+def _numpy_extreme(coeffs, out) -> bool:
+    """:func:`forms.extreme_lanes` for numpy inputs: a non-finite result, or inputs
+    whose largest l <= 1 coefficients multiply below the normal range (+ margin)."""
+    with np.errstate(all="ignore"):
+        if not np.all(np.isfinite(out)):
+            return True
+        dt = np.result_type(*[np.asarray(c).dtype for c in coeffs])
+        fi = np.finfo(dt if dt in (np.float32, np.float64) else np.float64)
+        lo = fi.minexp + (26 if fi.bits == 32 else 60)
+        e = 0
+        for c in coeffs:
+            m = np.max(np.abs(np.asarray(c, dtype=np.float64)[..., :4]), axis=-1)
+            e = e + np.where(m > 0, np.minimum(np.floor(np.log2(np.where(m > 0, m, 1.0))), 0), 0)
+        return bool(np.any(e <= lo))
 
 
 def _bilinear(P):

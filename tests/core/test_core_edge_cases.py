@@ -70,9 +70,10 @@ def test_extreme_scales_give_the_representable_result(form, dtype):
     total = (s[0] * s[2]) * s[1]                  # 1e10 / 1e100 (in this order: no float64 overflow)
     x = [_as_form(f * c, form, dtype) for f, c in zip(fs, s)]
     ref, _ = product_reference(fs, 3)
-    I = _out_np(ms.product_integral(*x), form).reshape(-1)
-    assert np.all(np.isfinite(I))
-    assert rel(I / total, ref[:, 0] * SQ4PI) < TOL[dtype]
+    for method in ("sphgrid", "gaunt", "auto"):     # every method: the Gaunt paths too
+        I = _out_np(ms.product_integral(*x, method=method), form).reshape(-1)
+        assert np.all(np.isfinite(I)), method
+        assert rel(I / total, ref[:, 0] * SQ4PI) < TOL[dtype], method
     g = _out_np(ms.product(*x, p=3), form).reshape(N, 9)
     assert np.all(np.isfinite(g))
     assert rel(g / total, ref) < TOL[dtype]

@@ -112,8 +112,8 @@ def test_error_against_default_depth_falls_with_max_depth():
     path = os.path.join(ROOT, "scenes", "scene_a_diffuse.xml")
     scene = V.load_scene(path, **res)
     mask = V.shape_map(scene).interior
-    errs = {d: excess(path, scene, mask, d, -1, **res)[0]["rel_mse"] for d in (2, 3, -1)}
+    errs = {d: excess(path, scene, mask, d, -1, **res)[0]["rel_mse"] for d in (2, 3, 4, -1)}
     say(f"scene_a_diffuse vs path -1: rel MSE by shprt max_depth {errs}")
-    assert errs[2] > errs[3] > errs[-1]
+    assert errs[2] > errs[3] > errs[4] >= errs[-1] * 0.98      # the last two within noise of each other
     same, _ = excess(path, scene, mask, 3, 3, **res)
     assert same["excess"] < 2.0, same            # the same truncated transport: path at 3
