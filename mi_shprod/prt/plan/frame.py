@@ -53,6 +53,7 @@ from ..common.errors import GradientError, LightingError, UnsupportedShapeError 
 from ..common.fingerprints import fingerprint
 from ..lighting import projection as _lighting
 from ..transfer import brdf as _brdf
+from ..transfer import lobe_table as _lobe_table
 from ..transfer import rigid as _rigid
 from ..transfer import visibility as _vis
 from ..transfer.keys import geometry_hashes, shape_geometry_hash
@@ -364,7 +365,12 @@ def _brdf_record(cfg, base) -> BRDFRecord:
     reached = True
     if order is None:
         order, _, reached = _brdf.lobe_spectrum_order(bsdf, info, cfg.tolerance, cfg.max_order, kappa=kappa)
-    return BRDFRecord(info, kappa, order, source, reached)
+    table, why = None, ""
+    if info.kind == "projected":
+        ok, why = _lobe_table.eligible(bsdf, info) if cfg.brdf_tables else (False, "brdf_tables is off")
+        if ok:
+            table = _lobe_table.build(bsdf, order, cfg.brdf_samples, kappa, cfg.tolerance)
+    return BRDFRecord(info, kappa, order, source, reached, table, why)
 
 
 def _visibility_all(b, prev, fps, bases, brdfs, same_shapes):

@@ -252,6 +252,13 @@ TABLE = (
          "The same for shapes whose visibility is computed at the shading points at "
          "render time (see ``pixel_visibility``): every camera sample casts this many "
          "rays (over the upper hemisphere: about half), so it is kept smaller.", "512"),
+    Prop("brdf_tables", "|bool|", True, _bool,
+         "Glossy lobes of isotropic, one-sided, spatially uniform BSDFs from a table over "
+         "the view elevation, rotated per shading point (``mi_shprod.prt.transfer.lobe_table``: "
+         "interpolation error within ``tolerance`` of the lobe's norm, measured at the "
+         "table's midpoints), instead of projecting ``bsdf.eval`` at every point; "
+         "anisotropic, two-sided and textured BSDFs are projected per point either way.",
+         "|true|"),
     Prop("brdf_samples", "|float|", 1.0, _float_in(0.1, 16),
          "Density multiplier of the BSDF projection rule ((n_ρ+6)·s × (2n_ρ+8)·s "
          "nodes around the mirror direction) for non-diffuse BSDFs, in [0.1, 16].", "1.0"),

@@ -30,13 +30,17 @@ class ShapeBase:
 class BRDFRecord:
     """A shape's BSDF as the plan shades it: the BRDF path (``info``), the lobe's
     sampling concentration ``kappa``, the order as chosen (auto or explicit, before
-    caps), its source (``'shape'``, ``'global'``, ``'auto'``) and whether ``auto``
-    reached the tolerance. Recomputed only when the shape's BSDF changes."""
+    caps), its source (``'shape'``, ``'global'``, ``'auto'``), whether ``auto``
+    reached the tolerance and, for projected lobes, their elevation table
+    (:mod:`mi_shprod.prt.transfer.lobe_table`) or why there is none. Recomputed only
+    when the shape's BSDF changes."""
     info: object
     kappa: float
     order: int
     source: str
     reached: bool
+    table: object = None        # a LobeTable (glossy lobes from elevation tables) or None
+    table_note: str = ""        # why a projected lobe has no table (anisotropic, textured, ...)
 
 
 @dataclass(frozen=True)

@@ -119,8 +119,18 @@ def summary(self) -> str:
             f"{e.brdf_order:>5}  {vdesc[:26]:<26} {self.group_of(e).describe_grid():<16} "
             f"{v.time:>9.2f}s {_fmt_bytes(mem):>9}")
     notes = []
-    if any(e.brdf.kind == "projected" for e in self.entries):
-        notes.append("* BSDF projected per shading point from bsdf.eval at render time")
+    proj = [e for e in self.entries if e.brdf.kind == "projected"]
+    tab = [e for e in proj if e.brdf_record.table is not None]
+    per = [e for e in proj if e.brdf_record.table is None]
+    for e in tab:
+        t = e.brdf_record.table
+        notes.append(f"* shape '{e.name}': glossy lobe from an elevation table ({t.rows} rows at order {t.n}, "
+                     f"interpolation error {100 * t.error:.2f}% of the lobe's norm at the midpoints, bound "
+                     f"{100 * t.bound:g}%), rotated per shading point")
+    if per:
+        notes.append("* BSDF projected per shading point from bsdf.eval at render time: "
+                     + ", ".join(f"'{e.name}'" + (f" ({e.brdf_record.table_note})" if e.brdf_record.table_note else "")
+                                 for e in per))
     for e in self.entries:
         if e.brdf.note:
             notes.append(f"note: shape '{e.name}': {e.brdf.note}")

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..common.device import lane_index
 from ..transfer import brdf as _brdf
+from ..transfer import lobe_table as _lobe_table
 from ..transfer import visibility as _vis
 from ...sh import SQRT4PI
 
@@ -225,7 +226,11 @@ class Shader:
                 part = dr.select(front, mi.Spectrum(*[albedo[c] * ind[c] for c in range(C)]), 0.0)
                 out = out + part
             return dr.select(lit, out, 0.0), (None if part is None else dr.select(lit, part, 0.0))
-        rho = _brdf.project_lobe(si, g.n_rho, samples=self.config.brdf_samples, kappa=g.kappa)
+        table = self._table(g)
+        if table is not None:       # an isotropic uniform BSDF: its elevation table, rotated
+            rho = _lobe_table.lobe(table, si, g.n_rho, gray=g.gray)
+        else:
+            rho = _brdf.project_lobe(si, g.n_rho, samples=self.config.brdf_samples, kappa=g.kappa)
         if g.gray:
             I = self._integrals(g, V, [rho[0]], shared=True, extra=extra)
         else:
@@ -244,6 +249,19 @@ class Shader:
             part.append(acc)
         part = mi.Spectrum(*part)
         return mi.Spectrum(*I) + part, part
+
+    def _table(self, g):
+        """The lobe table the group's points share (every member's BSDF tabulated with
+        the same rows, at an order >= the group's n_ρ), else None (per-point projection)."""
+        tabs = [e.brdf_record.table for e in g.members]
+        t = tabs[0]
+        if t is None or t.n < g.n_rho:
+            return None
+        for u in tabs[1:]:
+            if u is None or u is not t and not (u.coeffs.shape == t.coeffs.shape
+                                                and np.array_equal(u.coeffs, t.coeffs)):
+                return None
+        return t
 
     def _integrals(self, g, V, lobes, shared, extra=()):
         """∫ L_c V Π extra ρ dΩ per channel c. ``lobes``: [ρ] (shared by channels) or [ρ_c].
