@@ -386,3 +386,62 @@ def fill_defaults(args, quick: dict, defaults: dict):
     if args.docs is None:
         args.docs = "" if args.quick else os.path.join(REPO, "docs", "bench")
     return args
+
+
+class ChildRun:
+    """What :func:`run_in_child` saw: the child's ``result`` (or None), its error text
+    ``err``, the last phase it reported (``where``), which limit ended it
+    (``limit_by``), its exit code and the wall time."""
+
+    def __init__(self, result, err, where, limit_by, exitcode, seconds):
+        self.result, self.err, self.where, self.limit_by = result, err, where, limit_by
+        self.exitcode, self.seconds = exitcode, seconds
+
+    def status(self, limits: dict) -> str:
+        """The status of a run that gave no result (``limits``: option -> seconds)."""
+        if self.err is not None:
+            return "error: " + self.err.splitlines()[0][:160]
+        if self.exitcode not in (None, 0, -15):
+            return f"crashed (exit code {self.exitcode}) in the {self.where}"
+        return f"timeout: killed after {self.limit_by} {limits.get(self.limit_by, 0):g} s in the {self.where}"
+
+
+def run_in_child(target, args, deadline) -> ChildRun:
+    """Run ``target(*args, queue)`` in a spawned process that reports ``('phase', name)``,
+    then ``('result', value)`` or ``('error', text)`` on the queue. ``deadline(where,
+    since, t0)`` -> ``(end time, option name)``: when the run is given up (killed)."""
+    import multiprocessing as mp
+    import queue as _queue
+    import time
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(target=target, args=(*args, q), daemon=True)
+    t0 = time.perf_counter()
+    p.start()
+    where, since, result, err, limit_by = "start-up", t0, None, None, None
+    try:
+        while result is None and err is None:
+            end, limit_by = deadline(where, since, t0)
+            left = end - time.perf_counter()
+            if left <= 0:
+                break
+            try:
+                kind, val = q.get(timeout=min(left, 5.0))
+            except _queue.Empty:
+                if not p.is_alive():
+                    break
+                continue
+            if kind == "phase":
+                where, since = val, time.perf_counter()
+            elif kind == "result":
+                result = val
+            else:
+                err = val
+    finally:
+        if result is None and p.is_alive():
+            p.terminate()
+        p.join(10.0)
+        if p.is_alive():    # pragma: no cover
+            p.kill()
+            p.join(5.0)
+    return ChildRun(result, err, where, limit_by, p.exitcode, time.perf_counter() - t0)

@@ -351,52 +351,18 @@ def run_isolated(config, method, args, cache_dir, log):
     """:func:`run_one` in a spawned child process, given ``--run-timeout-s`` seconds
     (and ``--first-timeout-s`` for its first frame): ``(row, frames, kept)``; a
     timeout, crash or error gives a row with the run's settings and its status."""
-    import multiprocessing as mp
-    import queue as _queue
-    ctx = mp.get_context("spawn")
-    q = ctx.Queue()
-    p = ctx.Process(target=_child, args=(config, method, args, cache_dir, q), daemon=True)
-    t0 = time.perf_counter()
-    p.start()
-    where, since, result, err, limit_by = "start-up", t0, None, None, "--run-timeout-s"
-    try:
-        while result is None and err is None:
-            end, limit_by = t0 + args.run_timeout_s, "--run-timeout-s"
-            if where == "first frame" and 0 < args.first_timeout_s and since + args.first_timeout_s < end:
-                end, limit_by = since + args.first_timeout_s, "--first-timeout-s"
-            left = end - time.perf_counter()
-            if left <= 0:
-                break
-            try:
-                kind, val = q.get(timeout=min(left, 5.0))
-            except _queue.Empty:
-                if not p.is_alive():
-                    break
-                continue
-            if kind == "phase":
-                where, since = val, time.perf_counter()
-            elif kind == "result":
-                result = val
-            else:
-                err = val
-    finally:
-        if result is None and p.is_alive():
-            p.terminate()
-        p.join(10.0)
-        if p.is_alive():    # pragma: no cover
-            p.kill()
-            p.join(5.0)
-    if result is not None:
-        return result
-    row = dict(base_row(config, method, args), wall_s=time.perf_counter() - t0)
-    if err is not None:
-        log(f"  {config} | {method} | child error:\n{err}")
-        row["status"] = "error: " + err.splitlines()[0][:160]
-    elif p.exitcode not in (None, 0, -15):
-        row["status"] = f"crashed (exit code {p.exitcode}) in the {where}"
-    else:
-        secs = args.run_timeout_s if limit_by == "--run-timeout-s" else args.first_timeout_s
-        row["status"] = f"timeout: killed after {limit_by} {secs:g} s in the {where}"
+    def deadline(where, since, t0):
+        end, limit_by = t0 + args.run_timeout_s, "--run-timeout-s"
+        if where == "first frame" and 0 < args.first_timeout_s and since + args.first_timeout_s < end:
+            end, limit_by = since + args.first_timeout_s, "--first-timeout-s"
+        return end, limit_by
+    run = common.run_in_child(_child, (config, method, args, cache_dir), deadline)
+    if run.result is not None:
+        return run.result
+    row = dict(base_row(config, method, args), wall_s=run.seconds)
+    if run.err is not None:
+        log(f"  {config} | {method} | child error:\n{run.err}")
+    row["status"] = run.status({"--run-timeout-s": args.run_timeout_s, "--first-timeout-s": args.first_timeout_s})
     return row, [], {}
 
 

@@ -391,48 +391,13 @@ def _child(spec, queue):
 def run_isolated(spec, timeout_s: float, log=common.progress) -> dict:
     """:func:`run_config` in a fresh (spawned) process given ``timeout_s`` seconds:
     its row, or a row with the settings and a status saying what went wrong."""
-    import multiprocessing as mp
-    import queue as _queue
-    ctx = mp.get_context("spawn")
-    q = ctx.Queue()
-    p = ctx.Process(target=_child, args=(spec, q), daemon=True)
-    t0 = time.perf_counter()
-    p.start()
-    where, result, err = "start-up", None, None
-    try:
-        while result is None and err is None:
-            left = t0 + timeout_s - time.perf_counter()
-            if left <= 0:
-                break
-            try:
-                kind, val = q.get(timeout=min(left, 5.0))
-            except _queue.Empty:
-                if not p.is_alive():
-                    break
-                continue
-            if kind == "phase":
-                where = val
-            elif kind == "result":
-                result = val
-            else:
-                err = val
-    finally:
-        if result is None and p.is_alive():
-            p.terminate()
-        p.join(10.0)
-        if p.is_alive():    # pragma: no cover
-            p.kill()
-            p.join(5.0)
-    if result is not None:
-        return result
-    row = dict(base_row(spec), wall_s=time.perf_counter() - t0)
-    if err is not None:
-        log(f"  {spec['scene']} | max_depth {spec['depth']} | child error:\n{err}")
-        row["status"] = "error: " + err.splitlines()[0][:160]
-    elif p.exitcode not in (None, 0, -15):
-        row["status"] = f"crashed (exit code {p.exitcode}) in the {where}"
-    else:
-        row["status"] = f"timeout: killed after --run-timeout-s {timeout_s:g} s in the {where}"
+    run = common.run_in_child(_child, (spec,), lambda where, since, t0: (t0 + timeout_s, "--run-timeout-s"))
+    if run.result is not None:
+        return run.result
+    row = dict(base_row(spec), wall_s=run.seconds)
+    if run.err is not None:
+        log(f"  {spec['scene']} | max_depth {spec['depth']} | child error:\n{run.err}")
+    row["status"] = run.status({"--run-timeout-s": timeout_s})
     return row
 
 
