@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 import mi_shprod  # noqa: F401
-import drjit as dr
 import mitsuba as mi
 
 from mi_shprod.prt.plan import indirect as plan_ind
