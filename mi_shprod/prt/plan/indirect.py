@@ -144,7 +144,7 @@ def record(cfg, scene, shapes, fps, n_L, channels, cache, eps, shape_hashes, pre
         return IndirectRecord(empty, inputs, tuple(excluded), dynamic, n_I_cap, scene, float(eps))
     # a stable node order (the cache's layout): by shape content, not scene order
     nodes.sort(key=lambda n: shape_hashes[n.index])
-    key = Hasher("indirect", FORMAT, "stop: two bounces, area-weighted", _ind.MAX_BOUNCES, _ind.ALBEDO_SAMPLES, _ind.AUTO_SUBSET,
+    key = Hasher("indirect", FORMAT, "stop: two bounces, area-weighted", "operator 2", _ind.MAX_BOUNCES, _ind.ALBEDO_SAMPLES, _ind.AUTO_SUBSET,
                  sorted((shape_hashes[e.index], bsdf_content_hash(e.shape.bsdf())) for e in static),
                  [(shape_hashes[n.index], n.mode, n.grid, n.glossy) for n in nodes], int(n_L), B, n_I,
                  n_I_cap, cfg.indirect_samples, cfg.tolerance if B is None else None, float(eps),
@@ -163,7 +163,7 @@ def record(cfg, scene, shapes, fps, n_L, channels, cache, eps, shape_hashes, pre
                 r += c
         op = None
         if exact_lights:
-            op = _ind.Operator(**{k: arrays[f"op.{k}"] for k in OPERATOR_FIELDS})
+            op = _ind.Operator.from_arrays({k[3:]: v for k, v in arrays.items() if k.startswith("op.")})
         tr = _ind.IndirectTransfer(tuple(nodes), offsets, tuple(counts), int(n_L), int(meta["n_I"]),
                                    arrays["T"], M if M is not None and M.size else None, rows,
                                    int(meta["bounces"]), tuple(meta["added"]), bool(meta["converged"]),
@@ -175,14 +175,11 @@ def record(cfg, scene, shapes, fps, n_L, channels, cache, eps, shape_hashes, pre
         arrays = {"T": tr.T}
         arrays["M"] = tr.M if tr.M is not None else np.zeros((0,), np.float32)
         if tr.operator is not None:
-            arrays.update({f"op.{k}": getattr(tr.operator, k) for k in OPERATOR_FIELDS})
+            arrays.update({f"op.{k}": v for k, v in tr.operator.to_arrays().items()})
         cache.save(key, arrays, dict(expect, n_I=tr.n_I, bounces=tr.bounces, added=list(tr.added),
                                      converged=tr.converged, n_I_captured=tr.n_I_captured, rays=tr.rays,
                                      hits=tr.hits, seconds=tr.seconds))
     return IndirectRecord(tr, inputs, tuple(excluded), dynamic, n_I_cap, scene, float(eps))
-
-
-OPERATOR_FIELDS = ("P", "N", "gnode", "gmask", "dirs") + _ind.OPERATOR_ARRAYS
 
 
 def _check(channels, nodes, n_L):

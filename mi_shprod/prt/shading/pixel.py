@@ -44,6 +44,7 @@ class Shader:
             self.fields = FieldInputs(plan.dynamic)
         self.has_direct = bool(plan.lighting.direct) or any(e.brdf.dirac for e in plan.shapes)
         self.indirect = plan.indirect      # an IndirectView, or None (max_depth <= 2)
+        self._tables = {}                  # group key -> its shared lobe table (or None)
 
     # ------------------------------------------------------------------ camera rays
     def radiance(self, scene, ray, active=True, vertex=None, aovs=None):
@@ -252,7 +253,14 @@ class Shader:
 
     def _table(self, g):
         """The lobe table the group's points share (every member's BSDF tabulated with
-        the same rows, at an order >= the group's n_ρ), else None (per-point projection)."""
+        the same rows, at an order >= the group's n_ρ), else None (per-point projection);
+        decided once per group and plan."""
+        if g.key not in self._tables:
+            self._tables[g.key] = self._shared_table(g)
+        return self._tables[g.key]
+
+    @staticmethod
+    def _shared_table(g):
         tabs = [e.brdf_record.table for e in g.members]
         t = tabs[0]
         if t is None or t.n < g.n_rho:

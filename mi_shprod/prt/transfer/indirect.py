@@ -150,7 +150,7 @@ class IndirectTransfer:
         C = self.T.shape[0]
         Nn = self.nodes
         s0 = np.zeros((C, Nn))
-        free_src = np.zeros((C, op.free_normal.shape[0]))
+        free_src = np.zeros((C, op.free_recv.size))
         for dl in lights:
             d = np.asarray(dl.direction, dtype=np.float64)
             E = np.broadcast_to(np.asarray(dl.irradiance, dtype=np.float64), (C,))
@@ -168,13 +168,15 @@ class IndirectTransfer:
             snd = x.copy()
             acc = np.zeros(Nn)
             for b in range(1, self.bounces + 1):
-                x = op.bounce(x, c, free_src[c] if b == 1 else None, Nn)
+                x = op.bounce(c, x, free_src[c] if b == 1 else None)
                 acc += x
                 if b < self.bounces:
                     snd += x
             out_nodes[c], senders[c] = acc, snd
         out = {}
-        G = op.gather(senders, free_src, self.n_I) if self.M is not None else None
+        G = None
+        if self.M is not None:
+            G = op.gather(senders[:, :, None], lambda c, i: free_src[c][i][:, None], self.n_I)[..., 0]
         for s, o, n in zip(self.shapes, self.offsets, self.counts):
             if s.glossy and G is not None:
                 r = self.glossy_rows[s.index]
@@ -216,84 +218,107 @@ class IndirectTransfer:
         return out
 
 
-OPERATOR_ARRAYS = ("recv", "dir", "a", "w", "shape", "nbr", "wts", "albedo", "normal")
-
-
-def _empty_hits(C):
-    return {"recv": np.zeros(0, np.int64), "dir": np.zeros(0, np.int64), "a": np.zeros(0), "w": np.zeros(0),
-            "shape": np.zeros(0, np.int64), "nbr": np.zeros((0, 4), np.int32), "wts": np.zeros((0, 4), np.float32),
-            "albedo": np.zeros((0, C), np.float32), "normal": np.zeros((0, 3), np.float32)}
-
-
 @dataclass(frozen=True, eq=False)
 class Operator:
-    """The gathered hits of the nodes (one per ray that hit a surface), kept to
-    bounce the exact lights' light: receiving node ``recv``, direction index ``dir``
-    (of ``dirs``), ``a = w cos/π`` and the rule weight ``w``, the hit shape's node-
-    shape index ``shape`` (−1: none), its 4 sender nodes ``nbr`` and weights ``wts``,
-    the sender's albedo [H, C], the shading normals of the hits on shapes without
-    nodes (``normal``) and the nodes' points ``P`` / normals ``N``; ``gnode``: the
-    glossy row of each node."""
+    """The gathered hits as operators, the one implementation of a bounce and of the
+    glossy gather, for the transfer's matrices (precompute) and for the exact lights'
+    vectors (every frame whose lights changed):
+
+    * ``W[c]`` (CSR [nodes, nodes], :func:`_operators`): a bounce off the senders with
+      nodes, ``W_c[r, s] = Σ_h a_h a_c(h) wts_hs`` (a = w cos/π);
+    * the hits on shapes without nodes (``free_*``: receiving node, a, albedo [H, C],
+      shading normal), which reflect their source once;
+    * the hits of glossy receivers (``g_*``: glossy row, sorted; direction index into
+      ``dirs`` and rule weight w; sender nodes and weights; albedo; index into the
+      free hits or −1), which the gather sums per receiver;
+    * the nodes' points ``P`` and normals ``N`` (the exact lights' shadow rays)."""
     P: np.ndarray
     N: np.ndarray
-    gnode: np.ndarray
-    gmask: np.ndarray
     dirs: np.ndarray
-    recv: np.ndarray
-    dir: np.ndarray
-    a: np.ndarray
-    w: np.ndarray
-    shape: np.ndarray
-    nbr: np.ndarray
-    wts: np.ndarray
-    albedo: np.ndarray
-    normal: np.ndarray
+    nodes: int
+    glossy_rows: int
+    W_indptr: np.ndarray
+    W_indices: np.ndarray
+    W_data: np.ndarray          # [C, nnz]
+    free_recv: np.ndarray
+    free_a: np.ndarray
+    free_albedo: np.ndarray
+    free_normal: np.ndarray
+    g_row: np.ndarray
+    g_dir: np.ndarray
+    g_w: np.ndarray
+    g_nbr: np.ndarray
+    g_wts: np.ndarray
+    g_albedo: np.ndarray
+    g_free: np.ndarray
 
-    @property
-    def free_normal(self):
-        return self.normal
+    ARRAYS = ("P", "N", "dirs", "W_indptr", "W_indices", "W_data", "free_recv", "free_a", "free_albedo",
+              "free_normal", "g_row", "g_dir", "g_w", "g_nbr", "g_wts", "g_albedo", "g_free")
 
     @property
     def nbytes(self) -> int:
-        return int(sum(getattr(self, k).nbytes for k in ("P", "N", "gnode", "gmask", "recv", "dir", "a", "w",
-                                                          "shape", "nbr", "wts", "albedo", "normal")))
+        return int(sum(getattr(self, k).nbytes for k in self.ARRAYS))
 
-    def _at_hits(self, x):
-        """Per hit, the blend of the node values ``x`` [nodes] at its sender nodes (0
-        on hits without nodes)."""
-        noded = self.shape >= 0
-        v = np.zeros(self.recv.size)
-        v[noded] = np.sum(self.wts[noded] * x[self.nbr[noded]], axis=1)
-        return v
+    def to_arrays(self) -> dict:
+        """Its arrays (for the disk cache), :meth:`from_arrays` reads them back."""
+        return {**{k: getattr(self, k) for k in self.ARRAYS},
+                "sizes": np.array([self.nodes, self.glossy_rows], np.int64)}
 
-    def bounce(self, x, c, free_src, nodes):
-        """One bounce of the node radiances-per-albedo ``x`` [nodes] for channel c:
-        ``Σ_h a_h a_c(h) x(h)`` per receiving node, plus the hits without nodes when
-        ``free_src`` (their unshadowed source, per such hit) is given."""
-        v = self._at_hits(x)
-        if free_src is not None and free_src.size:
-            v[self.shape < 0] = free_src
-        return np.bincount(self.recv, weights=self.a * self.albedo[:, c] * v, minlength=nodes)
+    @classmethod
+    def from_arrays(cls, arrays: dict):
+        nodes, rows = (int(x) for x in arrays["sizes"])
+        return cls(nodes=nodes, glossy_rows=rows, **{k: arrays[k] for k in cls.ARRAYS})
 
-    def gather(self, senders, free_src, n_I):
-        """The glossy receivers' incident SH [C, glossy nodes, n_I²] of the senders'
-        radiance-per-albedo ``senders`` [C, nodes] (and the hits without nodes'
-        ``free_src``)."""
-        C = senders.shape[0]
-        nG = int(self.gmask.sum())
-        out = np.zeros((C, nG, n_I * n_I))
-        sel = np.nonzero(self.gmask[self.recv])[0]
-        if not sel.size:
+    def bounce(self, c, x, free_src=None):
+        """One bounce for channel c of the senders' radiance-per-albedo ``x`` ([nodes]
+        or [nodes, k]); ``free_src`` ([free hits] or [free hits, k]): the hits without
+        nodes reflect it too (a first bounce)."""
+        import scipy.sparse as sp
+        W = sp.csr_matrix((self.W_data[c], self.W_indices, self.W_indptr), shape=(self.nodes, self.nodes))
+        out = W @ x
+        if free_src is not None and self.free_recv.size:
+            R = sp.csr_matrix((self.free_a * self.free_albedo[:, c], (self.free_recv, np.arange(self.free_recv.size))),
+                              shape=(self.nodes, self.free_recv.size))
+            out = out + R @ free_src
+        return out
+
+    def gather(self, senders, free_value, order, rows_of=None):
+        """The glossy receivers' incident SH: float32 [C, len(rows_of), order², k] of the
+        senders' radiance-per-albedo ``senders`` [C, nodes, k] (``free_value(c, i)``:
+        the source [len(i), k] of the hits without nodes ``i``); ``rows_of``: sorted
+        glossy rows (default all). The outer products w_h y(ω_h) ⊗ a_c(h) T(h) of the
+        hits, summed per receiver, in pieces of hits (bounded memory)."""
+        import scipy.sparse as sp
+        C, k = senders.shape[0], senders.shape[2]
+        rows_of = np.arange(self.glossy_rows) if rows_of is None else np.asarray(rows_of)
+        o2 = order * order
+        out = np.zeros((C, rows_of.size, o2, k), np.float32)
+        remap = np.full(self.glossy_rows, -1, np.int64)
+        remap[rows_of] = np.arange(rows_of.size)
+        s = np.nonzero(remap[self.g_row] >= 0)[0] if self.g_row.size else np.zeros(0, np.int64)
+        if not s.size:
             return out
-        rows = self.gnode[self.recv[sel]]
-        Y = eval_sh(n_I, self.dirs[self.dir[sel]]) * self.w[sel][:, None]
-        for c in range(C):
-            v = self._at_hits(senders[c])
-            if free_src.size:
-                v[self.shape < 0] = free_src[c]
-            val = (self.albedo[:, c] * v)[sel]
-            for i in range(n_I * n_I):
-                out[c, :, i] = np.bincount(rows, weights=Y[:, i] * val, minlength=nG)
+        rr_all = remap[self.g_row[s]]                       # sorted: hits come by receiver
+        Yw = eval_sh(order, self.dirs)                       # [S, order²]
+        piece = 1 << 18
+        for h0 in range(0, s.size, piece):
+            sp_ = s[h0:h0 + piece]
+            rr = rr_all[h0:h0 + piece]
+            r0, r1 = int(rr[0]), int(rr[-1]) + 1
+            y = Yw[self.g_dir[sp_]] * self.g_w[sp_][:, None]               # [h, order²]
+            # Q[(r, i), h] = w_h y_i(ω_h): M_c[r, i, :] = Σ_h Q[(r, i), h] a_c(h) T(h)
+            Q = sp.csr_matrix((y.ravel(), (np.repeat(rr - r0, o2) * o2 + np.tile(np.arange(o2), sp_.size),
+                                           np.repeat(np.arange(sp_.size), o2))), shape=((r1 - r0) * o2, sp_.size))
+            # the blend of each hit's sender nodes (0 on hits without nodes: weights 0)
+            blend = sp.csr_matrix((self.g_wts[sp_].ravel(), (np.repeat(np.arange(sp_.size), 4),
+                                                             self.g_nbr[sp_].ravel())), shape=(sp_.size, self.nodes))
+            fr = self.g_free[sp_]
+            for c in range(C):
+                Bh = blend @ senders[c]                                     # [h, k]
+                if (fr >= 0).any():
+                    Bh[fr >= 0] = free_value(c, fr[fr >= 0])
+                Bh *= self.g_albedo[sp_, c][:, None]
+                out[c, r0:r1] += (Q @ Bh).reshape(r1 - r0, o2, k)
         return out
 
 
@@ -312,6 +337,24 @@ def _node_areas(node_shapes, pts):
             total = float(np.asarray(ns.shape.surface_area()).reshape(-1)[0])
             out.append(np.full(P.shape[0], total / max(P.shape[0], 1)))
     return np.concatenate(out) if out else np.zeros(0)
+
+
+def _operator(cat, P, Nn, dirs, gmask, C) -> Operator:
+    """The :class:`Operator` of the gathered hits ``cat`` (sorted by receiver)."""
+    noded = cat["shape"] >= 0
+    free = ~noded
+    W = _operators(cat, noded, P.shape[0], C)
+    gsel = np.nonzero(gmask[cat["recv"]])[0]
+    free_index = np.cumsum(free) - 1                          # hit -> its index among the free hits
+    gnode = np.cumsum(gmask) - 1                              # node -> its glossy row
+    return Operator(
+        P=P.astype(np.float32), N=Nn.astype(np.float32), dirs=dirs, nodes=int(P.shape[0]),
+        glossy_rows=int(gmask.sum()), W_indptr=W[0].indptr, W_indices=W[0].indices,
+        W_data=np.stack([w.data for w in W]) if W else np.zeros((C, 0)),
+        free_recv=cat["recv"][free], free_a=cat["a"][free], free_albedo=cat["albedo"][free],
+        free_normal=cat["normal"], g_row=gnode[cat["recv"][gsel]].astype(np.int32), g_dir=cat["dir"][gsel],
+        g_w=cat["w"][gsel], g_nbr=cat["nbr"][gsel], g_wts=cat["wts"][gsel], g_albedo=cat["albedo"][gsel],
+        g_free=np.where(free[gsel], free_index[gsel], -1).astype(np.int64))
 
 
 def _operators(cat, noded, nodes, C, block: int = 1 << 21):
@@ -457,8 +500,9 @@ def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: f
     channels; those bounces included) or :data:`MAX_BOUNCES`. ``n_I``: the glossy receivers' order (None: auto, the
     smallest capturing ``1 − tolerance`` of the energy of M over a subset of glossy
     nodes, at most ``n_I_cap``). ``samples``: directions of the full-sphere rule
-    (half of them cast per node, those above its horizon)."""
-    import scipy.sparse as sp
+    (half of them cast per node, those above its horizon). ``keep_operator``: keep
+    the :class:`Operator` (the exact lights' bounces, :meth:`IndirectTransfer.exact_light`);
+    ``keep_direct``: keep T_0 in ``extra`` (for tests)."""
     t0 = time.perf_counter()
     rule = _vis.SphereRule(1, samples)
     dirs, wdir = rule.dirs, rule.weights
@@ -509,17 +553,11 @@ def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: f
     area = _node_areas(node_shapes, pts)
     T_ind = np.zeros((C, Nnodes, k), np.float32)
     senders = np.zeros((C, Nnodes, k), np.float32) if glossy_idx else None   # Σ_{b<B} T_b (glossy input)
-    Tu, free = None, None
-    if H:
-        noded = cat["shape"] >= 0
-        free = ~noded
-        if free.any():                                              # unshadowed senders without nodes
-            Tu = _brdf.diffuse_lobe(n_L, cat["normal"].astype(np.float64))
-        W = _operators(cat, noded, Nnodes, C)
-        U = np.zeros((C, Nnodes, k))
-        if Tu is not None:
-            for c in range(C):
-                np.add.at(U[c], cat["recv"][free], (cat["a"] * cat["albedo"][:, c])[free][:, None] * Tu)
+    Tu = None
+    op = _operator(cat, P, Nn, dirs, gmask, C) if H else None
+    if op is not None and op.free_recv.size:                  # unshadowed senders without nodes
+        Tu = _brdf.diffuse_lobe(n_L, op.free_normal.astype(np.float64))
+    del cat                                                   # the operator holds what is needed
 
     def size(T):                                                    # area-weighted norm
         return float(np.sqrt(np.sum(area[:, None] * T * T)))
@@ -531,7 +569,7 @@ def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: f
     b = 0
     while H:
         b += 1
-        Tb = [W[c] @ Tb[c] + (U[c] if b == 1 else 0.0) for c in range(C)]
+        Tb = [op.bounce(c, Tb[c], Tu if b == 1 else None) for c in range(C)]
         for c in range(C):
             acc[c] += Tb[c]
         added.append(max(size(t) for t in Tb) / norm0)
@@ -558,50 +596,13 @@ def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: f
         for i in glossy_idx:
             grows[node_shapes[i].index] = row
             row += counts[i]
-        gnode = np.cumsum(gmask) - 1                            # global node -> glossy row
         nG = int(gmask.sum())
-        sel = np.zeros(0, np.int64)
-        if H:
-            sel = np.nonzero(gmask[cat["recv"]])[0]
 
         def incident(order, rows_of):
-            """M [C, len(rows_of), order², k] for the glossy rows ``rows_of`` (sorted): the
-            outer products y(ω_h) w_h ⊗ a_c(h) T(h) of the hits, summed per receiver."""
-            want = np.zeros(nG, bool)
-            want[rows_of] = True
-            out = np.zeros((C, rows_of.size, order * order, k), np.float32)
-            if not sel.size:
-                return out
-            s = sel[want[gnode[cat["recv"][sel]]]]
-            if not s.size:
-                return out
-            remap = np.full(nG, -1, np.int64)
-            remap[rows_of] = np.arange(rows_of.size)
-            rr_all = remap[gnode[cat["recv"][s]]]                # sorted: hits come by receiver
-            fi = np.nonzero(free)[0]
-            o2 = order * order
-            Yw = eval_sh(order, dirs)                                      # [S, order²]
-            piece = 1 << 18                                               # hits per piece: bounded memory
-            for h0 in range(0, s.size, piece):
-                sp_ = s[h0:h0 + piece]
-                rr = rr_all[h0:h0 + piece]
-                r0, r1 = int(rr[0]), int(rr[-1]) + 1                      # hits come sorted by receiver
-                y = Yw[cat["dir"][sp_]] * cat["w"][sp_][:, None]          # [h, order²]
-                # Q[(r, i), h] = w_h y_i(ω_h): M_c[r, i, :] = Σ_h Q[(r, i), h] a_c(h) T(h)
-                Q = sp.csr_matrix((y.ravel(), ((np.repeat(rr - r0, o2) * o2 + np.tile(np.arange(o2), sp_.size)),
-                                               np.repeat(np.arange(sp_.size), o2))),
-                                  shape=((r1 - r0) * o2, sp_.size))
-                nd = cat["shape"][sp_] >= 0
-                # the blend of each hit's sender nodes (0 on hits without nodes: weights 0)
-                blend = sp.csr_matrix((cat["wts"][sp_].ravel(), (np.repeat(np.arange(sp_.size), 4),
-                                                                  cat["nbr"][sp_].ravel())), shape=(sp_.size, Nnodes))
-                for c in range(C):
-                    Bh = blend @ senders[c]                                   # [h, k]
-                    if (~nd).any():
-                        Bh[~nd] = Tu[np.searchsorted(fi, sp_[~nd])]
-                    Bh *= cat["albedo"][sp_, c][:, None]
-                    out[c, r0:r1] += (Q @ Bh).reshape(r1 - r0, o2, k)
-            return out
+            """M [C, len(rows_of), order², k] of the glossy rows ``rows_of``."""
+            if op is None:
+                return np.zeros((C, len(rows_of), order * order, k), np.float32)
+            return op.gather(senders, lambda c, i: Tu[i], order, rows_of)
         if n_I is None:
             sub = np.unique(np.linspace(0, nG - 1, min(nG, AUTO_SUBSET)).astype(np.int64))
             Ms = incident(n_I_cap, sub)
@@ -611,11 +612,8 @@ def precompute(scene, node_shapes, n_L: int, channels: int, samples: int, eps: f
             nI, captured, _ = _spectra.order_from_spectrum(bands, bands.sum(), tolerance, n_I_cap)
         nI = max(1, min(int(nI), int(n_I_cap)))
         M = incident(nI, np.arange(nG))
-    op = None
-    if keep_operator:
-        op = Operator(P=P.astype(np.float32), N=Nn.astype(np.float32), gnode=np.cumsum(gmask) - 1 if glossy_idx
-                      else np.zeros(0, np.int64), gmask=gmask, dirs=dirs, **({k: cat[k] for k in OPERATOR_ARRAYS}
-                                                                             if H else _empty_hits(C)))
+    if not keep_operator:
+        op = None
     return IndirectTransfer(
         operator=op,
         shapes=tuple(node_shapes), offsets=offsets, counts=counts, n_L=n_L, n_I=nI if glossy_idx else 0,
