@@ -51,7 +51,8 @@ Lighting: an ``envmap``, ``constant`` or ``sunsky`` environment through SH, and
 what SH cannot carry shaded exactly at each hit with a shadow ray and
 ``bsdf.eval`` (``mi_shprod.prt.lighting.direct``): ``directional`` lights,
 ``sunsky``'s sun, an envmap's compact sun where SH cannot carry it
-(``sun_threshold``, ``auto`` by default), and the mirror term of Dirac coatings
+(``sun_threshold``, ``auto`` by default; a lobe wider than 10°, up to 30°, by
+sampling its pixels), and the mirror term of Dirac coatings
 such as ``plastic``'s. Local lights (``point``, ``spot``, ``projector``,
 ``area`` on any shape) are shaded by emitter sampling as
 ``direct`` does (``mi_shprod.prt.lighting.local``): one exact shadow ray for a

@@ -83,8 +83,12 @@ def test_envmap_sun_detection_finds_the_disk_and_its_irradiance():
     np.testing.assert_allclose(light.irradiance, expect, rtol=0.02)
     # the filled map has no sun left: its brightest pixel is sky
     assert np.array(mi.traverse(sub)["data"]).max() < 5.0
-    # a broad bright region is not a sun: left in SH, with the reason
-    broad, _ = sharp_sky(radius=25.0, sun=100.0)
+    # a region wider than a sun is sampled (a LobeLight); wider than a lobe, left in
+    # SH with the reason
+    wide, _ = sharp_sky(radius=25.0, sun=100.0)
+    _, light1, _ = DI.envmap_sun(mi.load_dict({"type": "envmap", "bitmap": mi.Bitmap(wide)}), 50.0, 3)
+    assert isinstance(light1, DI.LobeLight)
+    broad, _ = sharp_sky(radius=DI.LOBE_MAX_RADIUS + 5, sun=100.0)
     sub2, light2, note2 = DI.envmap_sun(mi.load_dict({"type": "envmap", "bitmap": mi.Bitmap(broad)}), 50.0, 3)
     assert sub2 is None and light2 is None and "not compact" in note2
     # and a soft sky has none

@@ -80,9 +80,12 @@ def test_auto_leaves_a_band_limited_map_in_sh(monkeypatch):
     assert calls == []                                            # nothing was even looked for
     # an explicit order that captures it: no split either; one that does not: tried, no lobe
     assert LG.project_lighting(_file_scene("env_bl5.exr"), order=5).sun_auto is None
+    # one that does not: tried; its brightest region (within LOBE_MAX_RADIUS) is split
+    # off and sampled, since SH at order 3 gets less of the map right without it
     L3 = LG.project_lighting(_file_scene("env_bl5.exr"), order=3)
-    assert not L3.direct and L3.sun_auto is not None and not L3.sun_auto["split"]
-    assert "no split" in L3.split_note and "not compact" in L3.sun_auto["why"] and calls == [10.0]
+    assert L3.sun_auto is not None and L3.sun_auto["split"] and calls == [10.0]
+    assert len(L3.direct) == 1 and isinstance(L3.direct[0], DI.LobeLight)
+    assert L3.sun_auto["after"] > L3.sun_auto["before"] and "sampled its pixels" in L3.split_note
 
 
 def test_auto_with_an_explicit_light_order_splits_where_that_order_cannot_carry_the_sun():
@@ -134,13 +137,59 @@ def test_a_map_just_reaching_the_tolerance_is_not_split_one_just_below_is():
             assert L.sun_auto["split"] and L.sun_auto["after"] > k > L.sun_auto["before"]
 
 
-def test_a_wide_bright_lobe_stays_in_sh_and_the_warning_says_why():
-    """A bright region 18.7 degrees in radius (a cathedral window) is no sun: auto
-    leaves it in SH, and the lighting-energy warning gives the reason."""
-    sc = mi.load_dict({"type": "scene",
-                       "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8}},
-                       "env": {"type": "envmap", "bitmap": mi.Bitmap(_sky(radius=18.7, sun=100.0))},
-                       "ball": {"type": "sphere", "to_world": mi.ScalarTransform4f().translate([0, 0, 4])}})
+def _wide_scene(radius=18.7, sun=100.0, res=(8, 8)):
+    T = mi.ScalarTransform4f
+    return mi.load_dict({"type": "scene",
+                         "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": res[0],
+                                                                      "height": res[1]}},
+                         "env": {"type": "envmap", "bitmap": mi.Bitmap(_sky(radius=radius, sun=sun))},
+                         "ball": {"type": "sphere", "to_world": T().translate([0, 0, 4])}})
+
+
+def test_a_wide_bright_lobe_is_split_off_and_sampled_and_the_summary_says_so():
+    """A bright region 18.7 degrees in radius (a cathedral window) is too wide for one
+    direction and too sharp for SH: auto splits it off as a LobeLight of its pixels."""
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False, "progress": False})
+    integ.prepare_scene(_wide_scene())
+    L = integ.state.lighting
+    assert L.sun_auto["split"] and len(L.direct) == 1
+    lobe = L.direct[0]
+    assert isinstance(lobe, DI.LobeLight) and DI.SUN_MAX_RADIUS < lobe.radius_deg <= DI.LOBE_MAX_RADIUS
+    # its centroid is the window's centre; its power is the pixels' (one pmf, sum 1)
+    assert float(lobe.direction @ SUN) > math.cos(math.radians(1.0))
+    np.testing.assert_allclose(lobe.irradiance, lobe.power.sum(0))
+    assert abs(lobe.pmf.sum() - 1) < 1e-12 and (lobe.pmf >= 0).all()
+    # the nodes' stratified set: its channel sums add up to the lobe's power exactly
+    d, w = lobe.node_samples(16)
+    assert d.shape == (16, 3) and np.allclose(np.linalg.norm(d, axis=1), 1)
+    np.testing.assert_allclose(w.sum(), lobe.power.sum(), rtol=1e-10)
+    # the energy counted as captured is the lobe's own SH energy, below a point light's
+    assert 0 < lobe.sh_energy(12) < DI.DirectLight(lobe.direction, lobe.irradiance, "x").sh_energy(12)
+    s = integ.last_summary
+    assert "sampled its pixels" in s and "sampled over its" in s and "WARNING: lighting" not in s
+
+
+def test_the_lobe_size_rules_at_their_boundaries(monkeypatch):
+    """One direction up to SUN_MAX_RADIUS, sampled up to LOBE_MAX_RADIUS, SH beyond:
+    moving either limit just past the lobe's measured radius flips the outcome."""
+    img = _sky(radius=18.7, sun=100.0)
+    sc = _env_scene(img)
+    em = sc.environment()
+    _, light, _ = DI.envmap_sun(em, 50.0, 3)
+    r = light.radius_deg
+    monkeypatch.setattr(DI, "SUN_MAX_RADIUS", r + 1e-6)
+    _, point, _ = DI.envmap_sun(em, 50.0, 3)
+    assert type(point) is DI.DirectLight and abs(point.radius_deg - r) < 1e-9
+    np.testing.assert_allclose(point.irradiance, light.irradiance, rtol=1e-9)
+    monkeypatch.setattr(DI, "SUN_MAX_RADIUS", r - 1e-6)
+    assert isinstance(DI.envmap_sun(em, 50.0, 3)[1], DI.LobeLight)
+    monkeypatch.setattr(DI, "LOBE_MAX_RADIUS", r - 1e-6)
+    sub, none, why = DI.envmap_sun(em, 50.0, 3)
+    assert sub is None and none is None and "not compact" in why
+
+
+def test_a_bright_region_wider_than_the_lobe_limit_stays_in_sh_and_the_warning_says_why():
+    sc = _wide_scene(radius=DI.LOBE_MAX_RADIUS + 8)
     integ = mi.load_dict({"type": "shprt", "max_depth": 2, "cache": False, "progress": False})
     integ.prepare_scene(sc)
     L = integ.state.lighting
@@ -207,3 +256,57 @@ def test_default_settings_match_path_under_a_sunny_sky():
     assert abs(m["mean_err"]) < 0.01 + 3 * m["mean_se"], m
     assert "sun_threshold: auto:" in integ.summary() and "WARNING: lighting" not in integ.summary()
     assert out["zero"][0]["excess"] > 4.0, out["zero"][0]["excess"]
+
+
+@pytest.mark.parametrize("depth", [2, -1])
+def test_a_sampled_lobe_renders_like_path(depth):
+    """The cathedral window: within 2x path's noise at max_depth 2 and at all bounces
+    (its bounced light through the nodes' stratified pixels), where SH alone (0) is
+    far off (its shadow blurs away)."""
+    from mi_shprod import validation as V
+    img = _sky(radius=18.7, sun=100.0)
+    scene = _ball_scene()
+    params = mi.traverse(scene)
+    params["env.data"] = _with_wrap(img)
+    params.update()
+    mask = V.shape_map(scene).interior
+    ref = V.reference(scene, spp=256, seeds=4, max_depth=depth, cache=False)
+    out = {}
+    for label, props in (("auto", {}), ("zero", {"sun_threshold": 0.0})):
+        integ = mi.load_dict({"type": "shprt", "max_depth": depth, "cache": False, "progress": False,
+                              "visibility_samples": 1024, **props})
+        out[label] = V.compare(V.prt_estimate(scene, integ, spp=4, seeds=range(2)), ref, mask), integ
+    m, integ = out["auto"]
+    assert isinstance(integ.state.lighting.direct[0], DI.LobeLight)
+    assert m["excess"] < 2.0, m["excess"]
+    assert abs(m["mean_err"]) < 0.01 + 3 * m["mean_se"], m
+    assert out["zero"][0]["excess"] > 4.0, out["zero"][0]["excess"]
+
+
+def _with_wrap(img):
+    """An envmap bitmap as Mitsuba 3.9's ``data`` parameter holds it (a wrap column each side)."""
+    a = np.asarray(img, np.float32)
+    return mi.TensorXf(np.concatenate([a[:, -1:], a, a[:, :1]], axis=1))
+
+
+def test_relight_turns_a_sampled_lobe_with_the_map():
+    """A rotated map turns the lobe's pixels (LobeLight.transformed): the relit frame
+    equals a fresh render of the rotated scene (same samples, same pixels)."""
+    scene = _ball_scene()
+    params = mi.traverse(scene)
+    params["env.data"] = _with_wrap(_sky(radius=18.7, sun=100.0))
+    params.update()
+    props = {"type": "shprt", "max_depth": 2, "cache": False, "progress": False, "light_order": 8,
+             "visibility_order": 6}
+    integ = mi.load_dict(props)
+    mi.render(scene, integrator=integ, spp=2)
+    assert isinstance(integ.state.lighting.direct[0], DI.LobeLight)
+    params["env.to_world"] = mi.Transform4f().rotate([0, 0, 1], 50) @ params["env.to_world"]
+    params.update()
+    relit = np.array(mi.render(scene, integrator=integ, spp=2))
+    assert integ.state.changes.lighting.relit
+    fresh_integ = mi.load_dict(props)
+    fresh = np.array(mi.render(scene, integrator=fresh_integ, spp=2))
+    a, b = integ.state.lighting.direct[0], fresh_integ.state.lighting.direct[0]
+    np.testing.assert_allclose(a.directions, b.directions, atol=1e-5)
+    np.testing.assert_allclose(relit, fresh, rtol=2e-3, atol=2e-3 * fresh.max())

@@ -15,13 +15,24 @@ practice the two are split (:func:`mi_shprod.prt.lighting.projection.project_lig
 * ``envmap`` with ``sun_threshold = s > 0``: the **brightest compact lobe** is pulled
   out. Detection: pixel luminance Y (Rec. 709 weights); if ``max Y > s · median Y``,
   the lobe is the set of pixels with ``Y > s · median Y`` connected (8-neighbours,
-  periodic in azimuth) to the brightest one, provided it spans at most
-  ``SUN_MAX_RADIUS`` degrees around its centroid (else it is not compact and stays in
-  SH, with a note). Its pixels are replaced by the median of the pixels bordering
-  it (the sky behind the sun) in the map that SH projects; the direct light gets
-  the direction of the lobe's luminance-weighted centroid and the irradiance
-  ``Σ (L_p − L_fill) w_p`` (``w_p``: the pixel's solid-angle weight under Mitsuba's
-  bilinear lookup, rows at θ = jπ/(H−1)).
+  periodic in azimuth) to the brightest one, provided it covers at most the solid
+  angle of a cap of ``LOBE_MAX_RADIUS`` degrees and spans at most that around its
+  centroid (else it is not compact and stays in SH, with a note). Its pixels are
+  replaced by the median of the pixels bordering it (the sky behind the sun) in the
+  map that SH projects; what is taken out is the excess ``(L_p − L_fill) w_p`` of
+  each pixel (``w_p``: the pixel's solid-angle weight under Mitsuba's bilinear
+  lookup, rows at θ = jπ/(H−1)). How the lobe is shaded depends on its size:
+
+  - within ``SUN_MAX_RADIUS`` of its centroid: one :class:`DirectLight` toward the
+    luminance-weighted centroid with the irradiance ``Σ (L_p − L_fill) w_p`` (a sun:
+    hard shadows, noise-free);
+  - wider, up to ``LOBE_MAX_RADIUS`` (a window, a bright patch of overcast sky): a
+    :class:`LobeLight`, the excess pixels themselves as a light shaded by sampling:
+    ``emitter_samples`` directions per camera sample, each a pixel drawn with
+    probability ∝ its excess luminance power, a shadow ray and ``bsdf.eval`` toward
+    it, weighted by its power / probability (unbiased for the lobe: its penumbrae
+    are the reference's, where one direction would give a hard shadow, and SH at
+    ``max_order`` would blur them away).
 * ``envmap`` with ``sun_threshold = auto`` (the default), the rule in one place
   (applied by :func:`~mi_shprod.prt.lighting.projection.project_lighting`):
 
@@ -33,8 +44,7 @@ practice the two are split (:func:`mi_shprod.prt.lighting.projection.project_lig
      validated on scene (a, sky); 20 and 10 catch a hazy or low sun that SH still
      cannot carry; a lower threshold only grows the lobe, so the ladder stops at the
      first one the peak passes), and the lobe is detected as above (compact: within
-     ``SUN_MAX_RADIUS``, at most 2 % of the pixels; a wider bright region stays in SH
-     with the reason);
+     ``LOBE_MAX_RADIUS``; a wider bright region stays in SH with the reason);
   3. the filled map is projected, and the split is kept only if it improves the
      fraction of the lighting's energy the image gets right
      (:func:`captured_with_lights`: the SH part's captured energy with the lights
@@ -47,7 +57,10 @@ At render time (:mod:`mi_shprod.prt.shading.direct`, at every camera hit of both
 shading sites) a direct light adds ``V(x, ω_s) · f(x, ω_o, ω_s) cos θ_s · E``
 with a shadow ray toward ω_s and ``bsdf.eval`` (which includes the cosine), as
 Mitsuba's own direct-lighting integrators do: hard shadows of a point-like sun (a real 0.5° sun gives a
-penumbra ~1 % of the occluder distance wide).
+penumbra ~1 % of the occluder distance wide); a :class:`LobeLight` adds the mean
+of that over its sampled directions. The bounced light of both enters through the
+interreflection nodes (:meth:`DirectLight.node_samples`: the one direction, or a
+stratified set of :data:`NODE_SAMPLES` pixels of a lobe).
 
 Dirac lobes: a BSDF with a smooth (Dirac) reflection beside its other lobes, e.g.
 ``plastic``'s coating, adds the mirror term ``w · L_env(ω_r) · V(x, ω_r)`` at
@@ -66,7 +79,9 @@ from .emitters import emitter_scale, eval_radiance, to_world_matrix
 from ...geometry import envmap_angles, envmap_directions
 from ...quadrature import gauss_legendre_01, sphere_rule
 
-SUN_MAX_RADIUS = 10.0      # degrees: a lobe wider than this is not a 'sun'
+SUN_MAX_RADIUS = 10.0      # degrees: up to this a lobe is shaded as one direction (a 'sun')
+LOBE_MAX_RADIUS = 30.0     # degrees: up to this a wider lobe is split off and sampled (LobeLight)
+NODE_SAMPLES = 64          # a LobeLight's directions per interreflection node (stratified)
 AUTO_THRESHOLDS = (50.0, 20.0, 10.0)   # sun_threshold = auto: × the median luminance, tried in turn
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
@@ -91,6 +106,73 @@ class DirectLight:
         d = ", ".join(f"{x:+.3f}" for x in self.direction)
         r = f", radius {self.radius_deg:.2f} deg" if self.radius_deg > 0 else ""
         return f"{self.source}: direction ({d}), irradiance ({e}){r}{self.detail}"
+
+    def node_samples(self):
+        """``(directions [K, 3], irradiances [K, C])`` whose sum stands for the light at
+        an interreflection node: the one direction."""
+        return self.direction[None, :], self.irradiance[None, :]
+
+    def sh_energy(self, n: int) -> float:
+        """Energy of the light's order-n SH projection, summed over channels: a
+        direction d of irradiance E has coefficients E·y_lm(d), whose order-n
+        truncation has energy E² Σ_{l<n} Σ_m y_lm(d)² = E² n² / (4π)."""
+        return float((self.irradiance ** 2).sum()) * n * n / (4.0 * math.pi)
+
+
+class LobeLight(DirectLight):
+    """A bright lobe too wide for one direction, shaded by sampling its pixels
+    (module docstring): unit ``directions`` [P, 3] (world), per-pixel ``power``
+    [P, C] (excess radiance × solid-angle weight × the emitter's scale) and the
+    sampling probabilities ``pmf`` [P] (∝ the pixel's power summed over channels,
+    sum 1; a pixel of probability 0 has no power).
+    ``direction`` / ``irradiance``: the centroid and the total power (what the
+    summary and the change detection read)."""
+
+    def __init__(self, directions, power, pmf, source, radius_deg, detail=""):
+        self.directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        self.power = np.asarray(power, dtype=np.float64).reshape(self.directions.shape[0], -1)
+        pmf = np.asarray(pmf, dtype=np.float64).reshape(-1)
+        self.pmf = pmf / pmf.sum()
+        ex = self.power.sum(1)
+        cen = (self.directions * ex[:, None]).sum(0)
+        super().__init__(cen, self.power.sum(0), source, radius_deg, detail)
+        self._buffers = None
+
+    def transformed(self, R, scale=1.0):
+        R = np.asarray(R, dtype=np.float64)
+        return LobeLight(self.directions @ R.T, self.power * scale, self.pmf, self.source, self.radius_deg,
+                         self.detail)
+
+    def describe(self) -> str:
+        return super().describe() + f"; sampled over its {self.directions.shape[0]} pixels"
+
+    def node_samples(self, k: int = NODE_SAMPLES):
+        """A stratified set of ``k`` pixels (the pmf's quantiles at (i + ½)/k), each
+        weighted by power / (k · pmf): an unbiased, deterministic k-point estimate."""
+        cdf = np.cumsum(self.pmf)
+        idx = np.minimum(np.searchsorted(cdf, (np.arange(k) + 0.5) / k), self.pmf.size - 1)
+        return self.directions[idx], self.power[idx] / (k * self.pmf[idx, None])
+
+    def sh_energy(self, n: int) -> float:
+        """Energy of the lobe's own order-n SH projection ``Σ_p power_p y_lm(d_p)``."""
+        from ...sh import eval_sh
+        c = eval_sh(n, self.directions).T @ self.power          # [n², C]
+        return float((c ** 2).sum())
+
+    def buffers(self, channels: int):
+        """The pixels as Dr.Jit arrays, uploaded once per light: (the directions as
+        a Vector3f source, the weights power/pmf per channel, a
+        ``mi.DiscreteDistribution`` over the pmf)."""
+        if self._buffers is None:
+            import mitsuba as mi
+            p = self.pmf[:, None]
+            w = np.divide(self.power[:, :channels], p, out=np.zeros_like(self.power[:, :channels]), where=p > 0)
+            self._buffers = ([mi.Float(np.ascontiguousarray(self.directions[:, j], dtype=np.float32))
+                              for j in range(3)],
+                             [mi.Float(np.ascontiguousarray(w[:, min(c, w.shape[1] - 1)], dtype=np.float32))
+                              for c in range(channels)],
+                             mi.DiscreteDistribution(mi.Float(np.ascontiguousarray(self.pmf, dtype=np.float32))))
+        return self._buffers
 
 
 # ---------------------------------------------------------------------------- sources
@@ -174,12 +256,14 @@ def _pixel_weights(H, W):
     return out * (2 * math.pi / W), th
 
 
-def _region(Y, seed, thresh):
-    """Pixels with Y > thresh connected (8-neighbours, periodic in φ) to ``seed``."""
+def _region(Y, seed, thresh, wrow, max_area):
+    """Pixels with Y > thresh connected (8-neighbours, periodic in φ) to ``seed``, or
+    None once their solid angle (``wrow``: per row) passes ``max_area``."""
     H, W = Y.shape
     mask = np.zeros_like(Y, dtype=bool)
     stack = [seed]
     mask[seed] = True
+    area = float(wrow[seed[0]])
     while stack:
         i, j = stack.pop()
         for di in (-1, 0, 1):
@@ -188,9 +272,15 @@ def _region(Y, seed, thresh):
                 if 0 <= a < H and not mask[a, b] and Y[a, b] > thresh:
                     mask[a, b] = True
                     stack.append((a, b))
-                    if mask.sum() > 0.02 * H * W:       # not compact: give up early
+                    area += float(wrow[a])
+                    if area > max_area:       # not compact: give up early
                         return None
     return mask
+
+
+def cap_solid_angle(radius_deg: float) -> float:
+    """Solid angle [sr] of a spherical cap of angular radius ``radius_deg``."""
+    return 2.0 * math.pi * (1.0 - math.cos(math.radians(radius_deg)))
 
 
 # ---------------------------------------------------------------- sun_threshold = auto
@@ -214,10 +304,10 @@ def captured_with_lights(captured: float, energy: float, lights, n: int) -> floa
     the SH part's captured fraction ``captured`` of its energy ``energy``, with the
     lights shaded exactly counted as captured at the energy they would have had in SH.
 
-    A directional light of irradiance E has coefficients E·y_lm(d), so its order-n
-    truncation has energy E² Σ_{l<n} Σ_m y_lm(d)² = E² n² / (4π) per channel."""
+    Each light's energy is that of its own order-n projection
+    (:meth:`DirectLight.sh_energy`)."""
     E = float(energy)
-    direct = sum(float((np.asarray(dl.irradiance) ** 2).sum()) for dl in lights) * n * n / (4.0 * math.pi)
+    direct = sum(dl.sh_energy(n) for dl in lights)
     total = E + direct
     if not total > 0:
         return 1.0
@@ -256,11 +346,11 @@ def envmap_sun(emitter, threshold: float, channels: int):
     seed = np.unravel_index(int(np.argmax(Y)), Y.shape)
     if not (Y[seed] > threshold * max(med, 1e-30)):
         return None, None, f"no pixel brighter than sun_threshold × median ({threshold:g} × {med:.3g})"
-    reg = _region(Y, seed, threshold * med)
-    if reg is None:
-        return None, None, ("the pixels brighter than sun_threshold × median cover over 2% of the map: "
-                            "not compact, left in SH")
     wrow, th = _pixel_weights(H, W)
+    reg = _region(Y, seed, threshold * med, wrow, cap_solid_angle(LOBE_MAX_RADIUS))
+    if reg is None:
+        return None, None, (f"the pixels brighter than sun_threshold × median cover more than a "
+                            f"{LOBE_MAX_RADIUS:g} deg cap: not compact, left in SH")
     _, ph = envmap_angles(0, np.arange(W), H, W)
     dirs = envmap_directions(th, ph, _rotation(to_world_matrix(emitter)))
     ring = np.zeros_like(reg)
@@ -277,8 +367,8 @@ def envmap_sun(emitter, threshold: float, channels: int):
         return None, None, "the brightest lobe has no excess over its surroundings"
     cen /= np.linalg.norm(cen)
     radius = math.degrees(float(np.max(np.arccos(np.clip(dirs[reg] @ cen, -1, 1)))))
-    if radius > SUN_MAX_RADIUS:
-        return None, None, (f"the brightest lobe spans {radius:.1f} deg (> {SUN_MAX_RADIUS:g}): not compact, "
+    if radius > LOBE_MAX_RADIUS:
+        return None, None, (f"the brightest lobe spans {radius:.1f} deg (> {LOBE_MAX_RADIUS:g}): not compact, "
                             "left in SH")
     scale = emitter_scale(emitter)
     E = scale * (excess * wp[:, None]).sum(0)
@@ -289,9 +379,16 @@ def envmap_sun(emitter, threshold: float, channels: int):
                         "to_world": _transform(np.asarray(p["to_world"].matrix, dtype=np.float64)),
                         "scale": float(scale)})
     frac = float(np.sum(E[:C]) / max(np.sum(total[:C]), 1e-30))
-    name = f"sun of envmap '{emitter.id()}'" if emitter.id() else "sun of envmap"
-    light = DirectLight(cen, _spectrum(E[:channels] if E.size >= channels else E, channels), name, radius,
-                        f", {int(reg.sum())} pixels, {100 * frac:.1f}% of the map's power")
+    detail = f", {int(reg.sum())} pixels, {100 * frac:.1f}% of the map's power"
+    if radius <= SUN_MAX_RADIUS:
+        name = f"sun of envmap '{emitter.id()}'" if emitter.id() else "sun of envmap"
+        light = DirectLight(cen, _spectrum(E[:channels] if E.size >= channels else E, channels), name, radius,
+                            detail)
+    else:
+        name = f"bright lobe of envmap '{emitter.id()}'" if emitter.id() else "bright lobe of envmap"
+        power = scale * excess * wp[:, None]
+        power = power[:, np.minimum(np.arange(channels), power.shape[1] - 1)]
+        light = LobeLight(dirs[reg], power, power.sum(1), name, radius, detail)
     return sub, light, ""
 
 

@@ -388,8 +388,9 @@ def _auto_sun(em, order, n_pre, tolerance, max_order, lights, C):
             rec["after"] = after = _direct.captured_with_lights(cap2, t2, lights + [sun], n2)
             if _direct.split_improves(before, after):
                 rec["split"] = True
+                how = "sampled its pixels" if isinstance(sun, _direct.LobeLight) else "shaded it exactly"
                 note = (f"{head}: split off the brightest compact lobe (pixels above {s:g} x the median "
-                        f"luminance) and shaded it exactly; the image gets {100 * after:.2f}% of the lighting's "
+                        f"luminance, {sun.radius_deg:.1f} deg) and {how}; the image gets {100 * after:.2f}% of the lighting's "
                         f"energy right with the split (SH at n_L={n2} captures {100 * cap2:.2f}% of the rest, "
                         f"the exact lights counted as captured), {100 * before:.2f}% without")
                 return sub, c2, e2, d2, lights + [sun], note, rec

@@ -326,8 +326,10 @@ TABLE = (
          "Pull the brightest compact lobe (a sun) out of an ``envmap`` and shade it exactly "
          "(a shadow ray and ``bsdf.eval`` per shading point) instead of through SH, where it "
          "would ring: pixels brighter than a threshold × the map's median luminance, "
-         "connected to the brightest one and within 10° of their centre, filled with the sky "
-         "around them (``mi_shprod.prt.lighting.direct``). ``auto``: only where SH at the "
+         "connected to the brightest one, filled with the sky around them "
+         "(``mi_shprod.prt.lighting.direct``): within 10° of their centre one direction (a "
+         "sun), up to 30° its pixels sampled (``emitter_samples`` per camera sample), wider "
+         "left in SH. ``auto``: only where SH at the "
          "lighting's order (``max_order`` for an ``auto`` ``light_order``, else the given "
          "order) cannot capture ``1 − tolerance`` of the map's energy; the threshold is the "
          "first of 50, 20, 10 that the brightest pixel exceeds, and the split is kept only "
@@ -372,7 +374,9 @@ TABLE = (
     Prop("emitter_samples", "|int|", 4, _int(1, 1024),
          "Emitter samples per camera sample for each ``area`` light "
          "(``mi_shprod.prt.lighting.local``): a shadow ray and ``bsdf.eval`` each, as "
-         "``direct``'s emitter sampling; point and spot lights take one exact sample.", "4"),
+         "``direct``'s emitter sampling; point and spot lights take one exact sample. The "
+         "same count of pixels is drawn for an envmap's bright lobe too wide to be one "
+         "direction (``sun_threshold``).", "4"),
     Prop("aovs", "|string|", "", parse_aovs,
          "Optional per-pixel outputs (AOVs), comma separated, added to the film after "
          "the R, G, B (, A) channels in the order given: ``visibility`` (channel "

@@ -140,7 +140,8 @@ class IndirectTransfer:
 
     def exact_light(self, scene, lights, eps: float, local=None) -> dict:
         """The bounced light of the lights shaded exactly (a sun, directional lights:
-        :class:`~mi_shprod.prt.lighting.direct.DirectLight` s; ``local``: the
+        :class:`~mi_shprod.prt.lighting.direct.DirectLight` s, each as its
+        ``node_samples()`` directions; ``local``: the
         irradiance of the point, spot and area lights, a function
         ``(P, N, channels, shadowed) -> [C, len(P)]`` such as
         :func:`mi_shprod.prt.lighting.local.node_irradiance` bound to the lights), per node
@@ -164,16 +165,17 @@ class IndirectTransfer:
             s0 += local(op.P, op.N, C, True) / math.pi
             if op.free_recv.size:
                 free_src += local(op.free_point, op.free_normal, C, False) / math.pi
-        for dl in lights:
-            d = np.asarray(dl.direction, dtype=np.float64)
-            E = np.broadcast_to(np.asarray(dl.irradiance, dtype=np.float64), (C,))
-            cos = op.N.astype(np.float64) @ d
-            lit = cos > 0
-            if lit.any():
-                lit[lit] = ~_shadowed(scene, op.P[lit], op.N[lit], d, eps)
-            s0 += E[:, None] * (np.where(lit, cos, 0.0) / math.pi)[None, :]
-            fc = np.maximum(op.free_normal.astype(np.float64) @ d, 0.0) / math.pi
-            free_src += E[:, None] * fc[None, :]
+        for dl in lights:                       # each light's directions (one, or a lobe's set)
+            for d, E in zip(*dl.node_samples()):
+                d = np.asarray(d, dtype=np.float64)
+                E = np.broadcast_to(np.asarray(E, dtype=np.float64), (C,))
+                cos = op.N.astype(np.float64) @ d
+                lit = cos > 0
+                if lit.any():
+                    lit[lit] = ~_shadowed(scene, op.P[lit], op.N[lit], d, eps)
+                s0 += E[:, None] * (np.where(lit, cos, 0.0) / math.pi)[None, :]
+                fc = np.maximum(op.free_normal.astype(np.float64) @ d, 0.0) / math.pi
+                free_src += E[:, None] * fc[None, :]
         out_nodes = np.zeros((C, Nn))
         senders = np.zeros((C, Nn))
         for c in range(C):
