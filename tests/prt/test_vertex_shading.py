@@ -256,7 +256,9 @@ def test_every_product_method_shades_the_vertices(ico, method):
     group's method: each equals that method's pixel shading next to the vertex, and
     the exact methods agree with each other."""
     scene = mi.load_dict(scene_dict(ico(3), {"type": "roughconductor", "alpha": 0.4}, w=24, h=18))
-    orders = dict(light_order=3, visibility_order=3, brdf_order=3)
+    # sun_threshold 0: at light_order 3 auto would split the map's bright region off
+    # (shaded at the hits, not in the vertex colours this compares)
+    orders = dict(light_order=3, visibility_order=3, brdf_order=3, sun_threshold=0)
     integ = shprt(shading="vertex", method=method, **orders)
     render(scene, integ)
     for name in ("ball", "plane"):
@@ -341,10 +343,20 @@ def test_product_lanes_per_frame_equal_the_vertex_count_independent_of_spp(ico, 
     params["env.scale"] = 2.0
     params.update()
     brighter = render(scene, integ)
-    assert sum(w for _, _, w in rec.take()) == vertices
+    # relit, same camera: the second frame in a row with these inputs keeps the
+    # transfer and takes one dot per vertex instead of a product (shading.relit)
+    assert rec.take() == [] and integ.vertex_frame.dots == vertices
     params["env.scale"] = 1.0
     params.update()
     np.testing.assert_allclose(brighter, 2 * render(scene, integ), rtol=1e-5, atol=1e-6)
+    # without it, every relit frame is a product over the vertices
+    integ = shprt(shading="vertex", relit_transfer=False)
+    render(scene, integ)
+    rec.take()
+    params["env.scale"] = 2.0
+    params.update()
+    render(scene, integ)
+    assert sum(w for _, _, w in rec.take()) == vertices and integ.vertex_frame.dots == 0
 
 
 def test_analytic_shapes_still_shade_per_pixel(monkeypatch):

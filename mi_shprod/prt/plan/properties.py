@@ -371,6 +371,13 @@ TABLE = (
          "one ``dynamic`` shape, with nothing static behind it as seen from the "
          "receivers), else exact. Not ``auto`` by default: the visibility's auto order "
          "follows the environment, and a small light's shadows need more bands.", "exact"),
+    Prop("relit_transfer", "|bool|", True, _bool,
+         "Keep the per-vertex transfer (V ⊗ ρ to the lighting's order) of static "
+         "vertex-shaded groups while only the lighting changes, so relit frames are one "
+         "dot product per vertex instead of a product (exact: the same integral; "
+         "``mi_shprod.prt.shading.relit``). Built on the second frame in a row with the "
+         "same camera, geometry and BSDFs; ``false`` computes the product every frame "
+         "(to measure the product methods themselves).", "|true|"),
     Prop("emitter_samples", "|int|", 4, _int(1, 1024),
          "Emitter samples per camera sample for each ``area`` light "
          "(``mi_shprod.prt.lighting.local``): a shadow ray and ``bsdf.eval`` each, as "

@@ -54,6 +54,7 @@ import numpy as np
 
 from ..transfer import visibility as _vis
 from ..common.device import aligned
+from . import relit as _relit
 
 SITES = ("pixel", "vertex")   # where a shape is shaded: mi_shprod.prt.plan.frame.site
 
@@ -240,6 +241,7 @@ class VertexShader:
     def __init__(self):
         self._geometry = {}
         self._visibility = {}
+        self._transfers = {}      # relit.key -> relit.Transfer (or None: seen once, not built)
         self.frame = None
 
     def prepare(self, shader, scene, sensor, fps=None):
@@ -259,18 +261,31 @@ class VertexShader:
             prev.seconds = 0.0
             return prev
         t0 = time.perf_counter()
-        geo_cache, vis_cache = {}, {}
-        items, lanes = [], 0
+        geo_cache, vis_cache, tr_cache = {}, {}, {}
+        items, lanes, dots = [], 0, 0
         for g in groups:
             gkey = tuple(state.fps.geometry[e.index] for e in g.members)
             geo = self._geometry.get(gkey) or _Geometry(g.members)
             geo_cache[gkey] = geo
             V = self._group_visibility(g, vis_cache)
-            colours = _shade_vertices(shader, g, geo, V, cam, _group_indirect(shader, g))
+            ind = _group_indirect(shader, g)
+            tr = None
+            if _relit.eligible(shader, g, grads):
+                tkey = _relit.key(shader, g, gkey, cam)
+                if tkey in self._transfers:          # the second frame with these inputs: keep T
+                    tr = self._transfers[tkey] or _build_transfer(shader, g, geo, V, cam)
+                tr_cache[tkey] = tr
+            if tr is not None:
+                colours = _relit.shade(tr, shader, g, ind)
+                dots += geo.count
+            else:
+                colours = _shade_vertices(shader, g, geo, V, cam, ind)
             lanes += geo.count
             items += [_Item(e, geo.faces[e.index], colours, geo.offsets[e.index]) for e in g.members]
         self._geometry, self._visibility = geo_cache, vis_cache      # only what this frame used
+        self._transfers = tr_cache
         self.frame = VertexFrame(state, cam, items, lanes, time.perf_counter() - t0, grads)
+        self.frame.dots = dots
         return self.frame
 
     def _group_visibility(self, g, used):
@@ -314,6 +329,62 @@ def _group_indirect(shader, g):
     return [mi.Float(aligned(row)) for row in arr]
 
 
+def _vertex_si(geo, idx, cam):
+    """The ``SurfaceInteraction3f`` at the vertices ``idx`` of ``geo`` (module docstring)."""
+    import mitsuba as mi
+    import drjit as dr
+    n = dr.gather(mi.Vector3f, geo.n, idx)
+    s = dr.gather(mi.Vector3f, geo.s, idx)
+    si = dr.zeros(mi.SurfaceInteraction3f, dr.width(idx))
+    si.p = dr.gather(mi.Point3f, geo.p, idx)
+    si.n = mi.Normal3f(n)
+    si.sh_frame = mi.Frame3f(s, dr.cross(n, s), n)
+    si.dp_du, si.dp_dv = mi.Vector3f(si.sh_frame.s), mi.Vector3f(si.sh_frame.t)
+    si.uv = dr.gather(mi.Point2f, geo.uv, idx)
+    si.shape = dr.gather(mi.ShapePtr, geo.ptr, idx)
+    si.t = mi.Float(1.0)
+    si.wi = si.sh_frame.to_local(cam.toward(si.p))
+    return si
+
+
+def _build_transfer(shader, g, geo, V, cam):
+    """The group's :class:`~.relit.Transfer` (chunked like the colours), or None
+    when it would exceed :data:`~.relit.MAX_BYTES`."""
+    import mitsuba as mi
+    import drjit as dr
+    M = geo.count
+    q = _relit.order(shader, g, V is not None)
+    per_channel = g.kind != "diffuse" and not g.gray
+    if 4 * M * q * q * (shader.channels if per_channel else 1) > _relit.MAX_BYTES:
+        return None
+    parts = []
+    for s0 in range(0, M, g.chunk):
+        m = min(M, s0 + g.chunk) - s0
+        idx = dr.arange(mi.UInt32, m) + dr.opaque(mi.UInt32, s0)
+        Vc = None if V is None else (V if m == M else [dr.gather(mi.Float, v, idx) for v in V])
+        parts.append((idx, m, _relit.points(shader, g, _vertex_si(geo, idx, cam), Vc)))
+    if len(parts) == 1:
+        T, albedo, front, lobe_ind = parts[0][2]
+    else:
+        def join(k):
+            first = parts[0][2][k]
+            if first is None:
+                return None
+            nested = isinstance(first[0], list)
+
+            def cat(get):
+                out = dr.zeros(mi.Float, M)
+                for idx, _, res in parts:
+                    dr.scatter(out, get(res[k]), idx)
+                return out
+            if nested:
+                return [[cat(lambda r, a=a, b=b: r[a][b]) for b in range(len(first[a]))] for a in range(len(first))]
+            return [cat(lambda r, a=a: r[a]) for a in range(len(first))]
+        T, albedo, front, lobe_ind = (join(k) for k in range(4))
+        dr.eval(T, albedo or [], front or [], lobe_ind or [])
+    return _relit.Transfer(T, per_channel, q, M, albedo, front, lobe_ind)
+
+
 def _shade_vertices(shader, g, geo, V, cam, ind=None):
     """Exitant radiance (Spectrum, width = the group's vertex count) at the vertices
     (``ind``: their bounced light, :func:`_group_indirect`)."""
@@ -325,17 +396,7 @@ def _shade_vertices(shader, g, geo, V, cam, ind=None):
     for s0 in range(0, M, chunk):
         m = min(M, s0 + chunk) - s0
         idx = dr.arange(mi.UInt32, m) + dr.opaque(mi.UInt32, s0)
-        n = dr.gather(mi.Vector3f, geo.n, idx)
-        s = dr.gather(mi.Vector3f, geo.s, idx)
-        si = dr.zeros(mi.SurfaceInteraction3f, m)
-        si.p = dr.gather(mi.Point3f, geo.p, idx)
-        si.n = mi.Normal3f(n)
-        si.sh_frame = mi.Frame3f(s, dr.cross(n, s), n)
-        si.dp_du, si.dp_dv = mi.Vector3f(si.sh_frame.s), mi.Vector3f(si.sh_frame.t)
-        si.uv = dr.gather(mi.Point2f, geo.uv, idx)
-        si.shape = dr.gather(mi.ShapePtr, geo.ptr, idx)
-        si.t = mi.Float(1.0)
-        si.wi = si.sh_frame.to_local(cam.toward(si.p))
+        si = _vertex_si(geo, idx, cam)
         Vc = None if V is None else (V if m == M else [dr.gather(mi.Float, v, idx) for v in V])
         Ic = None if ind is None else (ind if m == M else [dr.gather(mi.Float, v, idx) for v in ind])
         col = shader.shade_points(g, si, Vc, Ic)
