@@ -339,7 +339,9 @@ def test_lighting_energy_warning_counts_lights_shaded_exactly():
     d /= np.linalg.norm(d)
     # the energy of a band-limited direction: Σ_{l<n} Σ_m y_lm(d)² = n²/(4π) (addition theorem)
     assert float((eval_sh(n, d) ** 2).sum()) == pytest.approx(n * n / (4 * math.pi), rel=1e-9)
-    sun = NS(irradiance=np.array([30.0, 28.0, 25.0]))
+    from mi_shprod.prt.lighting.direct import DirectLight
+    sun = DirectLight(d[0], np.array([30.0, 28.0, 25.0]), "sun")
+    assert sun.sh_energy(n) == pytest.approx(float((30.0 ** 2 + 28.0 ** 2 + 25.0 ** 2) * (eval_sh(n, d) ** 2).sum()))
     cfg = Config(tolerance=0.01)
 
     def plan(direct, captured):
@@ -348,6 +350,6 @@ def test_lighting_energy_warning_counts_lights_shaded_exactly():
     assert [c for c, _ in SU.warnings(plan([], 0.024))] == [("lighting-energy", "envmap", n)]
     assert SU.warnings(plan([sun], 0.024)) == []
     assert SU.captured_with_direct(plan([sun], 0.024).lighting) > 0.99
-    weak = NS(irradiance=np.array([0.01, 0.01, 0.01]))
+    weak = DirectLight(d[0], np.array([0.01, 0.01, 0.01]), "weak")
     w = SU.warnings(plan([weak], 0.024))
     assert len(w) == 1 and "counted as captured" in w[0][1]
