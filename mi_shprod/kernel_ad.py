@@ -21,6 +21,13 @@ So each input's gradient is one kernel call with one input fewer (or ȳ in its
 place), and the compiled sizes stay those of the primal kernel. Broadcast
 tables (host float64) are constants: they get no gradient. A width-1 input of a
 wider call (e.g. lighting with gradients) gets the lanes' sum.
+
+The derivatives are evaluated before the op hands them on (``dr.eval`` of all
+of one pass's tangents or input gradients together). Left lazy, each
+coefficient's gradient would be a separate output of the same symbolic loop,
+and reading them one at a time (``dr.grad(f[i])[0]`` in a loop) would compile
+and run one copy of the derivative kernel per coefficient: n² kernels for an
+order-n input. Evaluated, any way of reading them costs the same few kernels.
 """
 from __future__ import annotations
 
@@ -91,6 +98,7 @@ def _make_op():
                 total = o if total is None else [[a + b for a, b in zip(x, y)] for x, y in zip(total, o)]
             if total is None:
                 total = [[dr.zeros(cfg.Float, w) for w in ws] for ws in self.out_widths]
+            dr.eval(total)      # all tangents in one kernel (module docstring)
             self.set_grad_out(total)
 
         def backward(self):
@@ -114,6 +122,7 @@ def _make_op():
                 else:
                     (g,) = _analysis(cfg, [list(gy[0])] + others, n_j, table)
                 grads.append([_reduce_to(v, w, cfg.Float) for v, w in zip(g, self.widths[j])])
+            dr.eval(grads)      # all input gradients in one kernel per input (module docstring)
             self.set_grad_in("lanes", grads)
 
         def name(self):

@@ -147,3 +147,49 @@ def test_float32_tensor_gradients_at_a_high_order():
     g = np.asarray(dr.grad(a)).reshape(4, n * n)
     ref = np.pad(fs[1], ((0, 0), (0, n * n - 4)))     # ∫ y_j F_b: F_b's coefficients
     assert rel(g, ref) < 1e-5
+
+
+def _jit_kernels_reading_one_at_a_time(n, mode):
+    """JIT kernels launched from the product through reading every input gradient
+    (reverse) or output tangent (forward) of an order-n product with
+    ``dr.grad(v)[0]``, one coefficient at a time; also the values read."""
+    Float = dr.llvm.ad.Float
+    rng = np.random.default_rng(n)
+    a = soa(rng.uniform(-1, 1, (3, n * n)), Float)
+    b = soa(rng.uniform(-1, 1, (3, n * n)), Float)
+    dr.enable_grad(a, b)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history_clear()
+        if mode == "reverse":
+            dr.backward(dr.sum(ms.product_integral(a, b)))
+            read = [dr.grad(v)[0] for v in a]
+        else:
+            for v in a:
+                dr.set_grad(v, 1.0)
+            out = ms.product(a, b, p=n)
+            dr.forward_to(out)
+            read = [dr.grad(v)[0] for v in out]
+        h = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    return len(h), np.array(read), a, b
+
+
+@pytest.mark.parametrize("mode", ["reverse", "forward"])
+def test_reading_gradients_one_coefficient_at_a_time_launches_a_bounded_number_of_kernels(mode):
+    """The custom op evaluates all of its derivatives together: reading them one
+    coefficient at a time must not compile and run one copy of the derivative
+    kernel per coefficient (n² kernels), so the count is the same at n = 3 and
+    n = 8; the values read are those of the reference."""
+    counts = {}
+    for n in (3, 8):
+        count, read, a, b = _jit_kernels_reading_one_at_a_time(n, mode)
+        counts[n] = count
+        fa, fb = to_np(a), to_np(b)
+        if mode == "reverse":   # dI/da = A_n[F_b] = b (an orthonormal basis), lane 0
+            np.testing.assert_allclose(read, fb[0], rtol=1e-4, atol=1e-5)
+        else:                   # the tangent of a ⊗ b with ȧ = 1: 1 ⊗ b, lane 0
+            ref = product_reference([np.ones_like(fa), fb], n)[0]
+            np.testing.assert_allclose(read, ref[0], rtol=1e-3, atol=1e-4)
+    assert counts[8] == counts[3] <= 4, counts
