@@ -85,6 +85,30 @@ class Fingerprint:
         return f"Fingerprint({len(self._refs)} parameters)"
 
 
+def grad_enabled(v) -> bool:
+    """Whether any Dr.Jit array inside a parameter value has gradients enabled.
+
+    ``mi.traverse`` yields flat arrays (Float, Color3f), tensors (an envmap's or a
+    bitmap texture's ``data``) and *structures* of arrays: a ``Transform4f``
+    (``to_world``) is no Dr.Jit array type (``dr.is_diff_v`` is False for it) but
+    holds its values in ``.matrix`` / ``.inverse_transpose``. ``dr.grad_enabled``
+    walks such structures (``DRJIT_STRUCT``, tuples, lists, dicts), so it is asked
+    of every value; non-Dr.Jit values (Python numbers, strings, scalar
+    transforms) have no gradients. Evaluated under ``dr.resume_grad`` because
+    ``mi.render`` runs its primal pass under ``dr.suspend_grad()``."""
+    import drjit as dr
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return False
+    with dr.resume_grad():
+        try:
+            if dr.grad_enabled(v):
+                return True
+        except TypeError:
+            pass
+        m = getattr(v, "matrix", None)   # a transform type that is no Dr.Jit structure
+        return m is not None and m is not v and grad_enabled(m)
+
+
 def fingerprint(obj, exclude_nested: bool = False) -> Fingerprint:
     """Fingerprint of a Mitsuba object (``None`` -> an empty one).
 
@@ -92,7 +116,6 @@ def fingerprint(obj, exclude_nested: bool = False) -> Fingerprint:
     area emitter, media): the shape's own geometry only.
     """
     import mitsuba as mi
-    import drjit as dr
     if obj is None:
         return Fingerprint(("none",), (), ())
     params = mi.traverse(obj)
@@ -103,10 +126,8 @@ def fingerprint(obj, exclude_nested: bool = False) -> Fingerprint:
         v = params[k]
         refs.append(v)
         items.append((k, _leaf_ids(v)))
-        if dr.is_diff_v(v):
-            with dr.resume_grad():   # mi.render runs the primal pass under dr.suspend_grad()
-                if dr.grad_enabled(v):
-                    grads.append(k)
+        if grad_enabled(v):
+            grads.append(k)
     ptr = mi.ShapePtr(obj) if isinstance(obj, mi.Shape) else None
     ident = (obj.class_name(), id(obj)) if ptr is None else (obj.class_name(), id(obj), shape_ptr_id(ptr))
     return Fingerprint((ident, tuple(items)), tuple(refs), tuple(grads))
