@@ -37,3 +37,31 @@ def lane_index(selection):
     if sel.size == 1:
         sel = np.repeat(sel, 2)
     return mi.UInt32(aligned(sel, np.uint32))
+
+
+_UNSET = 0xFFFFFFFF
+
+
+def place(target, values, index):
+    """``target`` with ``values[k]`` written at lane ``index[k]`` (distinct lanes):
+    ``dr.scatter(target, values, index)``, returned rather than done in place.
+
+    Without gradients it is that scatter. With gradients on either array it is a
+    *gather*: the inverse of ``index`` (lane -> k, from a UInt32 scatter evaluated
+    at once) selects ``values[k]`` where a lane was written and ``target`` elsewhere.
+    A differentiated scatter is what forward-mode AD cannot carry through a
+    Mitsuba film: each scatter's tangent is a lazy scatter into the target's
+    tangent buffer, which the ``box`` filter's block ``put`` then reads inside a
+    kernel still holding that pending write (``jit_assemble(): dirty variable``,
+    the process aborts). A gather's derivatives are an ordinary gather (forward)
+    and a scatter-add into the values' gradient (reverse), which AD handles."""
+    import drjit as dr
+    import mitsuba as mi
+    if not (dr.grad_enabled(values) or dr.grad_enabled(target)):
+        dr.scatter(target, values, index)
+        return target
+    pos = dr.full(mi.UInt32, _UNSET, dr.width(target))
+    dr.scatter(pos, dr.arange(mi.UInt32, dr.width(index)), index)
+    dr.eval(pos)
+    written = pos != _UNSET
+    return dr.select(written, dr.gather(type(values), values, pos, written), target)

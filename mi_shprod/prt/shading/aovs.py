@@ -53,6 +53,7 @@ from __future__ import annotations
 import math
 
 from ...sh import SQRT4PI
+from ..common.device import place
 
 from ..plan.properties import CHANNELS, NAMES, channel_names  # noqa: F401  (the AOV names)
 
@@ -76,7 +77,7 @@ class AOVSink:
         import drjit as dr
         vals = values(state, g, si, V, self.aovs, bounced)
         for c in self.channels:
-            dr.scatter(self.buffers[c], vals[c], idx)
+            self.buffers[c] = place(self.buffers[c], vals[c], idx)
         dr.eval(*self.buffers.values())
 
     def outputs(self) -> list:

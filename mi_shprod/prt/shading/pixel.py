@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ..common.device import lane_index
+from ..common.device import lane_index, place
 from ..transfer import brdf as _brdf
 from ..transfer import lattice as _lattice
 from . import area_sh as _area_sh
@@ -107,7 +107,7 @@ class Shader:
                 uvg = dr.gather(mi.Point2f, prim_uv, sub)
                 if g.sampled and aovs is None:     # a lobe SH cannot carry: BSDF sampling
                     col = _sampled.shade(self, g, scene, sig, uvg, sampler, sub)
-                    dr.scatter(result, col, sub)
+                    result = place(result, col, sub)
                     dr.eval(result)
                     continue
                 V = self.visibility_lanes(g, scene, sig, uvg)
@@ -127,7 +127,7 @@ class Shader:
                     col = self.shade_points(g, sig, V, ind)
                 if self.config.clamp_negative:
                     col = dr.maximum(col, 0.0)
-                dr.scatter(result, col, sub)
+                result = place(result, col, sub)
                 dr.eval(result)
         if self.has_direct:
             # what SH does not carry (a sun, directional and local lights, Dirac coatings):
@@ -212,9 +212,9 @@ class Shader:
         bounced = dr.zeros(mi.Spectrum, dr.width(si)) if split else None
         for idx, s, v, extra, bi in batches:
             col, part = self._product(g, s, v, extra, bi)
-            dr.scatter(out, col, idx)
+            out = place(out, col, idx)
             if split:
-                dr.scatter(bounced, part, idx)
+                bounced = place(bounced, part, idx)
             dr.eval(out) if bounced is None else dr.eval(out, bounced)
         return (out, bounced) if split else out
 

@@ -53,7 +53,7 @@ import time
 import numpy as np
 
 from ..transfer import visibility as _vis
-from ..common.device import aligned
+from ..common.device import aligned, place
 
 SITES = ("pixel", "vertex")   # where a shape is shaded: mi_shprod.prt.plan.frame.site
 
@@ -346,6 +346,6 @@ def _shade_vertices(shader, g, geo, V, cam, ind=None):
         else:
             if out is None:
                 out = dr.zeros(mi.Spectrum, M)
-            dr.scatter(out, col, idx)
+            out = place(out, col, idx)
         dr.eval(out)
     return out

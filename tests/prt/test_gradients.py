@@ -1,0 +1,148 @@
+"""Gradients through shprt: every parameter with gradients enabled either receives
+the gradient finite differences give, or the render raises GradientError naming
+it; never a silent zero. Forward mode runs in a child process, so that a Dr.Jit
+abort (which kills the process) fails one test instead of the whole run."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import mi_shprod  # noqa: F401  (registers 'shprt')
+import drjit as dr
+import mitsuba as mi
+
+from mi_shprod.prt.common.errors import GradientError
+from mi_shprod.prt.common.fingerprints import fingerprint, grad_enabled
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+SPHERE_PLY = os.path.join(ROOT, "scenes", "assets", "sphere.ply")
+pytestmark = [pytest.mark.usefixtures("mi_variant"),
+              pytest.mark.skipif(not os.path.isfile(SPHERE_PLY), reason="scene assets not generated")]
+
+
+def scene_dict(rfilter="box", ball_bsdf=None, w=32, h=24):
+    """A textured-sky envmap, a PLY ball and an analytic floor (a rectangle, which
+    has a ``to_world`` parameter; the PLY has ``vertex_positions``)."""
+    T = mi.ScalarTransform4f
+    rng = np.random.default_rng(0)
+    env = (0.5 + rng.random((16, 32, 3))).astype(np.float32)
+    env[:5] *= 3.0
+    return {"type": "scene",
+            "sensor": {"type": "perspective", "fov": 45,
+                       "to_world": T().look_at(origin=[0, -4, 2.0], target=[0, 0, 0.5], up=[0, 0, 1]),
+                       "sampler": {"type": "independent", "sample_count": 1},
+                       "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": rfilter}}},
+            "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
+            "ball": {"type": "ply", "filename": SPHERE_PLY, "to_world": T().translate([0, 0, 0.8]).scale(0.5),
+                     "bsdf": ball_bsdf or {"type": "diffuse",
+                                           "reflectance": {"type": "rgb", "value": [0.7, 0.4, 0.3]}}},
+            "floor": {"type": "rectangle", "to_world": T().scale(3),
+                      "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.6, 0.6]}}}}
+
+
+def shprt(**props):
+    return mi.load_dict({"type": "shprt", "max_depth": 2, "progress": False, "cache": False,
+                         "light_order": 3, "visibility_order": 3, "visibility_samples": 256,
+                         "pixel_visibility_samples": 256, **props})
+
+
+def _chain(ex):
+    """The exception and its causes (mi.render wraps the integrator's error)."""
+    while ex is not None:
+        yield ex
+        ex = ex.__cause__ or ex.__context__
+
+
+# ------------------------------------------------------------------ the gradient guard
+
+def test_grad_enabled_sees_every_kind_of_parameter_value():
+    """Flat arrays, colours, tensors and transforms (no Dr.Jit array type: their
+    values live in ``.matrix``) with gradients; Python values and scalar
+    transforms without."""
+    t = mi.Transform4f().translate([1, 2, 3])
+    values = [mi.Float(1, 2), mi.Color3f(0.5), mi.TensorXf(np.ones((2, 2, 3), np.float32)), t]
+    for v in values:
+        assert not grad_enabled(v)
+    dr.enable_grad(t.matrix)
+    for v in values[:3]:
+        dr.enable_grad(v)
+    for v in values:
+        assert grad_enabled(v), type(v)
+    for v in (1.0, 3, "box", True, None, mi.ScalarTransform4f().scale(2)):
+        assert not grad_enabled(v)
+
+
+@pytest.mark.parametrize("key", ["env.to_world", "floor.to_world", "ball.vertex_positions",
+                                 "env.data", "env.scale"])
+def test_a_parameter_that_cannot_receive_a_gradient_raises_naming_it(key):
+    """The lighting projection and the visibility run on the host: a gradient on the
+    emitter or on a shape's geometry would be zero. A transform (``to_world``)
+    used to pass unseen; each must raise GradientError naming the parameter."""
+    scene = mi.load_dict(scene_dict())
+    integ = shprt()
+    params = mi.traverse(scene)
+    dr.enable_grad(params[key])
+    params.update()
+    obj, name = key.split(".", 1)
+    assert name in fingerprint(scene.emitters()[0] if obj == "env" else
+                               next(s for s in scene.shapes() if s.id() == obj),
+                               exclude_nested=obj != "env").grad_params
+    with pytest.raises(Exception) as ex:
+        mi.render(scene, params, integrator=integ, spp=1)
+    errs = [e for e in _chain(ex.value) if isinstance(e, GradientError)]
+    assert errs, repr(ex.value)
+    msg = str(errs[0])
+    assert f"'{obj}'" in msg and name in msg
+
+
+# ------------------------------------------------------------------ forward mode, box filter
+
+_CHILD = r"""
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import mi_shprod, drjit as dr, mitsuba as mi, numpy as np
+mi.set_variant("llvm_ad_rgb")
+import test_gradients as G
+scene = mi.load_dict(G.scene_dict(rfilter=sys.argv[2]))
+integ = G.shprt()
+params = mi.traverse(scene)
+key = "floor.bsdf.reflectance.value"
+dr.enable_grad(params[key]); params.update()
+dr.set_grad(params[key], mi.Color3f(1, 0, 0))
+img = mi.render(scene, params, integrator=integ, spp=1)
+fwd = float(dr.mean(dr.forward_to(img).array)[0])
+dr.disable_grad(params[key]); params.update()
+img = mi.render(scene, params, integrator=integ, spp=1)
+dr.enable_grad(params[key]); params.update()
+img = mi.render(scene, params, integrator=integ, spp=1)
+dr.backward(dr.mean(img.array))
+rev = float(np.array(dr.grad(params[key])).reshape(-1)[0])
+dr.disable_grad(params[key])
+base = [float(v) for v in np.array(params[key]).reshape(-1)]
+def mean_at(r):
+    params[key] = mi.Color3f(r, base[1], base[2]); params.update()
+    return float(np.mean(np.array(mi.render(scene, integrator=integ, spp=1))))
+h = 0.05
+fd = (mean_at(base[0] + h) - mean_at(base[0] - h)) / (2 * h)
+print(json.dumps({"fwd": fwd, "rev": rev, "fd": fd}))
+"""
+
+
+@pytest.mark.parametrize("rfilter", ["box", "gaussian"])
+def test_forward_mode_with_each_reconstruction_filter_matches_finite_differences(rfilter):
+    """Forward-mode AD with the box filter aborted the process (a differentiated
+    scatter into the shading result, whose lazy tangent the box filter's block
+    put read in the same kernel). In a child process: it must finish, and the
+    forward and reverse gradients of the mean image with respect to the floor's
+    red reflectance must equal a central difference (the image is linear in it)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
+    r = subprocess.run([sys.executable, "-c", _CHILD, os.path.dirname(__file__), rfilter],
+                       capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["fd"] > 0.01
+    for mode in ("fwd", "rev"):
+        assert abs(out[mode] - out["fd"]) < 0.015 * out["fd"], out
