@@ -84,8 +84,10 @@ moving a dynamic shape (``vertex_positions``, ``to_world``) recovers its rigid
 motion and re-casts no receiver ray. A shape not named ``dynamic`` that moves
 has its scene's visibility recomputed. Gradients: the SH lighting and the visibility are precomputed on the
 host, so a render whose emitter or shape-geometry parameters have gradients
-enabled raises an error instead of returning zero gradients; BSDF parameters
-(e.g. a diffuse reflectance) do receive gradients.
+enabled (``to_world`` included) raises an error instead of returning zero gradients;
+BSDF parameters (a diffuse reflectance, a roughness ``alpha``, textures) receive
+exact gradients, forward and reverse, with ``max_depth=2``: bounced light and
+lobes shaded by BSDF sampling are not differentiated, so gradients there raise too.
 
 .. tabs::
 
@@ -170,15 +172,15 @@ def _define_class():
             fps.check_gradients(scene)
             plan, changes = update(self.plan, fps, self.config, scene)
             self.changes = changes
-            if plan is self.plan:
-                return plan
-            self.plan, self.shader = plan, Shader(plan)
-            if log.isEnabledFor(logging.INFO):
-                log.info("%s", plan.summary())
-            for cause, text in plan.warnings:       # once per cause, not per frame
-                if cause not in self._warned:
-                    self._warned.add(cause)
-                    warn("shprt: " + text)
+            if plan is not self.plan:
+                self.plan, self.shader = plan, Shader(plan)
+                if log.isEnabledFor(logging.INFO):
+                    log.info("%s", plan.summary())
+                for cause, text in plan.warnings:       # once per cause, not per frame
+                    if cause not in self._warned:
+                        self._warned.add(cause)
+                        warn("shprt: " + text)
+            fps.check_bsdf_gradients(plan)   # after the plan is kept: a later frame reuses it
             return plan
 
         @property

@@ -146,3 +146,137 @@ def test_forward_mode_with_each_reconstruction_filter_matches_finite_differences
     assert out["fd"] > 0.01
     for mode in ("fwd", "rev"):
         assert abs(out[mode] - out["fd"]) < 0.015 * out["fd"], out
+
+
+# ------------------------------------------------------------------ BSDF parameters
+
+SEED_GRAD = 7   # mi.render's gradient pass takes its own camera samples: finite differences use them
+
+
+def _kappa(alpha):
+    from mi_shprod.prt.transfer import brdf as B
+    return B.kappa_for_width(B.lobe_width(mi.load_dict({"type": "roughconductor", "alpha": alpha})))
+
+
+def test_the_lobe_projection_op_has_the_derivative_of_the_projection():
+    """project_lobe_ad (the custom op: symbolic loops in all passes) against central
+    differences of project_lobe at three view elevations of a coloured GGX lobe."""
+    from mi_shprod.prt.transfer import brdf as B
+    from mi_shprod.prt.transfer.lobe_ad import project_lobe_ad
+    bsdf = mi.load_dict({"type": "roughconductor", "alpha": 0.2, "material": "Au"})
+    shape = mi.load_dict({"type": "sphere", "bsdf": bsdf})
+    n, kappa = 8, 3.0
+    c = np.array([0.95, 0.6, 0.25])
+
+    def si():
+        s = B._canonical_si(np.stack([np.sqrt(1 - c * c), np.zeros(3), c], -1))
+        s.shape = mi.ShapePtr(shape)
+        return s
+    rng = np.random.default_rng(3)
+    w = [[mi.Float(rng.uniform(-1, 1, 3)) for _ in range(n * n)] for _ in range(3)]
+
+    def loss(rho):
+        return dr.sum(sum(r * x for rc, wc in zip(rho, w) for r, x in zip(rc, wc)))
+    params = mi.traverse(bsdf)
+    key = "alpha.value"
+    dr.enable_grad(params[key])
+    params.update()
+    dr.backward(loss(project_lobe_ad(si(), n, 1.0, kappa, [params[key]])))
+    rev = float(dr.grad(params[key])[0])
+    dr.set_grad(params[key], 1.0)
+    fwd = float(dr.forward_to(loss(project_lobe_ad(si(), n, 1.0, kappa, [params[key]])))[0])
+    dr.disable_grad(params[key])
+
+    def at(a):
+        params[key] = a
+        params.update()
+        return float(loss(B.project_lobe(si(), n, 1.0, kappa))[0])
+    h = 1e-3
+    fd = (at(0.2 + h) - at(0.2 - h)) / (2 * h)
+    assert abs(fd) > 1.0
+    assert abs(rev - fd) < 1e-3 * abs(fd) and abs(fwd - fd) < 1e-3 * abs(fd), (rev, fwd, fd)
+
+
+def _alpha_gradient(props, alpha, spp, mode):
+    """d mean(image) / d alpha of the ball's roughconductor by AD (``mode``), with
+    the central difference of images rendered without gradients (so with the lobe
+    table where the plan has one), and the per-pixel scale of the difference."""
+    import time
+    scene = mi.load_dict(scene_dict(ball_bsdf={"type": "roughconductor", "alpha": alpha}))
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "progress": False, "cache": False, **props})
+    params = mi.traverse(scene)
+    key = "ball.bsdf.alpha.value"
+    dr.enable_grad(params[key])
+    params.update()
+    t0 = time.perf_counter()
+    if mode == "reverse":
+        img = mi.render(scene, params, integrator=integ, spp=spp, seed_grad=SEED_GRAD)
+        dr.backward(dr.mean(img.array))
+        ad = float(dr.grad(params[key])[0])
+    else:
+        dr.set_grad(params[key], 1.0)
+        img = mi.render(scene, params, integrator=integ, spp=spp, seed_grad=SEED_GRAD)
+        ad = float(np.mean(np.array(dr.forward_to(img))))
+    seconds = time.perf_counter() - t0
+    dr.disable_grad(params[key])
+
+    def at(a):
+        params[key] = a
+        params.update()
+        return np.array(mi.render(scene, integrator=integ, spp=spp, seed=SEED_GRAD))
+    h = 0.003
+    d = (at(alpha + h) - at(alpha - h)) / (2 * h)
+    return ad, float(d.mean()), float(np.abs(d).mean()), seconds, integ
+
+
+@pytest.mark.parametrize("mode", ["reverse", "forward"])
+def test_roughness_gradient_at_the_default_orders_matches_finite_differences(mode):
+    """A roughconductor's alpha at the default (auto) orders: n_rho = n_L = 12 here.
+    The lobe comes from its elevation table; the gradient pass recomputes the
+    table's rows with the projection op, so it differentiates the image a render
+    without gradients shades. It used to be silently zero (the table is host
+    data), and per-point projection unrolled by AD did not finish in minutes.
+    alpha = 0.32: the lobe's grading κ (a step function of alpha) is the same
+    at alpha ± h, so the difference sees no jump."""
+    alpha = 0.32
+    assert _kappa(alpha - 0.003) == _kappa(alpha) == _kappa(alpha + 0.003)
+    ad, fd, scale, seconds, integ = _alpha_gradient({}, alpha, 2, mode)
+    ball = next(e for e in integ.state.entries if e.name == "ball")
+    assert ball.brdf_order_raw == 12 and ball.brdf_record.table is not None and not ball.brdf_record.sampled
+    assert abs(fd) > 0.01
+    assert abs(ad - fd) < 0.01 * scale, (ad, fd, scale)
+    assert seconds < 45, seconds
+
+
+def test_roughness_gradient_without_tables_matches_finite_differences():
+    """brdf_tables off: each shading point's lobe is projected with the op."""
+    ad, fd, scale, _, integ = _alpha_gradient({"brdf_tables": False, "brdf_order": 6,
+                                               "light_order": 6, "visibility_order": 4}, 0.32, 1, "forward")
+    assert next(e for e in integ.state.entries if e.name == "ball").brdf_record.table is None
+    assert abs(fd) > 0.01
+    assert abs(ad - fd) < 0.01 * scale, (ad, fd, scale)
+
+
+@pytest.mark.parametrize("case", ["interreflection", "lobe sampling"])
+def test_bsdf_gradients_that_would_be_incomplete_raise_naming_the_parameter(case):
+    """Bounced light (precomputed on the host from the BSDFs) and lobes shaded by BSDF
+    sampling do not carry BSDF gradients: the render raises instead of returning a
+    gradient with a part missing."""
+    bsdf = {"type": "roughconductor", "alpha": 0.3}
+    props = dict(progress=False, cache=False, light_order=4, visibility_order=3, brdf_order=4)
+    if case == "interreflection":
+        props["max_depth"] = 3
+    else:
+        props.update(max_depth=2, lobe_sampling="ball")
+    scene = mi.load_dict(scene_dict(ball_bsdf=bsdf))
+    integ = mi.load_dict({"type": "shprt", **props})
+    params = mi.traverse(scene)
+    dr.enable_grad(params["ball.bsdf.alpha.value"])
+    params.update()
+    with pytest.raises(Exception) as ex:
+        mi.render(scene, params, integrator=integ, spp=1)
+    errs = [e for e in _chain(ex.value) if isinstance(e, GradientError)]
+    assert errs, repr(ex.value)
+    msg = str(errs[0])
+    assert "'ball'" in msg and "alpha" in msg
+    assert ("max_depth=2" in msg) if case == "interreflection" else ("lobe_sampling='never'" in msg)

@@ -111,6 +111,34 @@ class SceneFingerprints:
                 "(dr.disable_grad) or use Mitsuba's 'prb'/'direct' integrators for these parameters; "
                 "BSDF parameters (e.g. a diffuse reflectance) do receive gradients through shprt.")
 
+    def check_bsdf_gradients(self, plan):
+        """Raise where a BSDF parameter with gradients enabled would receive a wrong
+        gradient in ``plan``: one bounced light depends on (the interreflected transfer
+        is precomputed on the host from every shape's BSDF, so its part of the
+        gradient would be missing), or a lobe shaded by BSDF sampling (whose estimate
+        is not differentiated with respect to the BSDF). Elsewhere the BSDF's lobe
+        is evaluated or projected by Dr.Jit at render time, and its gradient is exact."""
+        grads = [(e, [f"bsdf.{k}" for k in self.bsdfs[e.index].grad_params]) for e in plan.shapes]
+        grads = [(e, keys) for e, keys in grads if keys]
+        if not grads:
+            return
+        named = ", ".join(f"shape '{e.name}': " + ", ".join(keys) for e, keys in grads)
+        if plan.indirect is not None:
+            raise GradientError(
+                f"shprt: gradients are enabled on {named}, but this render adds light bounced "
+                f"between surfaces (max_depth={plan.config.max_depth}), whose transfer is "
+                "precomputed on the host from every shape's BSDF: its part of these gradients "
+                "would be missing. Render the gradient with max_depth=2 (direct light; the "
+                "gradients of BSDF parameters are then exact) or use Mitsuba's 'prb'.")
+        sampled = [e.name for e, _ in grads if e.brdf_record.sampled]
+        if sampled:
+            raise GradientError(
+                f"shprt: gradients are enabled on {named}, but shape(s) "
+                + ", ".join(f"'{n}'" for n in sampled) + " shade their lobe by BSDF sampling "
+                "(lobe_sampling), whose estimate shprt does not differentiate with respect to "
+                "the BSDF. Set lobe_sampling='never' (the SH lobe up to max_order, differentiable) "
+                "or use Mitsuba's 'prb'.")
+
 
 @dataclass(frozen=True, eq=False)
 class FramePlan:

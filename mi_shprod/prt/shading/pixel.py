@@ -22,10 +22,12 @@ import math
 import numpy as np
 
 from ..common.device import lane_index, place
+from ..common.fingerprints import grad_enabled
 from ..transfer import brdf as _brdf
 from ..transfer import lattice as _lattice
 from . import area_sh as _area_sh
 from . import sampled as _sampled
+from ..transfer import lobe_ad as _lobe_ad
 from ..transfer import lobe_table as _lobe_table
 from ..transfer import visibility as _vis
 from ...sh import SQRT4PI
@@ -256,9 +258,17 @@ class Shader:
                 part = dr.select(front, mi.Spectrum(*[albedo[c] * ind[c] for c in range(C)]), 0.0)
                 out = out + part
             return dr.select(lit, out, 0.0), (None if part is None else dr.select(lit, part, 0.0))
+        params, bsdfs = bsdf_grad_params(g)
+        ad = bool(params) and dr.grad_enabled(params)   # the AD pass, derivatives to the BSDFs
         table = self._table(g)
+        if table is not None and ad and len(bsdfs) > 1:
+            table = None            # members' own BSDFs: each lane's projected with AD
         if table is not None:       # an isotropic uniform BSDF: its elevation table, rotated
-            rho = _lobe_table.lobe(table, si, g.n_rho, gray=g.gray)
+            rows = _lobe_table.differentiable_rows(table, bsdfs[0], self.config.brdf_samples, g.kappa,
+                                                   params) if ad else None
+            rho = _lobe_table.lobe(table, si, g.n_rho, gray=g.gray, rows=rows)
+        elif ad:
+            rho = _lobe_ad.project_lobe_ad(si, g.n_rho, self.config.brdf_samples, g.kappa, params)
         else:
             rho = _brdf.project_lobe(si, g.n_rho, samples=self.config.brdf_samples, kappa=g.kappa)
         if g.gray:
@@ -389,3 +399,19 @@ def shade_with_aovs(shader, scene, ray, active=True, vertex=None, names=(), samp
     sink = _aovs.AOVSink(names, dr.width(ray))
     L, valid = shader.radiance(scene, ray, active, vertex=vertex, aovs=sink, sampler=sampler)
     return L, valid, sink.outputs()
+
+
+def bsdf_grad_params(g) -> tuple:
+    """``(values, bsdfs)``: the parameter values of the group's BSDFs that have
+    gradients enabled, and the distinct BSDF objects of its members (looked up
+    live: enabling a gradient changes no fingerprint)."""
+    import mitsuba as mi
+    out, bsdfs = [], []
+    for e in g.members:
+        bsdf = e.shape.bsdf()
+        if any(b is bsdf for b in bsdfs):       # a BSDF shared by several members
+            continue
+        bsdfs.append(bsdf)
+        params = mi.traverse(bsdf)
+        out += [params[k] for k in sorted(params.keys()) if grad_enabled(params[k])]
+    return out, bsdfs

@@ -137,10 +137,28 @@ def build(bsdf, n: int, samples: float, kappa: float, tolerance: float) -> LobeT
     return LobeTable(theta, rows.astype(np.float32), int(n), err, float(tolerance), bufs)
 
 
-def lobe(table: LobeTable, si, n: int | None = None, gray: bool = False):
+def differentiable_rows(table: LobeTable, bsdf, samples: float, kappa: float, params) -> tuple:
+    """The table's rows recomputed as Dr.Jit arrays whose derivatives reach the BSDF
+    parameters ``params`` (those with gradients enabled): the same projections at
+    the same elevations (:func:`~.lobe_ad.project_lobe_ad`, whose primal is the
+    one :func:`build` tabulated), laid out as :attr:`LobeTable.buffers`. The host
+    table is a constant; with these rows :func:`lobe` interpolates and rotates
+    differentiable coefficients, so a render with gradients shades the very image
+    a render without them does, and its gradient is that image's."""
+    from .brdf import _canonical_si
+    from .lobe_ad import project_lobe_ad
+    theta = table.theta
+    wi = np.stack([np.sin(theta), np.zeros_like(theta), np.cos(theta)], -1)
+    co = project_lobe_ad(_canonical_si(wi), table.n, samples, kappa, params, bsdf=bsdf)
+    return tuple(v for ch in co for v in ch)
+
+
+def lobe(table: LobeTable, si, n: int | None = None, gray: bool = False, rows=None):
     """World-SH lobes at the points ``si`` (per channel, lists of n² Floats; the first
     channel only when ``gray``): the table's first n² coefficients (n <= its order)
-    interpolated at the lanes' view elevation and rotated by F · R_z(φ)."""
+    interpolated at the lanes' view elevation and rotated by F · R_z(φ).
+    ``rows``: the rows to read instead of ``table.buffers`` (same layout; e.g.
+    :func:`differentiable_rows`)."""
     import mitsuba as mi
     import drjit as dr
     from ...rotation import sh_rotate
@@ -165,12 +183,13 @@ def lobe(table: LobeTable, si, n: int | None = None, gray: bool = False):
     R = mi.Matrix3f(a.x, b.x, nn.x,
                     a.y, b.y, nn.y,
                     a.z, b.z, nn.z)
-    C = 1 if gray else len(table.buffers) // (N * N)
+    bufs = table.buffers if rows is None else rows
+    C = 1 if gray else len(bufs) // (N * N)
     out = []
     for ch in range(C):
         loc = []
         for i in range(n * n):
-            buf = table.buffers[ch * N * N + i]
+            buf = bufs[ch * N * N + i]
             v = dr.fma(w0, dr.gather(mi.Float, buf, j0), w1 * dr.gather(mi.Float, buf, j0 + 1))
             loc.append(dr.select(up, v, 0.0))
         out.append(list(sh_rotate(loc, R)))
