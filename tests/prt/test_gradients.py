@@ -112,19 +112,19 @@ params = mi.traverse(scene)
 key = "floor.bsdf.reflectance.value"
 dr.enable_grad(params[key]); params.update()
 dr.set_grad(params[key], mi.Color3f(1, 0, 0))
-img = mi.render(scene, params, integrator=integ, spp=1)
+img = mi.render(scene, params, integrator=integ, spp=1, seed_grad=7)
 fwd = float(dr.mean(dr.forward_to(img).array)[0])
 dr.disable_grad(params[key]); params.update()
 img = mi.render(scene, params, integrator=integ, spp=1)
 dr.enable_grad(params[key]); params.update()
-img = mi.render(scene, params, integrator=integ, spp=1)
+img = mi.render(scene, params, integrator=integ, spp=1, seed_grad=7)
 dr.backward(dr.mean(img.array))
 rev = float(np.array(dr.grad(params[key])).reshape(-1)[0])
 dr.disable_grad(params[key])
 base = [float(v) for v in np.array(params[key]).reshape(-1)]
 def mean_at(r):
     params[key] = mi.Color3f(r, base[1], base[2]); params.update()
-    return float(np.mean(np.array(mi.render(scene, integrator=integ, spp=1))))
+    return float(np.mean(np.array(mi.render(scene, integrator=integ, spp=1, seed=7))))
 h = 0.05
 fd = (mean_at(base[0] + h) - mean_at(base[0] - h)) / (2 * h)
 print(json.dumps({"fwd": fwd, "rev": rev, "fd": fd}))
@@ -137,7 +137,8 @@ def test_forward_mode_with_each_reconstruction_filter_matches_finite_differences
     scatter into the shading result, whose lazy tangent the box filter's block
     put read in the same kernel). In a child process: it must finish, and the
     forward and reverse gradients of the mean image with respect to the floor's
-    red reflectance must equal a central difference (the image is linear in it)."""
+    red reflectance must equal a central difference (the image is linear in it)
+    of images rendered with the gradient pass's camera samples (``seed_grad``)."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
     r = subprocess.run([sys.executable, "-c", _CHILD, os.path.dirname(__file__), rfilter],
                        capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
@@ -145,7 +146,7 @@ def test_forward_mode_with_each_reconstruction_filter_matches_finite_differences
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["fd"] > 0.01
     for mode in ("fwd", "rev"):
-        assert abs(out[mode] - out["fd"]) < 0.015 * out["fd"], out
+        assert abs(out[mode] - out["fd"]) < 1e-3 * out["fd"], out
 
 
 # ------------------------------------------------------------------ BSDF parameters
@@ -280,3 +281,33 @@ def test_bsdf_gradients_that_would_be_incomplete_raise_naming_the_parameter(case
     msg = str(errs[0])
     assert "'ball'" in msg and "alpha" in msg
     assert ("max_depth=2" in msg) if case == "interreflection" else ("lobe_sampling='never'" in msg)
+
+
+def test_a_textured_roughness_gradient_matches_finite_differences():
+    """alpha from a bitmap texture (a TensorXf nested in the BSDF; the lobe varies
+    over the surface, so each shading point's is projected with the op): the
+    gradient summed over the texels against the difference of a uniform shift."""
+    rng = np.random.default_rng(1)
+    tex = (0.25 + 0.15 * rng.random((4, 4, 1))).astype(np.float32)
+    bsdf = {"type": "roughconductor", "alpha": {"type": "bitmap", "bitmap": mi.Bitmap(tex), "raw": True}}
+    scene = mi.load_dict(scene_dict(ball_bsdf=bsdf))
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "progress": False, "cache": False,
+                          "brdf_order": 6, "light_order": 6, "visibility_order": 4})
+    params = mi.traverse(scene)
+    key = "ball.bsdf.alpha.data"
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, integrator=integ, spp=1, seed_grad=SEED_GRAD)
+    dr.backward(dr.mean(img.array))
+    ad = float(np.sum(np.array(dr.grad(params[key]))))
+    assert next(e for e in integ.state.entries if e.name == "ball").brdf_record.table is None
+    dr.disable_grad(params[key])
+
+    def at(d):
+        params[key] = mi.TensorXf(tex + d)
+        params.update()
+        return np.array(mi.render(scene, integrator=integ, spp=1, seed=SEED_GRAD))
+    h = 0.003
+    d = (at(h) - at(-h)) / (2 * h)
+    assert abs(d.mean()) > 0.01
+    assert abs(ad - d.mean()) < 0.01 * np.abs(d).mean(), (ad, d.mean())
