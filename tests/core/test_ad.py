@@ -193,3 +193,32 @@ def test_reading_gradients_one_coefficient_at_a_time_launches_a_bounded_number_o
             ref = product_reference([np.ones_like(fa), fb], n)[0]
             np.testing.assert_allclose(read, ref[0], rtol=1e-3, atol=1e-4)
     assert counts[8] == counts[3] <= 4, counts
+
+
+def test_per_channel_gradients_read_one_at_a_time_compile_a_bounded_number_of_kernels():
+    """product_integral_channels with gradients runs one custom op per channel; a
+    shared input's gradient is the sum of their (evaluated) parts, so reading it one
+    coefficient at a time launches one small addition per coefficient, but compiles
+    no derivative kernel per coefficient: the compiles (kernel-cache misses) stay
+    the same few at n = 8 (4·64 coefficients read). Values: dI/dV = Σ_c A[L_c ρ_c]."""
+    Float = dr.llvm.ad.Float
+    n = 8
+    rng = np.random.default_rng(5)
+    L = rng.uniform(-1, 1, (3, n * n))
+    Vn = rng.uniform(-1, 1, (3, n * n))
+    rn = [rng.uniform(-1, 1, (3, 4)) for _ in range(3)]
+    V, r = soa(Vn, Float), [soa(x, Float) for x in rn]
+    dr.enable_grad(V, r)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history_clear()
+        out = ms.product_integral_channels(L, V, per_channel=r)
+        dr.backward(dr.sum(out[0] + out[1] + out[2]))
+        read = [dr.grad(v)[0] for v in V] + [dr.grad(v)[0] for c in r for v in c]
+        h = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    compiles = sum(1 for k in h if not k["cache_hit"])
+    assert compiles <= 8, compiles
+    ref = sum(product_reference([np.broadcast_to(L[c], (3, n * n)), rn[c]], n)[0] for c in range(3))
+    np.testing.assert_allclose(read[:n * n], ref[0], rtol=1e-3, atol=1e-4)
