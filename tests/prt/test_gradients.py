@@ -246,7 +246,7 @@ def test_roughness_gradient_at_the_default_orders_matches_finite_differences(mod
     assert ball.brdf_order_raw == 12 and ball.brdf_record.table is not None and not ball.brdf_record.sampled
     assert abs(fd) > 0.01
     assert abs(ad - fd) < 0.01 * scale, (ad, fd, scale)
-    assert seconds < 45, seconds
+    assert seconds < 60, seconds   # bounded: unrolled by AD it ran for many minutes
 
 
 def test_roughness_gradient_without_tables_matches_finite_differences():
@@ -311,3 +311,71 @@ def test_a_textured_roughness_gradient_matches_finite_differences():
     d = (at(h) - at(-h)) / (2 * h)
     assert abs(d.mean()) > 0.01
     assert abs(ad - d.mean()) < 0.01 * np.abs(d).mean(), (ad, d.mean())
+
+
+@pytest.mark.parametrize("bsdf, key", [({"type": "principled", "roughness": 0.4}, "roughness.value"),
+                                       ({"type": "roughplastic", "alpha": 0.25}, "diffuse_reflectance.value"),
+                                       ({"type": "plastic"}, "diffuse_reflectance.value")])
+def test_other_bsdf_parameters_match_finite_differences(bsdf, key):
+    """A principled roughness (its lobe projected per point: the plan gives it no
+    table), a rough and a smooth plastic's diffuse base (the smooth one's coating
+    is shaded exactly at each hit)."""
+    scene = mi.load_dict(scene_dict(ball_bsdf=bsdf))
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "progress": False, "cache": False,
+                          "brdf_order": 6, "light_order": 6, "visibility_order": 4})
+    params = mi.traverse(scene)
+    key = "ball.bsdf." + key
+    base = float(np.array(params[key]).reshape(-1)[0])
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, integrator=integ, spp=1, seed_grad=SEED_GRAD)
+    dr.backward(dr.mean(img.array))
+    ad = float(np.sum(np.array(dr.grad(params[key]))))
+    dr.disable_grad(params[key])
+    T = type(params[key])
+
+    def at(v):
+        params[key] = T(v)
+        params.update()
+        return np.array(mi.render(scene, integrator=integ, spp=1, seed=SEED_GRAD))
+    h = 0.003
+    d = (at(base + h) - at(base - h)) / (2 * h)
+    assert abs(d.mean()) > 0.005
+    assert abs(ad - d.mean()) < 0.01 * np.abs(d).mean(), (ad, d.mean())
+
+
+def test_a_parameter_the_plugin_differentiates_in_part_raises():
+    """roughplastic's alpha: Mitsuba computes its transmittance tables from alpha
+    without AD, so bsdf.eval's derivative is incomplete (for any integrator). The
+    probe finds it and the render raises naming it."""
+    scene = mi.load_dict(scene_dict(ball_bsdf={"type": "roughplastic", "alpha": 0.25}))
+    params = mi.traverse(scene)
+    dr.enable_grad(params["ball.bsdf.alpha"])
+    params.update()
+    with pytest.raises(Exception) as ex:
+        mi.render(scene, params, integrator=shprt(brdf_order=4), spp=1)
+    errs = [e for e in _chain(ex.value) if isinstance(e, GradientError)]
+    assert errs, repr(ex.value)
+    assert "'ball'" in str(errs[0]) and "alpha" in str(errs[0]) and "RoughPlastic" in str(errs[0])
+
+
+def test_the_derivative_probe_restores_the_parameter_and_its_gradient():
+    """derivative_check perturbs the BSDF's parameter through mi.traverse (which
+    aliases the member) and must put back the very variable, gradient enabled,
+    also when run with AD suspended (as in mi.render's primal pass)."""
+    from mi_shprod.prt.transfer import lobe_ad
+    bsdf = mi.load_dict({"type": "roughconductor", "alpha": 0.3})
+    params = mi.traverse(bsdf)
+    v = params["alpha.value"]
+    dr.enable_grad(v)
+    params.update()
+    before = (v.index, v.index_ad)
+    lobe_ad._CHECKED.pop(("RoughConductor", "alpha.value"), None)
+    with dr.suspend_grad():
+        assert lobe_ad.derivative_check(bsdf, "alpha.value") is None
+    w = mi.traverse(bsdf)["alpha.value"]
+    assert (w.index, w.index_ad) == before and float(w[0]) == pytest.approx(0.3)
+    with dr.resume_grad():
+        assert dr.grad_enabled(w)
+    lobe_ad._CHECKED.pop(("RoughPlastic", "alpha"), None)
+    assert "RoughPlastic" in lobe_ad.derivative_check(mi.load_dict({"type": "roughplastic", "alpha": 0.25}), "alpha")

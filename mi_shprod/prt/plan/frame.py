@@ -57,6 +57,7 @@ from ..lighting.local import is_local
 from ..lighting import projection as _lighting
 from ..transfer import brdf as _brdf
 from ..transfer import instances as _instances
+from ..transfer import lobe_ad as _lobe_ad
 from ..transfer import lobe_table as _lobe_table
 from ..transfer import rigid as _rigid
 from ..transfer import visibility as _vis
@@ -116,8 +117,10 @@ class SceneFingerprints:
         gradient in ``plan``: one bounced light depends on (the interreflected transfer
         is precomputed on the host from every shape's BSDF, so its part of the
         gradient would be missing), or a lobe shaded by BSDF sampling (whose estimate
-        is not differentiated with respect to the BSDF). Elsewhere the BSDF's lobe
-        is evaluated or projected by Dr.Jit at render time, and its gradient is exact."""
+        is not differentiated with respect to the BSDF), or a parameter the BSDF
+        plugin itself differentiates only in part (:func:`~.lobe_ad.derivative_check`,
+        once per plugin and parameter). Elsewhere the BSDF's lobe is evaluated or
+        projected by Dr.Jit at render time, and its gradient is exact."""
         grads = [(e, [f"bsdf.{k}" for k in self.bsdfs[e.index].grad_params]) for e in plan.shapes]
         grads = [(e, keys) for e, keys in grads if keys]
         if not grads:
@@ -130,6 +133,18 @@ class SceneFingerprints:
                 "precomputed on the host from every shape's BSDF: its part of these gradients "
                 "would be missing. Render the gradient with max_depth=2 (direct light; the "
                 "gradients of BSDF parameters are then exact) or use Mitsuba's 'prb'.")
+        wrong = []
+        for e, _ in grads:
+            bsdf = e.shape.bsdf()
+            for k in self.bsdfs[e.index].grad_params:
+                why = _lobe_ad.derivative_check(bsdf, k)
+                if why:
+                    wrong.append(f"shape '{e.name}': bsdf.{k} ({why})")
+        if wrong:
+            raise GradientError(
+                "shprt: gradients are enabled on " + "; ".join(wrong) + ". The plugin differentiates "
+                "this parameter only in part, so any integrator's gradient of it would be wrong; "
+                "disable its gradient (dr.disable_grad) or optimise another parameter.")
         sampled = [e.name for e, _ in grads if e.brdf_record.sampled]
         if sampled:
             raise GradientError(

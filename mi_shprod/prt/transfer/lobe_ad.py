@@ -135,3 +135,77 @@ def project_lobe_ad(si, n: int, samples: float, kappa: float, params, bsdf=None)
         raise ValueError("project_lobe_ad: 'params' is empty (no parameter has gradients enabled); "
                          "use project_lobe")
     return dr.custom(_OP, list(params), dr.detach(si), int(n), float(samples), float(kappa), bsdf)
+
+
+_CHECKED = {}    # (BSDF class, parameter name) -> None (complete) or the mismatch in words
+
+
+def derivative_check(bsdf, key: str, probes: int = 32, seed: int = 5):
+    """None when ``bsdf.eval``'s AD derivative with respect to parameter ``key`` is
+    that of finite differences, else the two values in words.
+
+    shprt's BSDF gradients are exactly those of ``bsdf.eval``. A plugin can
+    differentiate a parameter only in part (Mitsuba's ``roughplastic`` computes its
+    transmittance tables from ``alpha`` without AD), which would make the render's
+    gradient silently wrong. So, once per plugin class and parameter, the
+    directional derivative along a uniform shift of the value (all of a colour's
+    channels, every texel of a texture) is taken at random directions and surface
+    points, by forward AD from a detached copy (no other parameter's gradient is
+    touched) and by a central difference; the parameter is then restored to its
+    own variable (the same JIT and AD indices), so the scene, its gradients and
+    fingerprints are as they were. A
+    difference that cannot be evaluated (a value at the edge of its domain) is
+    not held against the parameter."""
+    import math
+    import numpy as np
+    import mitsuba as mi
+    import drjit as dr
+    from .brdf import _canonical_si
+    cache_key = (bsdf.class_name(), key)
+    if cache_key in _CHECKED:
+        return _CHECKED[cache_key]
+    params = mi.traverse(bsdf)
+    # params[key] aliases the BSDF's member (assigning to it overwrites it in place):
+    # a second handle of the same variable restores it (made with AD on: mi.render's
+    # primal pass suspends it, and a handle made then would be a detached one)
+    with dr.resume_grad():
+        orig = type(params[key])(params[key])
+    rng = np.random.default_rng(seed)
+
+    def hemi(k):
+        z = rng.uniform(0.1, 1, k)
+        p = rng.uniform(0, 2 * math.pi, k)
+        s = np.sqrt(1 - z * z)
+        return np.stack([s * np.cos(p), s * np.sin(p), z], -1)
+    si = _canonical_si(hemi(probes), rng.uniform(0, 1, (probes, 2)))
+    w = hemi(probes)
+    wo = mi.Vector3f(w[:, 0], w[:, 1], w[:, 2])
+    ctx = mi.BSDFContext()
+
+    def total(value):
+        params[key] = value
+        params.update()
+        f = bsdf.eval(ctx, si, wo)
+        return dr.sum(sum(f[c] for c in range(dr.size_v(mi.Spectrum))) if dr.size_v(mi.Spectrum) > 1 else f)
+    base = dr.detach(orig)
+    scale = max(1.0, float(np.abs(np.asarray(base)).max()))
+    h = 1e-3 * scale
+    with dr.resume_grad():   # also for the restore: assigned with AD suspended, it would detach
+        try:
+            x = type(base)(base)
+            dr.enable_grad(x)
+            s = total(x)
+            dr.forward_from(x)
+            ad = float(np.asarray(dr.grad(s)).reshape(-1)[0])
+            dr.disable_grad(x)
+            fd = (float(np.asarray(dr.detach(total(base + h))).reshape(-1)[0])
+                  - float(np.asarray(dr.detach(total(base - h))).reshape(-1)[0])) / (2 * h)
+        finally:
+            params[key] = orig
+            params.update()
+    out = None
+    if math.isfinite(fd) and math.isfinite(ad) and abs(ad - fd) > 0.02 * max(abs(fd), abs(ad)) + 1e-4:
+        out = (f"the directional derivative of {bsdf.class_name()}.eval along a uniform change of "
+               f"'{key}' is {ad:.4g} by AD but {fd:.4g} by finite differences")
+    _CHECKED[cache_key] = out
+    return out
