@@ -94,3 +94,69 @@ def test_a_moving_sh_light_matches_fresh_renders():
     fresh = np.asarray(mi.render(sc, integrator=shprt(**props), spp=1, seed=0))
     np.testing.assert_allclose(frames[-1], fresh, rtol=1e-4, atol=1e-5)
     assert not np.allclose(frames[0], frames[-1])
+
+
+def two_lamps():
+    """The ball and floor under two rectangular area lights: 'lamp' (the dynamic shape)
+    and 'lamp2' (its emitter 'key2'), static, off to the side at the same height
+    (nothing static behind 'lamp')."""
+    return mi.load_dict({
+        "type": "scene",
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0, -4, 2.2], target=[0, 0, 0.4], up=[0, 0, 1]),
+                   "film": {"type": "hdrfilm", "width": 24, "height": 18, "rfilter": {"type": "box"}}},
+        "ball": {"type": "sphere", "center": [0, 0, 0.5], "radius": 0.5},
+        "floor": {"type": "rectangle", "to_world": T().scale(3.0)},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.05}},
+        "lamp": {"type": "rectangle", "to_world": lamp_at(0.4), "flip_normals": True,
+                 "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [12.0, 10.0, 8.0]}}},
+        "lamp2": {"type": "rectangle", "to_world": T().translate([-1.6, -0.3, 2.2]).scale(0.3),
+                  "flip_normals": True,
+                  "emitter": {"type": "area", "id": "key2", "radiance": {"type": "rgb", "value": [6.0, 6.0, 6.0]}}},
+    }, optimize=False)
+
+
+def test_area_lights_by_id_takes_the_named_light_through_sh_and_the_others_exact():
+    sc = two_lamps()
+    props = dict(max_order=6, visibility_order=6)
+    integ = shprt(area_lights="lamp", **props)
+    img = np.asarray(mi.render(sc, integrator=integ, spp=1, seed=0))
+    modes = {ll.shape.id(): ll.mode for ll in integ.plan.local}
+    assert modes == {"lamp": "sh", "lamp2": "exact"}
+    assert "area_lights names other lights (lamp)" in integ.plan.local[[ll.shape.id() for ll in
+                                                                       integ.plan.local].index("lamp2")].why
+    summary = integ.summary()
+    assert "area light on shape 'lamp': through SH" in summary
+    assert "area light on shape 'lamp2': emitter sampling" in summary
+    # 'sh' takes every area light, and must refuse lamp2 (not dynamic), naming it
+    with pytest.raises(Exception) as ex:
+        mi.render(sc, integrator=shprt(area_lights="sh", **props), spp=1)
+    assert "lamp2" in str(ex.value.__cause__ or ex.value)
+    # the other light by its emitter's id: that one is refused (not dynamic), naming it
+    with pytest.raises(Exception) as ex:
+        mi.render(sc, integrator=shprt(area_lights="key2", **props), spp=1)
+    msg = str(ex.value.__cause__ or ex.value)
+    assert "area_lights names area light on shape 'lamp2'" in msg and "not 'dynamic'" in msg
+    # 'exact' for both lights (many samples): the same lights, so the same mean brightness
+    # within the noise and SH's band limit (a dropped or doubled term is far off)
+    ex_img = np.asarray(mi.render(sc, integrator=shprt(area_lights="exact", emitter_samples=64, **props),
+                                  spp=4, seed=1))
+    assert abs(img[..., :3].mean() / ex_img[..., :3].mean() - 1) < 0.1
+
+
+def test_area_lights_ids_are_checked_against_the_scene():
+    from mi_shprod.prt.plan.orders import PropertyError, parse_area_lights
+    assert parse_area_lights(" lamp , key2 ", "area_lights") == frozenset({"lamp", "key2"})
+    assert parse_area_lights("SH", "area_lights") == "sh" and parse_area_lights("", "area_lights") == "exact"
+    with pytest.raises(PropertyError, match="'area_lights'.*'exact', 'auto', 'sh'"):
+        parse_area_lights("all", "area_lights")
+    with pytest.raises(PropertyError, match="'area_lights'"):
+        parse_area_lights(3, "area_lights")
+    with pytest.raises(Exception) as ex:
+        mi.render(two_lamps(), integrator=shprt(area_lights="lamp,lamp3"), spp=1)
+    msg = str(ex.value.__cause__ or ex.value)
+    assert "property 'area_lights' names 'lamp3'" in msg and "'lamp'" in msg and "'lamp2' (emitter 'key2')" in msg
+    # a ball is a shape but no area light
+    with pytest.raises(Exception) as ex:
+        mi.render(two_lamps(), integrator=shprt(area_lights="ball"), spp=1)
+    assert "'ball', which is no area light" in str(ex.value.__cause__ or ex.value)

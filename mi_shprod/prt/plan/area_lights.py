@@ -30,7 +30,10 @@ light paths blocked behind the light means SH cannot carry it. The light must be
 a ``rectangle``, a ``disk`` (a :data:`DISK_SIDES`-gon inscribed) or a mesh of at
 most :data:`MAX_TRIANGLES` triangles, of constant radiance (no texture). Every
 other area light is shaded exactly by emitter sampling (:mod:`mi_shprod.prt.lighting.local`),
-and the summary says which path each light took and why.
+and the summary says which path each light took and why. ``area_lights`` may also
+name lights by id (their shape's or their emitter's): those must pass the rule (as
+with ``sh``, an error says which light fails and why), every other area light is
+shaded exactly.
 """
 from __future__ import annotations
 
@@ -129,15 +132,62 @@ def behind_fraction(static_scene, receivers, polys, seed: int = 0) -> float:
     return float((clear & blocked).sum()) / n if n else 0.0
 
 
+def light_ids(ll) -> tuple:
+    """The ids that name an area light in ``area_lights``: its shape's and its emitter's."""
+    ids = [ll.shape.id() if ll.shape is not None else "", ll.emitter.id()]
+    return tuple(dict.fromkeys(i for i in ids if i))
+
+
+def _listing(local) -> str:
+    """The area lights' ids for an error message: ``'lamp' (emitter 'key')`` each."""
+    out = []
+    for ll in local:
+        if ll.kind != "area":
+            continue
+        sid = ll.shape.id() if ll.shape is not None else ""
+        eid = ll.emitter.id()
+        if sid and eid and eid != sid:
+            out.append(f"'{sid}' (emitter '{eid}')")
+        elif sid or eid:
+            out.append(f"'{sid or eid}'")
+        else:
+            out.append(f"{ll.name} (no id)")
+    return ", ".join(out) or "none"
+
+
+def check_named(mode, local):
+    """With ``area_lights`` a set of ids: each must name an area light of ``local``
+    (else an error naming the property and listing the area lights' ids)."""
+    if not isinstance(mode, frozenset):
+        return
+    known = {i for ll in local if ll.kind == "area" for i in light_ids(ll)}
+    unknown = sorted(mode - known)
+    if unknown:
+        from .orders import PropertyError
+        raise PropertyError(
+            f"shprt: property 'area_lights' names {', '.join(repr(u) for u in unknown)}, which "
+            f"{'is' if len(unknown) == 1 else 'are'} no area light of the scene (area lights, by shape id "
+            f"or emitter id: {_listing(local)}; or one of exact, auto, sh)")
+
+
 def decide(cfg, local, static_scene, receivers, channels) -> tuple:
     """The local lights with each area light's path set (``mode`` 'sh' or 'exact',
-    ``why``), by the ``area_lights`` property (module docstring)."""
+    ``why``), by the ``area_lights`` property (module docstring): ``exact``, ``auto``,
+    ``sh``, or a set of ids (those lights as ``sh`` would take them, every other area
+    light exact)."""
     from dataclasses import replace
+    mode = cfg.area_lights
+    check_named(mode, local)
     out = []
     dyn_names = set(cfg.dynamic)
     for ll in local:
-        if ll.kind != "area" or cfg.area_lights == "exact":
+        if ll.kind != "area" or mode == "exact":
             out.append(ll)
+            continue
+        named = isinstance(mode, frozenset)
+        if named and not set(light_ids(ll)) & mode:
+            out.append(replace(ll, mode="exact", why="area_lights names other lights (" +
+                               ", ".join(sorted(mode)) + ")", terms=()))
             continue
         why = ""
         polys = polygons(ll.shape)
@@ -156,14 +206,14 @@ def decide(cfg, local, static_scene, receivers, channels) -> tuple:
             if f > cfg.tolerance:
                 why = (f"static geometry behind the light blocks {100 * f:.1f}% of the clear paths to it "
                        f"(> tolerance): the distant visibility cannot stand for the light's")
-        if why and cfg.area_lights == "sh":
+        if why and mode == "sh":
             raise ValueError(f"shprt: area_lights = 'sh' but {ll.name} cannot go through SH: {why}")
+        if why and named:
+            raise ValueError(f"shprt: area_lights names {ll.name}, which cannot go through SH: {why}")
         terms = () if why else tuple(np.concatenate([p.reshape(-1), emitting_normal(ll.shape, p),
                                                       radiance(ll, channels)]) for p in polys)
         out.append(replace(ll, mode="exact" if why else "sh", why=why, terms=terms))
     return tuple(out)
-
-
 
 
 def extra_orders(cfg, local, bases, extra) -> list:

@@ -231,8 +231,9 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
     b.timings["visibility"] = time.perf_counter() - t2
 
     # 4b. area lights: through SH where that is right (plan/area_lights.decide)
-    if any(ll.kind == "area" for ll in local) and (prev is None or prev.fps.local != fps.local
-                                                   or prev.fps.geometry != fps.geometry):
+    named_lights = isinstance(cfg.area_lights, frozenset)     # ids: checked against the scene's lights
+    if (named_lights or any(ll.kind == "area" for ll in local)) and (
+            prev is None or prev.fps.local != fps.local or prev.fps.geometry != fps.geometry):
         local = _area.decide(cfg, local, dyn.static_scene if dyn is not None else scene,
                              [b_.shape for b_ in bases if not b_.dynamic], channels)
 

@@ -154,6 +154,26 @@ def parse_lobe_sampling(value, name: str):
     return ids if ids else "never"
 
 
+def parse_area_lights(value, name: str):
+    """``area_lights``: ``"exact"``, ``"auto"``, ``"sh"`` or area-light ids (a frozenset:
+    those lights through SH, every other area light exact); ``""`` is ``"exact"``.
+    Whether each id names an area light is checked against the scene
+    (:func:`mi_shprod.prt.plan.area_lights.decide`)."""
+    if value is None:
+        return "exact"
+    if not isinstance(value, str):
+        raise PropertyError(f"shprt: property '{name}' must be 'exact', 'auto', 'sh' or area-light ids "
+                            f"(comma separated), got {value!r}")
+    v = value.strip().lower()
+    if v in ("exact", "auto", "sh"):
+        return v
+    ids = parse_id_list(value, name)
+    if ids is True:
+        raise PropertyError(f"shprt: property '{name}' must be 'exact', 'auto', 'sh' or area-light ids "
+                            f"(comma separated), got {value!r} (for every area light through SH: 'sh')")
+    return frozenset(ids) if ids else "exact"
+
+
 SAMPLE_FACTOR = 10     # auto samples a lobe whose SH at max_order misses over SAMPLE_FACTOR x tolerance
 
 

@@ -359,7 +359,7 @@ TABLE = (
          "Show a progress bar for long precomputations.", "|true|"),
     Prop("hide_emitters", "|bool|", False, _bool,
          "Hide directly visible emitters (the background envmap, area lights' surfaces).", "|false|"),
-    Prop("area_lights", "|string|", "exact", _choice("exact", "auto", "sh"),
+    Prop("area_lights", "|string|", "exact", lambda v, n: _o.parse_area_lights(v, n),
          "How ``area`` lights are shaded: ``exact`` by emitter sampling "
          "(``emitter_samples``; noisy like ``direct``, as exact as ``path``), ``sh`` "
          "through SH (the polygon's analytic projection in the product with V and ρ, "
@@ -367,8 +367,12 @@ TABLE = (
          "n_V; an error where a light cannot), ``auto`` through SH where that is "
          "structurally right (a polygonal light of constant radiance whose shape is the "
          "one ``dynamic`` shape, with nothing static behind it as seen from the "
-         "receivers), else exact. Not ``auto`` by default: the visibility's auto order "
-         "follows the environment, and a small light's shadows need more bands.", "exact"),
+         "receivers), else exact. Area-light ids (comma separated; a light's id is its "
+         "shape's or its emitter's): the named lights through SH, as ``sh`` does (an "
+         "error naming the light and the reason where one cannot), every other area "
+         "light exact; an id that names no area light is an error listing the area "
+         "lights' ids. Not ``auto`` by default: the visibility's auto order follows the "
+         "environment, and a small light's shadows need more bands.", "exact"),
     Prop("emitter_samples", "|int|", 4, _int(1, 1024),
          "Emitter samples per camera sample for each ``area`` light "
          "(``mi_shprod.prt.lighting.local``): a shadow ray and ``bsdf.eval`` each, as "
