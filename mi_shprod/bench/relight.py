@@ -51,6 +51,9 @@ Outputs: the table on stdout (also ``DIR/relight.txt``), ``DIR/relight.csv`` (on
 row per run), ``DIR/relight_frames.csv`` (one row per frame), ``DIR/relight.png``
 (FPS and the per-frame time split); copied to ``docs/bench/`` (``--docs``; empty:
 no copy; with ``--quick`` only when ``--docs`` is given).
+
+``--light area``: a rectangular area light moves every frame instead (the paper's
+Fig. 8(b)-style setting; :mod:`mi_shprod.bench.relight_area`, its own table and CSVs).
 """
 from __future__ import annotations
 
@@ -64,6 +67,7 @@ import time
 import numpy as np
 
 from . import common
+from . import relight_area as _area
 
 
 DEFAULTS = dict(frames=8, warm=3, modes="pixel,vertex", methods="sphgrid,gaunt",
@@ -381,11 +385,24 @@ def build_parser(prog="python -m mi_shprod.bench relight"):
                     help="keep DIR/cache (visibility) from an earlier run: precompute times then show cache hits")
     ap.add_argument("--variant", default=None, help="Mitsuba variant (default llvm_ad_rgb, cuda_ad_rgb if present)")
     ap.add_argument("--no-plot", action="store_true")
+    ap.add_argument("--light", choices=("env", "area"), default="env",
+                    help="env: the envmap rotates (default); area: a rectangular area light moves every frame "
+                         "(the paper's Fig. 8(b)-style setting, mi_shprod.bench.relight_area; its own defaults: "
+                         + ", ".join(f"{k}={v}" for k, v in _area.DEFAULTS.items())
+                         + "; with --quick: " + ", ".join(f"{k}={v}" for k, v in _area.QUICK.items()) + ")")
+    ap.add_argument("--area-lights", help="--light area: subset of exact,sh (the area_lights property; default both)")
+    ap.add_argument("--no-fresh-check", dest="fresh_check", action="store_false",
+                    help="--light area: skip the fresh render of the last pose (fresh diff)")
     return ap
 
 
 def _fill_defaults(args):
-    base = QUICK if args.quick else DEFAULTS
+    if args.light == "area":
+        base = _area.QUICK if args.quick else _area.DEFAULTS
+    else:
+        base = QUICK if args.quick else DEFAULTS
+        if args.area_lights is not None:
+            raise SystemExit("bench relight: --area-lights needs --light area")
     if args.docs is None:   # a quick run must not replace the committed full-run tables
         args.docs = "" if args.quick else os.path.join(common.REPO, "docs", "bench")
     for k, v in base.items():
@@ -403,6 +420,10 @@ def _fill_defaults(args):
 
 def main(argv=None) -> int:
     args = _fill_defaults(build_parser().parse_args(argv))
+    if args.light == "area":
+        header, rows, frames = _area.run(args)
+        _area.report(header, rows, frames, args.out, docs_dir=args.docs or None)
+        return 0
     header, rows, frames = run(args)
     report(header, rows, frames, args.out, docs_dir=args.docs or None, plot=not args.no_plot)
     return 0

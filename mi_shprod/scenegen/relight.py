@@ -45,7 +45,9 @@ runs and later runs share them. Nothing here touches ``scenes/assets/``.
   ``python -m mi_shprod relight``);
 * :func:`vertex_counts` -- the vertex count of every mesh of a geometry;
 * :func:`integrator_props` -- the ``shprt`` properties of the paper's setting
-  (all orders = the configuration's order).
+  (all orders = the configuration's order);
+* :func:`area_light_scene` -- the same scene lit by a rectangular area light that
+  :func:`lamp_transform` moves (``bench relight --light area``).
 """
 from __future__ import annotations
 
@@ -59,7 +61,7 @@ from ..diskcache import write_atomically
 
 __all__ = ["GEOMETRIES", "MATERIALS", "ENV_ID", "GEN_VERSION", "Geometry", "config_names",
            "parse_config", "relight_scene", "write_relight_xml", "vertex_counts", "integrator_props",
-           "relight_envmap_coeffs", "asset_paths"]
+           "relight_envmap_coeffs", "asset_paths", "area_light_scene", "lamp_transform", "LAMP_ID"]
 
 GEN_VERSION = 1          # bump when a generator below changes its output
 ENV_ID = "env"
@@ -232,6 +234,33 @@ def relight_scene(config: str, res=(128, 96), spp: int = 1, asset_dir: str | Non
         bsdf = PLANE_BSDF if sid == "plane" else BSDFS[mat][sid]
         scene[sid] = {"type": "ply", "filename": files[sid], "to_world": tw[sid], "bsdf": dict(bsdf)}
     return scene
+
+
+LAMP_ID = "lamp"
+LAMP_RADIANCE = (20.0, 18.0, 15.0)
+LAMP_PATH = (-0.6, 0.0, 0.6, 0.3, -0.3, 0.1, -0.1)     # x of the lamp's centre, frame k -> k mod 7
+
+
+def lamp_transform(k: int):
+    """The area light's ``to_world`` at frame ``k``: a 1 × 1 rectangle 2.6 above the
+    ground, its centre at x = :data:`LAMP_PATH` [k mod 7], y = 0.2 x (frame 0 at
+    x = -0.6; every frame a new place)."""
+    import mitsuba as mi
+    x = LAMP_PATH[int(k) % len(LAMP_PATH)]
+    return mi.ScalarTransform4f().translate([x, 0.2 * x, 2.6]).scale(0.5)
+
+
+def area_light_scene(config: str, res=(128, 96), spp: int = 1, asset_dir: str | None = None,
+                     env_scale: float = 0.2) -> dict:
+    """:func:`relight_scene` lit, as the paper's Fig. 8(b) is, by a rectangular ``area``
+    light (shape id :data:`LAMP_ID`, facing down, radiance :data:`LAMP_RADIANCE`,
+    placed by :func:`lamp_transform` (0)) above the objects, with the environment
+    kept and dimmed by ``env_scale``."""
+    d = relight_scene(config, res=res, spp=spp, asset_dir=asset_dir)
+    d[ENV_ID]["scale"] = float(env_scale)
+    d[LAMP_ID] = {"type": "rectangle", "to_world": lamp_transform(0), "flip_normals": True,
+                  "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(LAMP_RADIANCE)}}}
+    return d
 
 
 def _xml_bsdf(b: dict, indent: str) -> str:

@@ -174,3 +174,46 @@ def test_bench_relight_quick_writes_its_csv(tmp_path):
         assert len(list(csv.DictReader(fh))) == 3 * sum(r["status"] == "ok" for r in rows)
     assert (out / "relight.png").is_file() and (out / "relight.txt").is_file()
     assert "relit/warm" in r.stdout and "FPS" in r.stdout
+
+
+def test_bench_relight_area_quick_writes_its_csv(tmp_path):
+    from mi_shprod.bench import relight_area as RA
+    out = tmp_path / "bench"
+    r = _run("relight", "--light", "area", "--quick", "-o", str(out), "--docs", "", module="mi_shprod.bench")
+    assert r.returncode == 0, r.stderr
+    with open(out / "relight_area.csv") as fh:
+        reader = csv.DictReader(fh)
+        assert reader.fieldnames == RA.FIELDS
+        rows = list(reader)
+    assert {(r["mode"], r["area_lights"]) for r in rows} == {(m, a) for m in ("pixel", "vertex")
+                                                             for a in ("exact", "sh")}
+    for row in rows:
+        assert row["status"] == "ok", row
+        assert row["path"] == row["area_lights"]              # the light took the path asked for
+        assert row["frames_done"] == "2" and float(row["fps"]) > 0 and float(row["moved_warm_ratio"]) > 0
+        for k in ("update_med_ms", "plan_med_ms", "shading_med_s", "image_med_ms", "compiled_per_frame"):
+            assert float(row[k]) >= 0, (k, row[k])
+        assert float(row["fresh_diff"]) < 1e-3                # a moved frame is a fresh render's frame
+    with open(out / "relight_area_frames.csv") as fh:
+        fr = list(csv.DictReader(fh))
+    assert [f["phase"] for f in fr[:6]] == ["first", "warm", "moved", "still", "moved", "still"]
+    assert len(fr) == 6 * len(rows)
+    assert int(fr[0]["compiled"]) + int(fr[0]["loaded"]) > 0   # the first frame's kernels, in the history
+    assert "moved/warm" in r.stdout and "paper FPS" in r.stdout
+    # the options are checked
+    r = _run("relight", "--light", "area", "--quick", "--area-lights", "exact,soft", "-o", str(out), "--docs", "",
+             module="mi_shprod.bench")
+    assert r.returncode != 0 and "exact, sh" in r.stderr
+    r = _run("relight", "--quick", "--area-lights", "sh", "-o", str(out), module="mi_shprod.bench")
+    assert r.returncode != 0 and "--area-lights needs --light area" in r.stderr
+
+
+def test_area_light_scene_moves_its_lamp(tmp_path):
+    d = SR.area_light_scene("tiny_diffuse", res=(16, 12), asset_dir=str(tmp_path))
+    scene = mi.load_dict(d, optimize=False)
+    (lamp,) = [s for s in scene.shapes() if s.id() == SR.LAMP_ID]
+    assert lamp.is_emitter() and d[SR.ENV_ID]["scale"] == 0.2
+    c = [SR.lamp_transform(k) @ mi.ScalarPoint3f(0, 0, 0) for k in range(7)]
+    assert len({(round(p[0], 6), round(p[1], 6)) for p in c}) == 7 and all(abs(p[2] - 2.6) < 1e-6 for p in c)
+    n = SR.lamp_transform(0) @ mi.ScalarNormal3f(0, 0, 1)
+    assert n[2] > 0 and d[SR.LAMP_ID]["flip_normals"]            # flipped: it shines down

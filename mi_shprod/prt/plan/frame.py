@@ -234,8 +234,10 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
     named_lights = isinstance(cfg.area_lights, frozenset)     # ids: checked against the scene's lights
     if (named_lights or any(ll.kind == "area" for ll in local)) and (
             prev is None or prev.fps.local != fps.local or prev.fps.geometry != fps.geometry):
+        t_area = time.perf_counter()
         local = _area.decide(cfg, local, dyn.static_scene if dyn is not None else scene,
                              [b_.shape for b_ in bases if not b_.dynamic], channels)
+        b.timings["area"] = time.perf_counter() - t_area
 
     # 5. orders: overrides, auto and the exact caps, once
     light_req = Request(lighting_raw.order, cfg.light_order is None
