@@ -160,3 +160,31 @@ def test_area_lights_ids_are_checked_against_the_scene():
     with pytest.raises(Exception) as ex:
         mi.render(two_lamps(), integrator=shprt(area_lights="ball"), spp=1)
     assert "'ball', which is no area light" in str(ex.value.__cause__ or ex.value)
+
+
+def test_the_behind_check_skips_its_rays_only_where_they_would_find_nothing():
+    from mi_shprod.prt.plan import area_lights as A
+    from mi_shprod.prt.transfer.visibility import sub_scene
+
+    def parts(ceiling, wall=False):
+        sc = scene(ceiling=ceiling)
+        shapes = {s.id(): s for s in sc.shapes()}
+        static = [s for k, s in shapes.items() if k != "lamp"]
+        if wall:        # a wall beside the lamp, reaching above it: not behind it, but above its plane
+            static.append(mi.load_dict({"type": "rectangle", "to_world": T().translate([2.5, 0, 1.5])
+                                        .rotate([0, 1, 0], 90).scale(1.5)}))
+        return sub_scene(static), static, shapes["lamp"], A.polygons(shapes["lamp"])
+
+    st, rec, lamp, polys = parts(False)
+    assert A.all_in_front(st, lamp, polys)
+    assert A.behind_fraction(st, rec, polys, shape=lamp) == 0.0 == A.behind_fraction(st, rec, polys)
+    st, rec, lamp, polys = parts(True)           # the ceiling: rays needed, and they find it
+    assert not A.all_in_front(st, lamp, polys)
+    f = A.behind_fraction(st, rec, polys, shape=lamp)
+    assert f == A.behind_fraction(st, rec, polys) and f > 0.5
+    st, rec, lamp, polys = parts(False, wall=True)   # above the plane, not behind: cast, and nothing there
+    assert not A.all_in_front(st, lamp, polys)
+    assert A.behind_fraction(st, rec, polys, shape=lamp) == A.behind_fraction(st, rec, polys)
+    # the emitting side is the shape's normal side: unflipped, the lamp faces up, the scene is behind it
+    up = mi.load_dict({"type": "rectangle", "to_world": lamp_at(0.4), "emitter": {"type": "area"}})
+    assert not A.all_in_front(parts(False)[0], up, A.polygons(up))

@@ -122,3 +122,27 @@ def test_pixel_shapes_and_rules():
     Y = mi_shprod.eval_sh(9, r.dirs)
     G = (Y * r.weights[:, None]).T @ Y
     np.testing.assert_allclose(G, np.eye(81), atol=1e-12)
+
+
+def test_small_projections_and_the_kept_basis_match_a_direct_sum(monkeypatch):
+    # a 27-point lattice's projection (one BLAS thread) and the kept basis: the same
+    # coefficients as V = 1 - sum_k w_k y(w_k) O_k from the casts and SH evaluated anew
+    from mi_shprod.sh import eval_sh
+    sc = _scene(ball={"type": "sphere", "center": [0, 0, 0], "radius": 0.5})
+    g = np.linspace(-1.2, 1.2, 3)
+    P = np.stack(np.meshgrid(g, g, g + 2.0, indexing="ij"), -1).reshape(-1, 3)
+    N = np.tile([0.0, 0.0, 1.0], (27, 1))
+    rule = VZ.SphereRule(5, 800)
+    c1, hits = VZ.project_points(sc, P, N, 5, rule, 1e-4, two_sided=True)
+    assert hits > 0
+    B = rule.weighted_basis(5)
+    assert B is VZ.SphereRule(5, 800).weighted_basis(5) and not B.flags.writeable      # kept, read-only
+    O = VZ.cast(sc, P, N, rule.dirs, 1e-4, two_sided=True)
+    Yw = eval_sh(5, rule.dirs) * rule.weights[:, None]
+    ref = -(O.astype(np.float64) @ Yw)
+    ref[:, 0] += SQRT4PI
+    np.testing.assert_allclose(c1, ref, atol=2e-5)
+    # the large-product path gives the same coefficients
+    monkeypatch.setattr(VZ, "SMALL_PRODUCT", 0)
+    c2, _ = VZ.project_points(sc, P, N, 5, rule, 1e-4, two_sided=True)
+    np.testing.assert_allclose(c2, c1, atol=1e-6)

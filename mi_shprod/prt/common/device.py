@@ -12,6 +12,11 @@ Three rules, measured by the shadow-field benchmark's kernel diffs and kernel hi
 * A width-1 array traces as a scalar, so the same computation on one lane
   compiles other kernels than on many: :func:`lane_index` never makes a lane
   selection one wide.
+
+And one rule for the host side of a frame: numpy's BLAS threads compete with
+Dr.Jit's pool (and anything else on the machine) for the same cores, and a small
+product waits for threads to wake; :func:`one_blas_thread` runs small per-frame
+products on the calling thread.
 """
 from __future__ import annotations
 
@@ -37,3 +42,20 @@ def lane_index(selection):
     if sel.size == 1:
         sel = np.repeat(sel, 2)
     return mi.UInt32(aligned(sel, np.uint32))
+
+
+_CONTROLLER = []
+
+
+def one_blas_thread():
+    """A context in which numpy's BLAS runs on the calling thread only (threadpoolctl;
+    a no-op context without it): for products too small to gain from threads, which
+    would otherwise wait for BLAS threads that compete with Dr.Jit's pool."""
+    import contextlib
+    try:
+        if not _CONTROLLER:
+            from threadpoolctl import ThreadpoolController
+            _CONTROLLER.append(ThreadpoolController())
+        return _CONTROLLER[0].limit(limits=1, user_api="blas")
+    except Exception:          # pragma: no cover  (threadpoolctl missing or failing)
+        return contextlib.nullcontext()

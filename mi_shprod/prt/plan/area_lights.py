@@ -88,13 +88,38 @@ def radiance(ll, channels):
     return np.resize(v, channels) if v.size != channels else v
 
 
-def behind_fraction(static_scene, receivers, polys, seed: int = 0) -> float:
+def all_in_front(static_scene, shape, polys) -> bool:
+    """Whether all static geometry lies strictly on the emitting side of every
+    polygon's plane (its bounding box's eight corners do). Then every receiver is
+    in front of the light and every path continued beyond a point of the light
+    leaves into the half-space behind that polygon, where nothing static is: the
+    fraction of :func:`behind_fraction` is 0 without casting a ray."""
+    bb = static_scene.bbox()
+    lo, hi = np.asarray(bb.min, dtype=np.float64), np.asarray(bb.max, dtype=np.float64)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
+        return False                    # no static geometry: nothing to test against, cast
+    corners = np.array([[(lo, hi)[(k >> j) & 1][j] for j in range(3)] for k in range(8)])
+    for poly in polys:
+        n = emitting_normal(shape, poly)
+        c = poly.mean(0)
+        margin = 1e-4 * (1.0 + np.abs(corners).max() + np.abs(c).max())     # beyond the rays' offsets
+        if np.min((corners - c) @ n) <= margin:
+            return False
+    return True
+
+
+def behind_fraction(static_scene, receivers, polys, seed: int = 0, shape=None) -> float:
     """Of the clear paths from sample points on the receivers to sample points on the
     light, the fraction whose continuation beyond the light hits static geometry
-    (where the distant V is 0 although the light is visible)."""
+    (where the distant V is 0 although the light is visible). With the light's
+    ``shape`` given, 0 without rays where :func:`all_in_front` shows it must be (the
+    rule is re-checked at every move of the light; that case is the common one: a
+    lamp above or beside the scene)."""
     import mitsuba as mi
     import drjit as dr
     from ..transfer import visibility as _vis
+    if shape is not None and all_in_front(static_scene, shape, polys):
+        return 0.0
     rng = np.random.default_rng(seed)
     P = []
     for s in receivers:
@@ -202,7 +227,7 @@ def decide(cfg, local, static_scene, receivers, channels) -> tuple:
         elif len(dyn_names) > 1:
             why = "other shapes are 'dynamic' too (their fields would not occlude it in the product)"
         else:
-            f = behind_fraction(static_scene, receivers, polys)
+            f = behind_fraction(static_scene, receivers, polys, shape=ll.shape)
             if f > cfg.tolerance:
                 why = (f"static geometry behind the light blocks {100 * f:.1f}% of the clear paths to it "
                        f"(> tolerance): the distant visibility cannot stand for the light's")

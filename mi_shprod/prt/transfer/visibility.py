@@ -68,7 +68,7 @@ import numpy as np
 
 from ...geometry import vertex_normals
 from ...quadrature import sphere_rule
-from ..common.device import aligned
+from ..common.device import aligned, one_blas_thread
 from ...sh import SQRT4PI, eval_sh
 
 # Mitsuba shapes (``shape.class_name()``) whose visibility is computed at the shading
@@ -107,9 +107,26 @@ class SphereRule:
         return self.dirs.shape[0]
 
     def weighted_basis(self, n: int | None = None) -> np.ndarray:
-        """w_k y_i(ω_k): float32 [S, n²]."""
+        """w_k y_i(ω_k): float32 [S, n²] (read-only; kept per rule and order up to
+        :data:`BASIS_CACHE_BYTES`, so that a per-frame projection, e.g. a moved
+        shape's static-shadow lattice, does not evaluate it again)."""
         n = self.n if n is None else n
-        return (eval_sh(n, self.dirs) * self.weights[:, None]).astype(np.float32)
+        key = (self.n_theta, self.n_phi, n)
+        hit = _BASIS.get(key)
+        if hit is not None:
+            return hit
+        Yw = (eval_sh(n, self.dirs) * self.weights[:, None]).astype(np.float32)
+        if Yw.nbytes <= BASIS_CACHE_BYTES:
+            Yw.setflags(write=False)
+            if len(_BASIS) >= 8:
+                _BASIS.pop(next(iter(_BASIS)))
+            _BASIS[key] = Yw
+        return Yw
+
+
+BASIS_CACHE_BYTES = 16 << 20     # the largest weighted basis kept (8 at most)
+_BASIS = {}
+SMALL_PRODUCT = 1 << 27          # multiply-adds below which a projection's product runs on one BLAS thread
 
 
 def sub_scene(shapes):
@@ -299,7 +316,12 @@ def project_points(scene, P, Nn, n, rule: SphereRule, eps, batch_rays: int = 1 <
         O = cast(scene, P[sl], Nn[sl], rule.dirs, eps, two_sided=two_sided)
         rows = O.any(1)
         if rows.any():
-            out[sl][rows] -= O[rows].astype(np.float32) @ Yw
+            M = O[rows].astype(np.float32)
+            if M.shape[0] * M.shape[1] * Yw.shape[1] < SMALL_PRODUCT:    # e.g. a 27-node lattice
+                with one_blas_thread():
+                    out[sl][rows] -= M @ Yw
+            else:
+                out[sl][rows] -= M @ Yw
             occluded_points += int(rows.sum())
         if bar is not None:
             bar.update(sl.stop - sl.start)
