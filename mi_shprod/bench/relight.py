@@ -393,6 +393,12 @@ def build_parser(prog="python -m mi_shprod.bench relight"):
     ap.add_argument("--area-lights", help="--light area: subset of exact,sh (the area_lights property; default both)")
     ap.add_argument("--no-fresh-check", dest="fresh_check", action="store_false",
                     help="--light area: skip the fresh render of the last pose (fresh diff)")
+    ap.add_argument("--lamp-transform", choices=("opaque", "scalar"), default="opaque",
+                    help="--light area: write lamp.to_world as a dr.make_opaque'd Transform4f (default) or as "
+                         "the ScalarTransform4f (Mitsuba then compiles each new pose into its kernels)")
+    ap.add_argument("--keep-kernel-cache", action="store_true",
+                    help="--light area: use Dr.Jit's default on-disk kernel cache (compile counts then show "
+                         "earlier runs' kernels as cached); default: a fresh, empty one")
     return ap
 
 
@@ -421,6 +427,7 @@ def _fill_defaults(args):
 def main(argv=None) -> int:
     args = _fill_defaults(build_parser().parse_args(argv))
     if args.light == "area":
+        common.fresh_kernel_cache(keep=args.keep_kernel_cache)     # before drjit is imported
         header, rows, frames = _area.run(args)
         _area.report(header, rows, frames, args.out, docs_dir=args.docs or None)
         return 0

@@ -15,7 +15,9 @@ order, the lamp named in ``dynamic`` so that moving it re-casts no visibility)
 2. moves the lamp to a new place every frame, the Mitsuba way::
 
        params = mi.traverse(scene)
-       params['lamp.to_world'] = lamp_transform(i)
+       t = mi.Transform4f(lamp_transform(i))
+       dr.make_opaque(t)               # --lamp-transform scalar: lamp_transform(i) as it is
+       params['lamp.to_world'] = t
        params.update()
        img = np.array(mi.render(scene, integrator=integ, spp=spp, seed=0))
 
@@ -26,7 +28,8 @@ order, the lamp named in ``dynamic`` so that moving it re-casts no visibility)
    ``shading`` (``integ.timings['shading']``: vertex colours and camera samples,
    evaluated) and ``image`` (the copy to numpy); ``compiled`` counts the Dr.Jit
    kernels each frame compiled (its kernel history: kernels in neither the memory
-   nor the disk cache), and renders each pose once more unchanged (phase
+   nor the disk cache; the benchmark starts from an empty one unless
+   ``--keep-kernel-cache``), and renders each pose once more unchanged (phase
    ``still``: ``warm_*``, the warm frame at the same pose, since the shading cost
    depends on where the light is);
 3. renders the last pose with a fresh integrator (visibility from the private
@@ -54,7 +57,7 @@ import numpy as np
 
 from . import common
 
-DEFAULTS = dict(frames=6, warm=3, modes="pixel,vertex", area_lights="exact,sh",
+DEFAULTS = dict(frames=6, warm=1, modes="pixel,vertex", area_lights="exact,sh",
                 configs="n15_99k_diffuse,n15_99k_glossy,n10_45k_diffuse,n10_45k_glossy",
                 res="96x72", spp=1, run_budget_s=40.0)
 QUICK = dict(frames=2, warm=1, modes="pixel,vertex", area_lights="exact,sh", configs="tiny_diffuse",
@@ -88,6 +91,22 @@ def integrator_props(config: str, mode: str, area_lights: str, cache_dir: str) -
             **SR.integrator_props(config, dynamic=SR.LAMP_ID, area_lights=area_lights, shading=mode)}
 
 
+def lamp_value(pose: int, how: str = "opaque"):
+    """The value written to ``lamp.to_world`` for frame ``pose``: ``scalar`` the
+    ``ScalarTransform4f`` itself (Mitsuba then holds the pose as kernel literals, and
+    every new pose compiles its emitter-sampling code again), ``opaque`` a
+    ``Transform4f`` made opaque (``dr.make_opaque``: the pose is kernel data)."""
+    import mitsuba as mi
+    import drjit as dr
+    from ..scenegen import relight as SR
+    T = SR.lamp_transform(pose)
+    if how == "scalar":
+        return T
+    t = mi.Transform4f(T)
+    dr.make_opaque(t)
+    return t
+
+
 def run_one(scene, config, mode, area_lights, args, cache_dir):
     """First frame, warm frames, moved frames and the fresh-render check of one
     (configuration, mode, area-light path): (summary row, frame rows)."""
@@ -106,7 +125,7 @@ def run_one(scene, config, mode, area_lights, args, cache_dir):
     frames = []
     params = mi.traverse(scene)
     key = f"{SR.LAMP_ID}.to_world"
-    params[key] = SR.lamp_transform(0)
+    params[key] = lamp_value(0, args.lamp_transform)
     params.update()
     integ = None
     try:
@@ -118,7 +137,7 @@ def run_one(scene, config, mode, area_lights, args, cache_dir):
             with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
                 t0 = time.perf_counter()
                 if pose is not None:
-                    params[key] = SR.lamp_transform(pose)
+                    params[key] = lamp_value(pose, args.lamp_transform)
                     params.update()
                 t1 = time.perf_counter()
                 img = mi.render(scene, integrator=integ, spp=args.spp, seed=0)
@@ -177,7 +196,7 @@ def run_one(scene, config, mode, area_lights, args, cache_dir):
     except Exception as ex:
         row["status"] = f"error: {type(ex).__name__}: {str(ex).splitlines()[0][:160] if str(ex) else ''}"
     finally:
-        params[key] = SR.lamp_transform(0)
+        params[key] = lamp_value(0, args.lamp_transform)
         params.update()
         integ = None
         gc.collect()
@@ -211,7 +230,8 @@ def run(args, log=common.progress):
     header = dict(cpu=common.cpu_model(), cores=os.cpu_count(), threads=threads, variant=variant,
                   drjit=dr.__version__, mitsuba=mi.__version__, load_start=common.loadavg(),
                   res=f"{args.res_wh[0]}x{args.res_wh[1]}", spp=args.spp, frames=args.frames, warm=args.warm,
-                  configs=", ".join(configs), run_budget_s=args.run_budget_s)
+                  configs=", ".join(configs), run_budget_s=args.run_budget_s, lamp_transform=args.lamp_transform,
+                  kernel_cache="kept (Dr.Jit's on-disk cache)" if args.keep_kernel_cache else "fresh (empty at start)")
     rows, frames = [], []
     for c in configs:
         t0 = time.perf_counter()
@@ -252,6 +272,9 @@ def report(header, rows, frames, out_dir, docs_dir=None, file=None):
     p("# warm: median of the unchanged frames rendered right after each moved one (same pose; vertex shading "
       "reuses its vertex colours there); compiled/frame: Dr.Jit kernels compiled per moved frame (kernel history)")
     p("# fresh diff: max|last moved frame - a fresh integrator's render of the same pose| / max")
+    p(f"# lamp.to_world written as a {header['lamp_transform']} transform (opaque: dr.make_opaque'd Transform4f; "
+      f"scalar: the ScalarTransform4f, whose values Mitsuba compiles into its kernels); kernel cache "
+      f"{header['kernel_cache']}")
     p("# update is Mitsuba's own params.update() (the scene's ray-tracing acceleration structure is rebuilt "
       "when a shape moves), before shprt sees the frame")
     p("# paper FPS: the paper's Table 2(a) for the geometry (its GPU, per-vertex shading; Fig. 8(b) = n15_99k)")

@@ -188,3 +188,33 @@ def test_the_behind_check_skips_its_rays_only_where_they_would_find_nothing():
     # the emitting side is the shape's normal side: unflipped, the lamp faces up, the scene is behind it
     up = mi.load_dict({"type": "rectangle", "to_world": lamp_at(0.4), "emitter": {"type": "area"}})
     assert not A.all_in_front(parts(False)[0], up, A.polygons(up))
+
+
+def test_a_light_moved_by_an_opaque_transform_compiles_nothing_and_a_scalar_one_is_noted():
+    import drjit as dr
+    sc = scene()
+    integ = shprt(max_order=4, visibility_order=4, emitter_samples=1)      # exact emitter sampling
+    params = mi.traverse(sc)
+
+    def opaque(x):
+        t = mi.Transform4f(lamp_at(x))
+        dr.make_opaque(t)
+        return t
+
+    def move(value):
+        params["lamp.to_world"] = value
+        params.update()
+        dr.kernel_history_clear()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            img = np.asarray(mi.render(sc, integrator=integ, spp=1, seed=0))
+            dr.sync_thread()
+            hist = dr.kernel_history()
+        return img, sum(not k.get("cache_hit") for k in hist if str(k.get("type")).endswith("JIT"))
+
+    move(opaque(0.4))
+    move(opaque(0.1))
+    _, compiled = move(opaque(-0.3))           # a third pose: the same kernels
+    assert compiled == 0
+    assert not any(c[0] == "literal-pose" for c, _ in integ.plan.warnings)
+    move(lamp_at(0.25))                          # a scalar transform: Mitsuba's literals, noted
+    assert any(c[0] == "literal-pose" and "shape 'lamp'" in t for c, t in integ.plan.warnings)

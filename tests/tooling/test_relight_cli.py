@@ -194,6 +194,8 @@ def test_bench_relight_area_quick_writes_its_csv(tmp_path):
         for k in ("update_med_ms", "plan_med_ms", "shading_med_s", "image_med_ms", "compiled_per_frame"):
             assert float(row[k]) >= 0, (k, row[k])
         assert float(row["fresh_diff"]) < 1e-3                # a moved frame is a fresh render's frame
+        # a fresh kernel cache, the pose written opaque: moving the light compiles nothing
+        assert float(row["compiled_per_frame"]) == 0, row
     with open(out / "relight_area_frames.csv") as fh:
         fr = list(csv.DictReader(fh))
     assert [f["phase"] for f in fr[:6]] == ["first", "warm", "moved", "still", "moved", "still"]

@@ -157,6 +157,31 @@ def behind_fraction(static_scene, receivers, polys, seed: int = 0, shape=None) -
     return float((clear & blocked).sum()) / n if n else 0.0
 
 
+def literal_pose_notes(local, moved_shapes) -> list:
+    """``(cause, text)`` notes for the area lights on ``moved_shapes`` whose shape's
+    ``to_world`` is held as kernel literals (a ``ScalarTransform4f`` written through ``mi.traverse``): Mitsuba
+    then compiles the pose into its own kernels (emitter sampling, the shape's data),
+    so every new pose compiles them again; an opaque ``Transform4f`` avoids that."""
+    import mitsuba as mi
+    import drjit as dr
+    names = []
+    for ll in local:
+        if ll.kind != "area" or ll.shape is None or not any(ll.shape is s for s in moved_shapes):
+            continue
+        p = mi.traverse(ll.shape)
+        if "to_world" not in p:
+            continue
+        M = p["to_world"].matrix
+        if any(getattr(M[i, j], "state", None) == dr.VarState.Literal for i in range(3) for j in range(4)):
+            names.append(ll.name)
+    if not names:
+        return []
+    return [(("literal-pose", tuple(names)),
+             f"{', '.join(names)} moved with its to_world written as a ScalarTransform4f: Mitsuba compiles "
+             "the pose into its kernels, so every new pose compiles them again; write an opaque transform "
+             "instead (t = mi.Transform4f(T); dr.make_opaque(t); params[key] = t)")]
+
+
 def light_ids(ll) -> tuple:
     """The ids that name an area light in ``area_lights``: its shape's and its emitter's."""
     ids = [ll.shape.id() if ll.shape is not None else "", ll.emitter.id()]

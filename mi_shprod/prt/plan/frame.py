@@ -238,6 +238,9 @@ def update(previous: FramePlan | None, fps: SceneFingerprints, config: Config, s
         local = _area.decide(cfg, local, dyn.static_scene if dyn is not None else scene,
                              [b_.shape for b_ in bases if not b_.dynamic], channels)
         b.timings["area"] = time.perf_counter() - t_area
+        if prev is not None and same_shapes:          # the area lights whose shapes moved
+            moved_shapes = [b_.shape for b_ in bases if prev.fps.geometry[b_.index] != fps.geometry[b_.index]]
+            b.notes += _area.literal_pose_notes(local, moved_shapes)
 
     # 5. orders: overrides, auto and the exact caps, once
     light_req = Request(lighting_raw.order, cfg.light_order is None
