@@ -30,7 +30,10 @@ light paths blocked behind the light means SH cannot carry it. The light must be
 a ``rectangle``, a ``disk`` (a :data:`DISK_SIDES`-gon inscribed) or a mesh of at
 most :data:`MAX_TRIANGLES` triangles, of constant radiance (no texture). Every
 other area light is shaded exactly by emitter sampling (:mod:`mi_shprod.prt.lighting.local`),
-and the summary says which path each light took and why.
+and the summary says which path each light took and why. ``area_lights`` may also
+name lights by id (their shape's or their emitter's): those must pass the rule (as
+with ``sh``, an error says which light fails and why), every other area light is
+shaded exactly.
 """
 from __future__ import annotations
 
@@ -85,13 +88,38 @@ def radiance(ll, channels):
     return np.resize(v, channels) if v.size != channels else v
 
 
-def behind_fraction(static_scene, receivers, polys, seed: int = 0) -> float:
+def all_in_front(static_scene, shape, polys) -> bool:
+    """Whether all static geometry lies strictly on the emitting side of every
+    polygon's plane (its bounding box's eight corners do). Then every receiver is
+    in front of the light and every path continued beyond a point of the light
+    leaves into the half-space behind that polygon, where nothing static is: the
+    fraction of :func:`behind_fraction` is 0 without casting a ray."""
+    bb = static_scene.bbox()
+    lo, hi = np.asarray(bb.min, dtype=np.float64), np.asarray(bb.max, dtype=np.float64)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
+        return False                    # no static geometry: nothing to test against, cast
+    corners = np.array([[(lo, hi)[(k >> j) & 1][j] for j in range(3)] for k in range(8)])
+    for poly in polys:
+        n = emitting_normal(shape, poly)
+        c = poly.mean(0)
+        margin = 1e-4 * (1.0 + np.abs(corners).max() + np.abs(c).max())     # beyond the rays' offsets
+        if np.min((corners - c) @ n) <= margin:
+            return False
+    return True
+
+
+def behind_fraction(static_scene, receivers, polys, seed: int = 0, shape=None) -> float:
     """Of the clear paths from sample points on the receivers to sample points on the
     light, the fraction whose continuation beyond the light hits static geometry
-    (where the distant V is 0 although the light is visible)."""
+    (where the distant V is 0 although the light is visible). With the light's
+    ``shape`` given, 0 without rays where :func:`all_in_front` shows it must be (the
+    rule is re-checked at every move of the light; that case is the common one: a
+    lamp above or beside the scene)."""
     import mitsuba as mi
     import drjit as dr
     from ..transfer import visibility as _vis
+    if shape is not None and all_in_front(static_scene, shape, polys):
+        return 0.0
     rng = np.random.default_rng(seed)
     P = []
     for s in receivers:
@@ -129,15 +157,87 @@ def behind_fraction(static_scene, receivers, polys, seed: int = 0) -> float:
     return float((clear & blocked).sum()) / n if n else 0.0
 
 
+def literal_pose_notes(local, moved_shapes) -> list:
+    """``(cause, text)`` notes for the area lights on ``moved_shapes`` whose shape's
+    ``to_world`` is held as kernel literals (a ``ScalarTransform4f`` written through ``mi.traverse``): Mitsuba
+    then compiles the pose into its own kernels (emitter sampling, the shape's data),
+    so every new pose compiles them again; an opaque ``Transform4f`` avoids that."""
+    import mitsuba as mi
+    import drjit as dr
+    names = []
+    for ll in local:
+        if ll.kind != "area" or ll.shape is None or not any(ll.shape is s for s in moved_shapes):
+            continue
+        p = mi.traverse(ll.shape)
+        if "to_world" not in p:
+            continue
+        M = p["to_world"].matrix
+        if any(getattr(M[i, j], "state", None) == dr.VarState.Literal for i in range(3) for j in range(4)):
+            names.append(ll.name)
+    if not names:
+        return []
+    return [(("literal-pose", tuple(names)),
+             f"{', '.join(names)} moved with its to_world written as a ScalarTransform4f: Mitsuba compiles "
+             "the pose into its kernels, so every new pose compiles them again; write an opaque transform "
+             "instead (t = mi.Transform4f(T); dr.make_opaque(t); params[key] = t)")]
+
+
+def light_ids(ll) -> tuple:
+    """The ids that name an area light in ``area_lights``: its shape's and its emitter's."""
+    ids = [ll.shape.id() if ll.shape is not None else "", ll.emitter.id()]
+    return tuple(dict.fromkeys(i for i in ids if i))
+
+
+def _listing(local) -> str:
+    """The area lights' ids for an error message: ``'lamp' (emitter 'key')`` each."""
+    out = []
+    for ll in local:
+        if ll.kind != "area":
+            continue
+        sid = ll.shape.id() if ll.shape is not None else ""
+        eid = ll.emitter.id()
+        if sid and eid and eid != sid:
+            out.append(f"'{sid}' (emitter '{eid}')")
+        elif sid or eid:
+            out.append(f"'{sid or eid}'")
+        else:
+            out.append(f"{ll.name} (no id)")
+    return ", ".join(out) or "none"
+
+
+def check_named(mode, local):
+    """With ``area_lights`` a set of ids: each must name an area light of ``local``
+    (else an error naming the property and listing the area lights' ids)."""
+    if not isinstance(mode, frozenset):
+        return
+    known = {i for ll in local if ll.kind == "area" for i in light_ids(ll)}
+    unknown = sorted(mode - known)
+    if unknown:
+        from .orders import PropertyError
+        raise PropertyError(
+            f"shprt: property 'area_lights' names {', '.join(repr(u) for u in unknown)}, which "
+            f"{'is' if len(unknown) == 1 else 'are'} no area light of the scene (area lights, by shape id "
+            f"or emitter id: {_listing(local)}; or one of exact, auto, sh)")
+
+
 def decide(cfg, local, static_scene, receivers, channels) -> tuple:
     """The local lights with each area light's path set (``mode`` 'sh' or 'exact',
-    ``why``), by the ``area_lights`` property (module docstring)."""
+    ``why``), by the ``area_lights`` property (module docstring): ``exact``, ``auto``,
+    ``sh``, or a set of ids (those lights as ``sh`` would take them, every other area
+    light exact)."""
     from dataclasses import replace
+    mode = cfg.area_lights
+    check_named(mode, local)
     out = []
     dyn_names = set(cfg.dynamic)
     for ll in local:
-        if ll.kind != "area" or cfg.area_lights == "exact":
+        if ll.kind != "area" or mode == "exact":
             out.append(ll)
+            continue
+        named = isinstance(mode, frozenset)
+        if named and not set(light_ids(ll)) & mode:
+            out.append(replace(ll, mode="exact", why="area_lights names other lights (" +
+                               ", ".join(sorted(mode)) + ")", terms=()))
             continue
         why = ""
         polys = polygons(ll.shape)
@@ -152,18 +252,18 @@ def decide(cfg, local, static_scene, receivers, channels) -> tuple:
         elif len(dyn_names) > 1:
             why = "other shapes are 'dynamic' too (their fields would not occlude it in the product)"
         else:
-            f = behind_fraction(static_scene, receivers, polys)
+            f = behind_fraction(static_scene, receivers, polys, shape=ll.shape)
             if f > cfg.tolerance:
                 why = (f"static geometry behind the light blocks {100 * f:.1f}% of the clear paths to it "
                        f"(> tolerance): the distant visibility cannot stand for the light's")
-        if why and cfg.area_lights == "sh":
+        if why and mode == "sh":
             raise ValueError(f"shprt: area_lights = 'sh' but {ll.name} cannot go through SH: {why}")
+        if why and named:
+            raise ValueError(f"shprt: area_lights names {ll.name}, which cannot go through SH: {why}")
         terms = () if why else tuple(np.concatenate([p.reshape(-1), emitting_normal(ll.shape, p),
                                                       radiance(ll, channels)]) for p in polys)
         out.append(replace(ll, mode="exact" if why else "sh", why=why, terms=terms))
     return tuple(out)
-
-
 
 
 def extra_orders(cfg, local, bases, extra) -> list:
