@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..common.device import aligned
+from ..common.device import aligned, one_blas_thread
 from ..common import spectra as _spectra
 from ...sh import eval_sh
 from . import brdf as _brdf
@@ -67,23 +67,6 @@ MAX_BOUNCES = 32        # all bounces (max_depth = -1): the most added before gi
 ALBEDO_SAMPLES = 16     # stratified BSDF samples per hit estimating a glossy sender's albedo
 MAX_INDIRECT_ORDER = 4  # auto n_I looks no further (memory: n_I² x n_L² floats per glossy node and channel)
 AUTO_SUBSET = 4096      # glossy nodes that choose an auto n_I
-
-
-_CONTROLLER = []
-
-
-def one_blas_thread():
-    """A context in which numpy's BLAS runs on one thread: the per-frame products here
-    are small (nodes x n_L² by n_L²), and BLAS threads would compete with Dr.Jit's
-    pool for the same cores (measured: relit frames 1.4-2x slower)."""
-    import contextlib
-    try:
-        if not _CONTROLLER:
-            from threadpoolctl import ThreadpoolController
-            _CONTROLLER.append(ThreadpoolController())
-        return _CONTROLLER[0].limit(limits=1, user_api="blas")
-    except Exception:          # pragma: no cover  (threadpoolctl missing or failing)
-        return contextlib.nullcontext()
 
 
 @dataclass(frozen=True)
