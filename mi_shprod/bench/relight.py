@@ -36,6 +36,12 @@ BRDF order = the configuration's order, exact grid)
    360°, the starting orientation, so ``closure`` = max |frame_N − frame_0| /
    max frame_0 checks that the relit lighting came back (float32 rounding: ~1e-6).
 
+``--relit-transfer on,off`` runs each variant with shprt's ``relit_transfer`` on (the
+default: from the second relit frame on, vertex-shaded groups are a dot product
+with their kept transfer, :mod:`mi_shprod.prt.shading.relit`) and off (the product
+every frame: what measures the product methods themselves); the ``transfer`` column
+says which.
+
 Per run: median and minimum frame time, FPS = 1 / median frame (``fps_best`` =
 1 / min), and ``relit/warm`` = median relit frame / median warm frame (how much
 a rotation costs over an unchanged frame). Every frame uses seed 0 (the pixel
@@ -78,16 +84,17 @@ QUICK = dict(frames=3, warm=2, modes="pixel,vertex", methods="sphgrid,gaunt",
 MODES = ("pixel", "vertex")
 METHODS = ("sphgrid", "gaunt", "recursive")
 
-FIELDS = ["config", "geometry", "material", "order", "vertices", "mode", "method", "width", "height", "spp",
+FIELDS = ["config", "geometry", "material", "order", "vertices", "mode", "method", "transfer", "width", "height",
+          "spp",
           "shading_points", "precompute_s", "vis_cached", "first_s", "warm_med_s", "warm_min_s",
           "frames", "frames_done", "frame_med_s", "frame_min_s", "fps", "fps_best", "warm_fps",
           "relit_warm_ratio", "lighting_med_ms", "update_med_ms", "shading_med_s", "image_med_ms",
           "relit", "closure", "paper_vertices", "paper_fps_trad", "paper_fps_shfft", "paper_fps_ours",
           "threads", "status"]
-FRAME_FIELDS = ["config", "mode", "method", "frame", "angle_deg", "frame_s", "update_s", "lighting_s",
+FRAME_FIELDS = ["config", "mode", "method", "transfer", "frame", "angle_deg", "frame_s", "update_s", "lighting_s",
                 "shading_s", "image_s", "relit", "reused"]
 COLS = [("config", "config", None), ("vertices", "vertices", None), ("mode", "mode", None),
-        ("method", "method", None), ("shading_points", "points", None),
+        ("method", "method", None), ("transfer", "transfer", None), ("shading_points", "points", None),
         ("precompute_s", "precomp[s]", "{:.2f}"), ("first_s", "first[s]", "{:.2f}"),
         ("frames_done", "frames", None), ("lighting_med_ms", "light[ms]", "{:.2f}"),
         ("update_med_ms", "update[ms]", "{:.1f}"), ("shading_med_s", "shade[s]", "{:.3f}"),
@@ -106,9 +113,10 @@ def mode_props(mode: str) -> dict:
 
 # ----------------------------------------------------------------------------- one run
 
-def run_one(scene, key, T0, config, mode, method, args, cache_dir, log):
+def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer="on"):
     """Precompute, warm frames and the rotation loop for one (configuration, mode,
-    method): (summary row, frame rows)."""
+    method, ``transfer``: the ``relit_transfer`` property on / off): (summary row,
+    frame rows)."""
     import mitsuba as mi
     import drjit as dr
     from ..scenegen import relight as SR
@@ -116,10 +124,10 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log):
     W, H = args.res_wh
     vcount = sum(int(s.vertex_count()) for s in scene.shapes() if s.is_mesh())
     row = dict(config=config, geometry=geo.name, material=mat, order=geo.order, vertices=vcount, mode=mode,
-               method=method, width=W, height=H, spp=args.spp, frames=args.frames, threads=args.threads_used,
+               method=method, transfer=transfer, width=W, height=H, spp=args.spp, frames=args.frames, threads=args.threads_used,
                shading_points=(W * H * args.spp if mode == "pixel" else vcount), **SR.paper_row(config))
     frames = []
-    props = mode_props(mode)
+    props = {**mode_props(mode), "relit_transfer": transfer == "on"}
     params = mi.traverse(scene)
     params[key] = mi.Transform4f(T0)
     params.update()
@@ -214,6 +222,7 @@ def run(args, log=common.progress):
             raise SystemExit(f"bench relight: {ex}") from None
     modes = common.choice_list(args.modes, MODES, "mode", command="bench relight")
     methods = common.choice_list(args.methods, METHODS, "method", command="bench relight")
+    transfers = common.choice_list(args.relit_transfer, ("on", "off"), "relit_transfer", command="bench relight")
     cache_dir = os.path.abspath(os.path.join(args.out, "cache"))
     if not args.keep_vis_cache and os.path.isdir(cache_dir):
         shutil.rmtree(cache_dir, ignore_errors=True)
@@ -233,31 +242,41 @@ def run(args, log=common.progress):
             f"({sum(int(s.vertex_count()) for s in scene.shapes() if s.is_mesh())} vertices; envmap '{key}')")
         for mode in modes:
             for method in methods:
-                order = SR.parse_config(c)[0].order
-                if (method, order) in slow:
-                    row = dict(config=c, geometry=SR.parse_config(c)[0].name, material=SR.parse_config(c)[1],
-                               order=order, mode=mode, method=method, frames=args.frames,
-                               status=f"skipped: a {method} frame at n={order} took "
-                                      f"{slow[method, order]:.1f} s > --max-frame-s {args.max_frame_s:g}")
-                    rows.append(row)
-                    log(f"  {c} | {mode:<6} | {method:<8} | {row['status']}")
-                    continue
-                row, fr = run_one(scene, key, T0, c, mode, method, args, cache_dir, log)
-                rows.append(row)
-                frames += fr
-                if (row.get("frame_med_s") or 0.0) > args.max_frame_s:
-                    slow[method, order] = row["frame_med_s"]
-                log(f"  {c} | {mode:<6} | {method:<8} | "
-                    + (f"precomp {common.fmt(row.get('precompute_s'))} s, first {common.fmt(row.get('first_s'))} s, "
-                       f"frame {common.fmt(row.get('frame_med_s'))} s ({common.fmt(row.get('fps'))} FPS), "
-                       f"warm {common.fmt(row.get('warm_med_s'))} s" if str(row.get("status", "")).startswith("ok")
-                       else row.get("status", "")))
+                for tr in transfers:
+                    _run_variant(scene, key, T0, c, mode, method, tr, args, cache_dir, log, slow, rows, frames)
         scene = None
         gc.collect()
     header["load_end"] = common.loadavg()
     header["elapsed_s"] = time.perf_counter() - t_start
     return header, rows, frames
 
+
+def _run_variant(scene, key, T0, c, mode, method, tr, args, cache_dir, log, slow, rows, frames):
+    """One run (configuration ``c``, mode, method, relit transfer ``tr``) appended to
+    ``rows`` / ``frames``, or its skip row when its method was too slow at its order
+    (``slow``: (method, order, transfer) -> median frame time)."""
+    from ..scenegen import relight as SR
+    geo, mat = SR.parse_config(c)
+    order = geo.order
+    label = f"{c} | {mode:<6} | {method:<8} | transfer {tr:<3} |"
+    if (method, order, tr) in slow:
+        row = dict(config=c, geometry=geo.name, material=mat, order=order, mode=mode, method=method, transfer=tr,
+                   frames=args.frames,
+                   status=f"skipped: a {method} frame at n={order} took "
+                          f"{slow[method, order, tr]:.1f} s > --max-frame-s {args.max_frame_s:g}")
+        rows.append(row)
+        log(f"  {label} {row['status']}")
+        return
+    row, fr = run_one(scene, key, T0, c, mode, method, args, cache_dir, log, transfer=tr)
+    rows.append(row)
+    frames += [dict(f, transfer=tr) for f in fr]
+    if (row.get("frame_med_s") or 0.0) > args.max_frame_s:
+        slow[method, order, tr] = row["frame_med_s"]
+    log(f"  {label} "
+        + (f"precomp {common.fmt(row.get('precompute_s'))} s, first {common.fmt(row.get('first_s'))} s, "
+           f"frame {common.fmt(row.get('frame_med_s'))} s ({common.fmt(row.get('fps'))} FPS), "
+           f"warm {common.fmt(row.get('warm_med_s'))} s" if str(row.get("status", "")).startswith("ok")
+           else row.get("status", "")))
 
 def report(header, rows, frames, out_dir, docs_dir=None, plot=True, file=None):
     """Table on stdout and in ``relight.txt``, the CSVs and the plot; copied to
@@ -372,6 +391,9 @@ def build_parser(prog="python -m mi_shprod.bench relight"):
                                       f"material diffuse | glossy (default {DEFAULTS['configs']})")
     ap.add_argument("--res", help=f"WxH (default {DEFAULTS['res']})")
     ap.add_argument("--spp", type=int, help=f"samples per pixel (default {DEFAULTS['spp']})")
+    ap.add_argument("--relit-transfer", default="on",
+                    help="subset of on,off: shprt's relit_transfer property (on: relit vertex frames are dot "
+                         "products with the kept transfer; off: a product every frame); default on")
     ap.add_argument("--run-budget-s", type=float,
                     help=f"stop a run's warm + relit frames after this many seconds (default {DEFAULTS['run_budget_s']:g})")
     ap.add_argument("--max-frame-s", type=float,

@@ -176,6 +176,25 @@ def test_bench_relight_quick_writes_its_csv(tmp_path):
     assert "relit/warm" in r.stdout and "FPS" in r.stdout
 
 
+def test_bench_relight_relit_transfer_on_and_off(tmp_path):
+    """``--relit-transfer on,off``: each variant twice, the column says which; both
+    come back to the first frame after 360 deg."""
+    out = tmp_path / "bench"
+    r = _run("relight", "--quick", "-o", str(out), "--docs", "", "--configs", "tiny_glossy", "--modes", "vertex",
+             "--methods", "sphgrid", "--relit-transfer", "on,off", "--no-plot", module="mi_shprod.bench")
+    assert r.returncode == 0, r.stderr
+    with open(out / "relight.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["transfer"] for r in rows] == ["on", "off"]
+    for row in rows:
+        assert row["status"] == "ok" and float(row["closure"]) < 1e-4, row
+    with open(out / "relight_frames.csv") as fh:
+        assert {f["transfer"] for f in csv.DictReader(fh)} == {"on", "off"}
+    r = _run("relight", "--quick", "--relit-transfer", "maybe", "-o", str(out), "--docs", "",
+             module="mi_shprod.bench")
+    assert r.returncode != 0 and "relit_transfer" in r.stderr
+
+
 def test_bench_relight_area_quick_writes_its_csv(tmp_path):
     from mi_shprod.bench import relight_area as RA
     out = tmp_path / "bench"
