@@ -133,6 +133,20 @@ def test_cornell_box_matches_path_at_both_depths():
     assert integ.plan.indirect.record.transfer.operator is not None
 
 
+def test_cornell_box_as_loaded_matches_path_at_all_bounces():
+    # as a user loads it (optimize=True: the walls and both boxes merged into one
+    # mesh): the small boxes' lattice takes the spacing of the merged mesh's diagonal
+    # (lattice.DENSITY), fine enough for their bounced light
+    d = mi.cornell_box()
+    d["sensor"]["film"]["width"] = d["sensor"]["film"]["height"] = 48
+    d["sensor"]["film"]["rfilter"] = {"type": "box"}
+    scene = mi.load_dict(d)
+    mask = V.shape_map(scene).interior
+    ref = V.reference(scene, spp=256, seeds=4, max_depth=-1, cache=False)
+    m = V.compare(V.prt_estimate(scene, shprt(), spp=8, seeds=range(2)), ref, mask)
+    assert m["excess"] < 2.0 and abs(m["mean_err"]) < 0.02, m
+
+
 @pytest.mark.parametrize("dynamic", [True, False])
 def test_moving_an_area_light_matches_fresh_renders(dynamic):
     # named in 'dynamic', the light's shape moves through its shadow field (no ray

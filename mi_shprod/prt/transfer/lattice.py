@@ -35,8 +35,8 @@ from __future__ import annotations
 
 import numpy as np
 
-DENSITY = 32           # lattice spacing h = mesh diagonal / DENSITY
-MAX_LEVEL = 48
+DENSITY = 64           # lattice spacing h = mesh diagonal / DENSITY
+MAX_LEVEL = 64           # = DENSITY: a triangle spanning its mesh keeps the spacing
 MAX_NODES = 1 << 16
 MAX_TRIANGLES = 20000
 
