@@ -74,6 +74,7 @@ import numpy as np
 
 from . import common
 from . import relight_area as _area
+from .dynamic import kernel_stats
 
 
 DEFAULTS = dict(frames=8, warm=3, modes="pixel,vertex", methods="sphgrid,gaunt",
@@ -89,10 +90,10 @@ FIELDS = ["config", "geometry", "material", "order", "vertices", "mode", "method
           "shading_points", "precompute_s", "vis_cached", "first_s", "warm_med_s", "warm_min_s",
           "frames", "frames_done", "frame_med_s", "frame_min_s", "fps", "fps_best", "warm_fps",
           "relit_warm_ratio", "lighting_med_ms", "update_med_ms", "shading_med_s", "image_med_ms",
-          "relit", "closure", "paper_vertices", "paper_fps_trad", "paper_fps_shfft", "paper_fps_ours",
+          "relit", "compiled_first", "compiled_later", "closure", "paper_vertices", "paper_fps_trad", "paper_fps_shfft", "paper_fps_ours",
           "threads", "status"]
 FRAME_FIELDS = ["config", "mode", "method", "transfer", "frame", "angle_deg", "frame_s", "update_s", "lighting_s",
-                "shading_s", "image_s", "relit", "reused"]
+                "shading_s", "image_s", "relit", "compiled", "reused"]
 COLS = [("config", "config", None), ("vertices", "vertices", None), ("mode", "mode", None),
         ("method", "method", None), ("transfer", "transfer", None), ("shading_points", "points", None),
         ("precompute_s", "precomp[s]", "{:.2f}"), ("first_s", "first[s]", "{:.2f}"),
@@ -101,6 +102,7 @@ COLS = [("config", "config", None), ("vertices", "vertices", None), ("mode", "mo
         ("image_med_ms", "image[ms]", "{:.2f}"), ("frame_med_s", "frame med[s]", "{:.3f}"),
         ("frame_min_s", "min[s]", "{:.3f}"), ("fps", "FPS", "{:.2f}"), ("warm_med_s", "warm[s]", "{:.3f}"),
         ("relit_warm_ratio", "relit/warm", "{:.2f}"), ("relit", "relit", None),
+        ("compiled_first", "compiled 1st", None), ("compiled_later", "compiled later", None),
         ("closure", "closure", "{:.0e}"), ("status", "status", None)]
 
 
@@ -157,12 +159,15 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer
         for i in range(1, args.frames + 1):
             angle = 360.0 * i / args.frames
             t0 = time.perf_counter()
-            params[key] = common.z_rotation(angle, args.axis) @ mi.Transform4f(T0)
-            params.update()
-            t_upd = time.perf_counter() - t0
-            before = integ.state
-            arr, t_r, t_i = render()
-            frame_s = time.perf_counter() - t0
+            dr.kernel_history_clear()
+            with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+                params[key] = common.z_rotation(angle, args.axis) @ mi.Transform4f(T0)
+                params.update()
+                t_upd = time.perf_counter() - t0
+                before = integ.state
+                arr, t_r, t_i = render()
+                frame_s = time.perf_counter() - t0
+                compiled = kernel_stats(dr.kernel_history())["compiled"]
             tm = integ.timings
             # a new plan = the change was seen; else the plan and its timings are the last frame's
             changed = integ.state is not before
@@ -172,7 +177,8 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer
             frames.append(dict(config=config, mode=mode, method=method, frame=i, angle_deg=angle,
                                frame_s=frame_s, update_s=t_upd + max(0.0, tm.get("prepare", 0.0) - light),
                                lighting_s=light, shading_s=float(tm.get("shading", 0.0)), image_s=t_i,
-                               reused="; ".join(reused), relit=int(changed and ch.lighting.relit)))
+                               reused="; ".join(reused), relit=int(changed and ch.lighting.relit),
+                               compiled=compiled))
             if i == args.frames:
                 row["closure"] = float(np.abs(arr - arr0).max() / max(float(np.abs(arr0).max()), 1e-30))
             if time.perf_counter() - t_loop > args.run_budget_s and i < args.frames:
@@ -187,7 +193,8 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer
             update_med_ms=1e3 * common.median([f["update_s"] for f in frames]),
             shading_med_s=common.median([f["shading_s"] for f in frames]),
             image_med_ms=1e3 * common.median([f["image_s"] for f in frames]),
-            relit=f"{sum(f['relit'] for f in frames)}/{len(frames)}")
+            relit=f"{sum(f['relit'] for f in frames)}/{len(frames)}",
+            compiled_first=frames[0]["compiled"], compiled_later=sum(f["compiled"] for f in frames[1:]))
         row["status"] = "ok" if len(frames) == args.frames else \
             f"ok (stopped after {len(frames)} frames: --run-budget-s {args.run_budget_s:g})"
     except Exception as ex:
@@ -294,6 +301,8 @@ def report(header, rows, frames, out_dir, docs_dir=None, plot=True, file=None):
     p("# per relit frame (median): light = integ.timings['precompute.lighting'] (SH rotation), update = "
       "params.update() + the rest of prepare (change detection, groups), shade = integ.timings['shading'], "
       "image = copy to numpy; frame = wall clock of all of it; FPS = 1 / median frame")
+    p("# compiled 1st / later: Dr.Jit kernels compiled (in neither kernel cache) in the first relit frame / "
+      "in all later ones (kernel history)")
     p(f"# warm: median of {header['warm']} unchanged frames; relit/warm = median relit frame / warm frame; "
       "relit = frames whose lighting was rotated, not re-projected; closure = max|frame(360 deg) - frame(0)| "
       "/ max frame(0)")

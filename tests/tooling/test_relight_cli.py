@@ -188,6 +188,7 @@ def test_bench_relight_relit_transfer_on_and_off(tmp_path):
     assert [r["transfer"] for r in rows] == ["on", "off"]
     for row in rows:
         assert row["status"] == "ok" and float(row["closure"]) < 1e-4, row
+        assert row["compiled_later"] == "0", row       # after the first relit frame nothing compiles
     with open(out / "relight_frames.csv") as fh:
         assert {f["transfer"] for f in csv.DictReader(fh)} == {"on", "off"}
     r = _run("relight", "--quick", "--relit-transfer", "maybe", "-o", str(out), "--docs", "",
