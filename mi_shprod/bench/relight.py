@@ -66,7 +66,6 @@ from __future__ import annotations
 import argparse
 import gc
 import os
-import shutil
 import sys
 import time
 
@@ -212,32 +211,13 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer
 def run(args, log=common.progress):
     """Every (configuration, mode, method): (header, rows, frame rows)."""
     import mitsuba as mi
-    import drjit as dr
-    from ..validation.scenefiles import envmap_param, pick_variant
+    from ..validation.scenefiles import envmap_param
     from ..scenegen import relight as SR
     t_start = time.perf_counter()
-    variant = pick_variant(args.variant)
-    mi.set_variant(variant)
-    threads, _ = common.set_threads(args.threads)
-    args.threads_used = threads
-    args.res_wh = common.parse_res(args.res, "bench relight")
-    configs = common.choice_list(args.configs, what="configuration", command="bench relight")
-    for c in configs:
-        try:
-            SR.parse_config(c)
-        except ValueError as ex:
-            raise SystemExit(f"bench relight: {ex}") from None
-    modes = common.choice_list(args.modes, MODES, "mode", command="bench relight")
+    configs, modes, cache_dir, header = _area.start(args)
     methods = common.choice_list(args.methods, METHODS, "method", command="bench relight")
     transfers = common.choice_list(args.relit_transfer, ("on", "off"), "relit_transfer", command="bench relight")
-    cache_dir = os.path.abspath(os.path.join(args.out, "cache"))
-    if not args.keep_vis_cache and os.path.isdir(cache_dir):
-        shutil.rmtree(cache_dir, ignore_errors=True)
-    header = dict(cpu=common.cpu_model(), cores=os.cpu_count(), threads=threads, variant=variant,
-                  drjit=dr.__version__, mitsuba=mi.__version__, load_start=common.loadavg(),
-                  res=f"{args.res_wh[0]}x{args.res_wh[1]}", spp=args.spp, frames=args.frames, warm=args.warm,
-                  configs=", ".join(configs),
-                  run_budget_s=args.run_budget_s, max_frame_s=args.max_frame_s)
+    header.update(run_budget_s=args.run_budget_s, max_frame_s=args.max_frame_s)
     rows, frames = [], []
     slow = {}       # (method, order) -> median frame time of a run slower than --max-frame-s
     for c in configs:

@@ -203,13 +203,15 @@ def run_one(scene, config, mode, area_lights, args, cache_dir):
     return row, frames
 
 
-def run(args, log=common.progress):
-    """Every (configuration, mode, area-light path): (header, rows, frame rows)."""
+def start(args):
+    """What both relight benchmarks do first: the variant and threads, the resolution,
+    the configurations and modes checked, the private visibility cache emptied
+    (unless ``--keep-vis-cache``): ``(configs, modes, cache_dir, header)`` (the
+    machine, versions and common settings)."""
     import mitsuba as mi
     import drjit as dr
     from ..validation.scenefiles import pick_variant
     from ..scenegen import relight as SR
-    t_start = time.perf_counter()
     variant = pick_variant(args.variant)
     mi.set_variant(variant)
     threads, _ = common.set_threads(args.threads)
@@ -222,15 +224,25 @@ def run(args, log=common.progress):
         except ValueError as ex:
             raise SystemExit(f"bench relight: {ex}") from None
     modes = common.choice_list(args.modes, ("pixel", "vertex"), "mode", command="bench relight")
-    paths = common.choice_list(args.area_lights, AREA_MODES, "area-light path (--area-lights)",
-                               command="bench relight")
     cache_dir = os.path.abspath(os.path.join(args.out, "cache"))
     if not args.keep_vis_cache and os.path.isdir(cache_dir):
         shutil.rmtree(cache_dir, ignore_errors=True)
     header = dict(cpu=common.cpu_model(), cores=os.cpu_count(), threads=threads, variant=variant,
                   drjit=dr.__version__, mitsuba=mi.__version__, load_start=common.loadavg(),
                   res=f"{args.res_wh[0]}x{args.res_wh[1]}", spp=args.spp, frames=args.frames, warm=args.warm,
-                  configs=", ".join(configs), run_budget_s=args.run_budget_s, lamp_transform=args.lamp_transform,
+                  configs=", ".join(configs))
+    return configs, modes, cache_dir, header
+
+
+def run(args, log=common.progress):
+    """Every (configuration, mode, area-light path): (header, rows, frame rows)."""
+    import mitsuba as mi
+    from ..scenegen import relight as SR
+    t_start = time.perf_counter()
+    configs, modes, cache_dir, header = start(args)
+    paths = common.choice_list(args.area_lights, AREA_MODES, "area-light path (--area-lights)",
+                               command="bench relight")
+    header.update(run_budget_s=args.run_budget_s, lamp_transform=args.lamp_transform,
                   kernel_cache="kept (Dr.Jit's on-disk cache)" if args.keep_kernel_cache else "fresh (empty at start)")
     rows, frames = [], []
     for c in configs:

@@ -233,20 +233,7 @@ class Shader:
         C = self.channels
         cos_i = mi.Frame3f.cos_theta(si.wi)
         if g.kind == "diffuse":
-            two = [e for e in g.members if e.brdf.two_sided]
-            nrm = si.sh_frame.n
-            front = cos_i > 0
-            if two:
-                flip = ~front
-                if len(two) != len(g.members):
-                    is_two = mi.Bool(False)
-                    for e in two:
-                        is_two |= si.shape == e.ptr
-                    flip &= is_two
-                nrm = dr.select(flip, -nrm, nrm)
-                lit = front | flip
-            else:
-                lit = front
+            nrm, front, lit = diffuse_side(g, si, cos_i)
             lobe = _brdf.diffuse_lobe(g.n_rho, nrm)
             albedo = si.bsdf().eval_diffuse_reflectance(si, lit)
             I = self._integrals(g, V, [lobe], shared=True, extra=extra)
@@ -368,6 +355,27 @@ class Shader:
                 res.append(r[0] * SQRT4PI)
         dr.eval(res)
         return res
+
+
+def diffuse_side(g, si, cos_i):
+    """The side a diffuse group shades at the points ``si``: ``(normal, front, lit)``.
+    ``front``: the viewer is on the normal's side; a two-sided member seen from
+    behind shades its back (the normal flipped); ``lit``: where a side is shaded
+    (a one-sided BSDF seen from behind is black, as Mitsuba's BSDFs evaluate)."""
+    import mitsuba as mi
+    import drjit as dr
+    two = [e for e in g.members if e.brdf.two_sided]
+    nrm = si.sh_frame.n
+    front = cos_i > 0
+    if not two:
+        return nrm, front, front
+    flip = ~front
+    if len(two) != len(g.members):
+        is_two = mi.Bool(False)
+        for e in two:
+            is_two |= si.shape == e.ptr
+        flip &= is_two
+    return dr.select(flip, -nrm, nrm), front, front | flip
 
 
 def _prim(e, si, active=True):

@@ -91,7 +91,7 @@ def points(shader, g, si, V):
     from ...product import product
     from ..transfer import brdf as _brdf
     from ..transfer import lobe_table as _lobe_table
-    from .pixel import gaunt_truncation
+    from .pixel import diffuse_side, gaunt_truncation
     C = shader.channels
     q = order(shader, g, V is not None)
     method = g.method or shader.config.method
@@ -108,19 +108,7 @@ def points(shader, g, si, V):
 
     cos_i = mi.Frame3f.cos_theta(si.wi)
     if g.kind == "diffuse":
-        two = [e for e in g.members if e.brdf.two_sided]
-        nrm, front = si.sh_frame.n, cos_i > 0
-        if two:
-            flip = ~front
-            if len(two) != len(g.members):
-                is_two = mi.Bool(False)
-                for e in two:
-                    is_two |= si.shape == e.ptr
-                flip &= is_two
-            nrm = dr.select(flip, -nrm, nrm)
-            lit = front | flip
-        else:
-            lit = front
+        nrm, front, lit = diffuse_side(g, si, cos_i)
         lobe = _brdf.diffuse_lobe(g.n_rho, nrm)
         a = si.bsdf().eval_diffuse_reflectance(si, lit)
         albedo = [dr.select(lit, a[c], 0.0) for c in range(C)]
