@@ -109,6 +109,22 @@ def grad_enabled(v) -> bool:
         return m is not None and m is not v and grad_enabled(m)
 
 
+def _hold(v):
+    """A handle of our own on a parameter's value: Dr.Jit arrays (and a transform's
+    matrix) get a new Python object on the same variables. ``mi.traverse`` hands
+    out the object it keeps, and setting the parameter rebinds *that object* to
+    the new variables, which would free the old ones: a later variable could then
+    reuse a freed index and look unchanged to :func:`_leaf_ids`. Our own handle
+    keeps the indices a fingerprint recorded allocated while it lives."""
+    import drjit as dr
+    if dr.is_array_v(v):
+        return type(v)(v)
+    m = getattr(v, "matrix", None)
+    if m is not None and dr.is_array_v(m):
+        return type(m)(m)
+    return v
+
+
 def fingerprint(obj, exclude_nested: bool = False) -> Fingerprint:
     """Fingerprint of a Mitsuba object (``None`` -> an empty one).
 
@@ -124,7 +140,7 @@ def fingerprint(obj, exclude_nested: bool = False) -> Fingerprint:
         if exclude_nested and k.startswith(NESTED):
             continue
         v = params[k]
-        refs.append(v)
+        refs.append(_hold(v))
         items.append((k, _leaf_ids(v)))
         if grad_enabled(v):
             grads.append(k)
