@@ -245,19 +245,7 @@ class Shader:
                 part = dr.select(front, mi.Spectrum(*[albedo[c] * ind[c] for c in range(C)]), 0.0)
                 out = out + part
             return dr.select(lit, out, 0.0), (None if part is None else dr.select(lit, part, 0.0))
-        params, bsdfs = bsdf_grad_params(g)
-        ad = bool(params) and dr.grad_enabled(params)   # the AD pass, derivatives to the BSDFs
-        table = self._table(g)
-        if table is not None and ad and len(bsdfs) > 1:
-            table = None            # members' own BSDFs: each lane's projected with AD
-        if table is not None:       # an isotropic uniform BSDF: its elevation table, rotated
-            rows = _lobe_table.differentiable_rows(table, bsdfs[0], self.config.brdf_samples, g.kappa,
-                                                   params) if ad else None
-            rho = _lobe_table.lobe(table, si, g.n_rho, gray=g.gray, rows=rows)
-        elif ad:
-            rho = _lobe_ad.project_lobe_ad(si, g.n_rho, self.config.brdf_samples, g.kappa, params)
-        else:
-            rho = _brdf.project_lobe(si, g.n_rho, samples=self.config.brdf_samples, kappa=g.kappa)
+        rho = self.glossy_lobe(g, si)
         if g.gray:
             I = self._integrals(g, V, [rho[0]], shared=True, extra=extra)
         else:
@@ -278,6 +266,25 @@ class Shader:
             part.append(acc)
         part = mi.Spectrum(*part)
         return mi.Spectrum(*I) + part, part
+
+    def glossy_lobe(self, g, si):
+        """The SH lobe ρ of a glossy group at the points ``si`` (one list of n_ρ²
+        Floats per channel): from the group's elevation table where its BSDF has
+        one, else projected from ``bsdf.eval``; in the AD pass (gradients on the
+        BSDFs) through the differentiable rows / projection."""
+        import drjit as dr
+        params, bsdfs = bsdf_grad_params(g)
+        ad = bool(params) and dr.grad_enabled(params)   # the AD pass, derivatives to the BSDFs
+        table = self._table(g)
+        if table is not None and ad and len(bsdfs) > 1:
+            table = None            # members' own BSDFs: each lane's projected with AD
+        if table is not None:       # an isotropic uniform BSDF: its elevation table, rotated
+            rows = _lobe_table.differentiable_rows(table, bsdfs[0], self.config.brdf_samples, g.kappa,
+                                                   params) if ad else None
+            return _lobe_table.lobe(table, si, g.n_rho, gray=g.gray, rows=rows)
+        if ad:
+            return _lobe_ad.project_lobe_ad(si, g.n_rho, self.config.brdf_samples, g.kappa, params)
+        return _brdf.project_lobe(si, g.n_rho, samples=self.config.brdf_samples, kappa=g.kappa)
 
     def _table(self, g):
         """The lobe table the group's points share (every member's BSDF tabulated with

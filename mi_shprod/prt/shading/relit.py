@@ -90,7 +90,6 @@ def points(shader, g, si, V):
     import drjit as dr
     from ...product import product
     from ..transfer import brdf as _brdf
-    from ..transfer import lobe_table as _lobe_table
     from .pixel import diffuse_side, gaunt_truncation
     C = shader.channels
     q = order(shader, g, V is not None)
@@ -117,11 +116,7 @@ def points(shader, g, si, V):
         T = times_V(lobe)
         dr.eval(T, albedo, front_albedo or [])
         return T, albedo, front_albedo, None
-    table = shader._table(g)
-    if table is not None:
-        rho = _lobe_table.lobe(table, si, g.n_rho, gray=g.gray)
-    else:
-        rho = _brdf.project_lobe(si, g.n_rho, samples=shader.config.brdf_samples, kappa=g.kappa)
+    rho = shader.glossy_lobe(g, si)
     lobes = [rho[0]] if g.gray else list(rho[:C])
     T = [times_V(lobe) for lobe in lobes]
     qi = min(n_I, g.n_rho) ** 2
