@@ -445,3 +445,28 @@ def run_in_child(target, args, deadline) -> ChildRun:
             p.kill()
             p.join(5.0)
     return ChildRun(result, err, where, limit_by, p.exitcode, time.perf_counter() - t0)
+
+
+def timed_frame(scene, integ, spp, change=None):
+    """One frame the way the frame benchmarks time it: ``change()`` (e.g. a pose
+    written and ``params.update()``), ``mi.render``, the copy to numpy, all under
+    Dr.Jit's kernel history. Returns ``(image, times, history)``: ``times`` holds
+    ``update_s`` (the change), ``render_s``, ``image_s`` and ``frame_s`` (wall
+    clock of all of it); ``history`` is that frame's kernel history (see
+    :func:`mi_shprod.bench.dynamic.kernel_stats`)."""
+    import drjit as dr
+    import mitsuba as mi
+    dr.sync_thread()
+    dr.kernel_history_clear()
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        t0 = time.perf_counter()
+        if change is not None:
+            change()
+        t1 = time.perf_counter()
+        img = mi.render(scene, integrator=integ, spp=spp, seed=0)
+        t2 = time.perf_counter()
+        arr = np.array(img)
+        dr.sync_thread()
+        t3 = time.perf_counter()
+        hist = dr.kernel_history()
+    return arr, dict(update_s=t1 - t0, render_s=t2 - t1, image_s=t3 - t2, frame_s=t3 - t0), hist

@@ -209,7 +209,6 @@ def run_one(scene, anim, cam, config, method, args, cache_dir, log=common.progre
     vertex colours of the first timed frame (``err_frame``) for the error columns.
     ``phase(name)`` is told where the run is."""
     import mitsuba as mi
-    import drjit as dr
     from ..scenegen import dynamic as SD
     cfg = SD.get_config(config)
     props = variant_props(method, cfg.order)
@@ -226,23 +225,12 @@ def run_one(scene, anim, cam, config, method, args, cache_dir, log=common.progre
                               "cache_dir": cache_dir})
 
         def frame(kind, index, change=None):
-            dr.sync_thread()
-            dr.kernel_history_clear()
-            with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-                t0 = time.perf_counter()
-                if change is not None:
-                    change()
-                t1 = time.perf_counter()
-                img = mi.render(scene, integrator=integ, spp=args.spp, seed=0)
-                t2 = time.perf_counter()
-                arr = np.array(img)
-                dr.sync_thread()
-                t3 = time.perf_counter()
-                hist = dr.kernel_history()
+            arr, ts, hist = common.timed_frame(scene, integ, args.spp, change)
             tm = integ.timings
-            rec = dict(config=config, method=method, phase=kind, frame=index, frame_s=t3 - t0, update_s=t1 - t0,
+            rec = dict(config=config, method=method, phase=kind, frame=index, frame_s=ts["frame_s"],
+                       update_s=ts["update_s"],
                        prepare_s=float(tm.get("prepare", 0.0)), shading_s=float(tm.get("shading", 0.0)),
-                       vertex_s=tm.get("vertex"), image_s=t3 - t2, precomputed=int(bool(tm.get("precomputed"))),
+                       vertex_s=tm.get("vertex"), image_s=ts["image_s"], precomputed=int(bool(tm.get("precomputed"))),
                        moved=len(tm.get("moved") or []), vertex_reused=int(bool(tm.get("vertex_reused"))),
                        lanes_by_k=lanes_text(tm.get("lanes_by_k")), _lanes=dict(tm.get("lanes_by_k") or {}),
                        **kernel_stats(hist))

@@ -111,7 +111,6 @@ def run_one(scene, config, mode, area_lights, args, cache_dir):
     """First frame, warm frames, moved frames and the fresh-render check of one
     (configuration, mode, area-light path): (summary row, frame rows)."""
     import mitsuba as mi
-    import drjit as dr
     from ..scenegen import relight as SR
     from .dynamic import kernel_stats
     geo, mat = SR.parse_config(config)
@@ -132,26 +131,16 @@ def run_one(scene, config, mode, area_lights, args, cache_dir):
         integ = mi.load_dict(integrator_props(config, mode, area_lights, cache_dir))
 
         def frame(phase, index, pose=None):
-            dr.sync_thread()
-            dr.kernel_history_clear()
-            with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-                t0 = time.perf_counter()
-                if pose is not None:
-                    params[key] = lamp_value(pose, args.lamp_transform)
-                    params.update()
-                t1 = time.perf_counter()
-                img = mi.render(scene, integrator=integ, spp=args.spp, seed=0)
-                t2 = time.perf_counter()
-                arr = np.array(img)
-                dr.sync_thread()
-                t3 = time.perf_counter()
-                hist = dr.kernel_history()
+            def move():
+                params[key] = lamp_value(pose, args.lamp_transform)
+                params.update()
+            arr, ts, hist = common.timed_frame(scene, integ, args.spp, None if pose is None else move)
             tm = integ.timings
             fresh = bool(tm.get("precomputed"))
             ch = integ.changes
             rec = dict(config=config, mode=mode, area_lights=area_lights, phase=phase, frame=index,
-                       frame_s=t3 - t0, update_s=t1 - t0, plan_s=float(tm.get("prepare", 0.0)),
-                       shading_s=float(tm.get("shading", 0.0)), image_s=t3 - t2, vertex_s=tm.get("vertex"),
+                       frame_s=ts["frame_s"], update_s=ts["update_s"], plan_s=float(tm.get("prepare", 0.0)),
+                       shading_s=float(tm.get("shading", 0.0)), image_s=ts["image_s"], vertex_s=tm.get("vertex"),
                        reused="; ".join(ch.reused()) if fresh and ch is not None else "",
                        **{f"plan_{k}_s": float(tm.get(f"precompute.{k}", 0.0))
                           for k in ("visibility", "fields", "indirect", "area")},
