@@ -182,6 +182,7 @@ def _define_class():
                         self._warned.add(cause)
                         warn("shprt: " + text)
             fps.check_bsdf_gradients(plan)   # after the plan is kept: a later frame reuses it
+            fps.check_light_gradients(plan)
             return plan
 
         @property
@@ -224,6 +225,7 @@ def _define_class():
             # 1. this frame's plan (reused as it is when nothing changed)
             plan = self.prepare_scene(scene)
             shader = self.shader
+            shader.begin_pass()      # the lighting's derivatives, in a pass that has any
             if shader.fields is not None:
                 shader.fields.lanes_by_k = {}
             t1 = time.perf_counter()
@@ -278,6 +280,7 @@ def _define_class():
             if shader is None:
                 self.prepare_scene(scene)
                 shader = self.shader
+                shader.begin_pass()
             # the radiance of the camera rays' first hits (and the AOVs of aov_names())
             if self.config.aovs:
                 return shade_with_aovs(shader, scene, ray, active, vertex=self._vframe,

@@ -75,12 +75,13 @@ def test_grad_enabled_sees_every_kind_of_parameter_value():
         assert not grad_enabled(v)
 
 
-@pytest.mark.parametrize("key", ["env.to_world", "floor.to_world", "ball.vertex_positions",
-                                 "env.data", "env.scale"])
+@pytest.mark.parametrize("key", ["floor.to_world", "ball.vertex_positions", "env.sampling_weight"])
 def test_a_parameter_that_cannot_receive_a_gradient_raises_naming_it(key):
-    """The lighting projection and the visibility run on the host: a gradient on the
-    emitter or on a shape's geometry would be zero. A transform (``to_world``)
-    used to pass unseen; each must raise GradientError naming the parameter."""
+    """The visibility runs on the host: a gradient on a shape's geometry would be
+    zero, and so would one on an emitter parameter the lighting's derivative does
+    not cover. A transform (``to_world``) used to pass unseen; each must raise
+    GradientError naming the parameter. (The envmap's data, scale and to_world do
+    receive gradients: tests/prt/test_light_gradients.py.)"""
     scene = mi.load_dict(scene_dict())
     integ = shprt()
     params = mi.traverse(scene)

@@ -185,7 +185,9 @@ def directional_light(emitter, channels: int) -> DirectLight:
     d = np.array([float(np.asarray(ds.d[j]).ravel()[0]) for j in range(3)])
     E = _spectrum(w, channels)
     name = f"directional '{emitter.id()}'" if emitter.id() else "directional"
-    return DirectLight(d, E, name)
+    dl = DirectLight(d, E, name)
+    dl.emitter = emitter        # read live where its parameters carry gradients (shading.direct)
+    return dl
 
 
 def _spectrum(v, channels):

@@ -125,15 +125,33 @@ def project_envmap(emitter, n: int, q: int | None = None, chunk: int = 1 << 15):
         raise LightingError(f"shprt: {emitter_label(emitter)} has a bitmap of unexpected shape "
                             f"{tuple(data.shape)}")
     _check_finite_data(emitter, np.asarray(data), params)
-    if q is None:
-        q = 3 if (H - 1) * W <= 512 * 1024 else (2 if (H - 1) * W <= 2048 * 4096 else 1)
-        # cells large compared with the basis wavelength (tiny maps): more nodes per cell
-        q = min(16, max(q, math.ceil(1.5 * n / (H - 1)) + 1, math.ceil(3.0 * n / W) + 1))
+    q = envmap_nodes_per_cell(H, W, n) if q is None else q
     th, wth, ph, wph = envmap_quadrature(H, W, q)
     R = to_world_matrix(emitter)
     return _project_any(emitter, n, th, wth, ph, wph, R, chunk) + (
         f"pixel-aligned {q}x{q} Gauss per cell of a {H}x{W} envmap "
         f"({th.size}x{ph.size} nodes)",)
+
+
+def envmap_nodes_per_cell(H: int, W: int, n: int) -> int:
+    """Gauss nodes per pixel cell (each way) of the order-n projection of an H×W
+    map: 3, or 2 / 1 for very large maps; more where cells are large compared with
+    the basis wavelength (tiny maps)."""
+    q = 3 if (H - 1) * W <= 512 * 1024 else (2 if (H - 1) * W <= 2048 * 4096 else 1)
+    return min(16, max(q, math.ceil(1.5 * n / (H - 1)) + 1, math.ceil(3.0 * n / W) + 1))
+
+
+def envmap_nodes(emitter, n: int):
+    """``(θ, w_θ, φ, w_φ, R)``: the quadrature :func:`project_envmap` uses at order n
+    for ``emitter`` and the rotation part ``R`` of its ``to_world`` (the nodes'
+    world directions are ``R · d_local``), for the differentiable twin of the
+    projection (:mod:`.lighting_ad`)."""
+    import mitsuba as mi
+    data = mi.traverse(emitter)["data"]
+    H, W = int(data.shape[0]), int(data.shape[1]) - 2
+    th, wth, ph, wph = envmap_quadrature(H, W, envmap_nodes_per_cell(H, W, n))
+    U, _, Vt = np.linalg.svd(to_world_matrix(emitter))
+    return th, wth, ph, wph, U @ Vt
 
 
 def _check_finite_data(emitter, data: np.ndarray, params):

@@ -55,6 +55,7 @@ from ..common.fingerprints import fingerprint
 from ..lighting.emitters import local_emitters
 from ..lighting.local import is_local
 from ..lighting import projection as _lighting
+from ..lighting import lighting_ad as _lighting_ad
 from ..transfer import brdf as _brdf
 from ..transfer import instances as _instances
 from ..transfer import lobe_ad as _lobe_ad
@@ -98,19 +99,69 @@ class SceneFingerprints:
                 and self.local == other.local)
 
     def check_gradients(self, scene):
-        """Raise where a parameter with gradients enabled cannot receive any."""
+        """Raise where a parameter with gradients enabled cannot receive any: the
+        shapes' geometry (the visibility is precomputed on the host), local lights,
+        and the parameters of distant emitters other than those
+        :mod:`~mi_shprod.prt.lighting.lighting_ad` differentiates (an envmap's
+        ``data``/``scale``/``to_world``, a constant's radiance, an ``shenv``'s
+        ``coeffs``/``scale``/``to_world``, a directional light's irradiance and
+        ``to_world``)."""
         bad = []
-        for em, fp in zip(self._emitter_objs, self.emitters + self.local):
-            bad += [f"emitter '{em.id()}': {k}" for k in fp.grad_params]
+        n_dist = len(self.emitters)
+        for i, (em, fp) in enumerate(zip(self._emitter_objs, self.emitters + self.local)):
+            ok = _lighting_ad.differentiable_params(em) if i < n_dist else ()
+            bad += [f"emitter '{em.id()}': {k}" for k in fp.grad_params if k not in ok]
         for sh, fp in zip(self._shapes, self.geometry):
             bad += [f"shape '{sh.id()}': {k}" for k in fp.grad_params]
         if bad:
             raise GradientError(
                 "shprt: gradients are enabled on " + ", ".join(bad) + ", which cannot receive "
-                "any: the SH lighting projection and the visibility precomputation run on the host "
-                "(not differentiable), so their gradients would be silently zero. Disable them "
-                "(dr.disable_grad) or use Mitsuba's 'prb'/'direct' integrators for these parameters; "
-                "BSDF parameters (e.g. a diffuse reflectance) do receive gradients through shprt.")
+                "any: the visibility precomputation (shape geometry) and local lights run on the "
+                "host (not differentiable), so their gradients would be silently zero. Disable them "
+                "(dr.disable_grad) or use Mitsuba's 'prb'/'direct' integrators for these parameters. "
+                "Differentiable through shprt: BSDF parameters, an envmap's data/scale/to_world, a "
+                "constant emitter's radiance, an shenv's coeffs/scale/to_world, a directional "
+                "light's irradiance/to_world.")
+
+    def light_grad_params(self) -> list:
+        """``"emitter 'id': key"`` for the distant emitters' parameters with gradients
+        enabled (those :meth:`check_gradients` let through)."""
+        return [f"emitter '{em.id()}': {k}" for em, fp in zip(self._emitter_objs, self.emitters)
+                for k in fp.grad_params]
+
+    def check_light_gradients(self, plan):
+        """Raise where a lighting parameter with gradients enabled would receive a wrong
+        or partial gradient in ``plan``: bounced light (precomputed on the host from the
+        lighting), a bright region split off the environment (its sun or lobe is taken
+        from the bitmap on the host), lobes shaded by BSDF sampling, an approximate
+        grid (``grid_t``: the gradient pass integrates on the exact one), area lights
+        in the products. A ``sunsky`` has no differentiable projection."""
+        named = self.light_grad_params()
+        if not named:
+            return
+        env = ", ".join(named)
+        why = None
+        split = [dl for dl in plan.lighting.direct if getattr(dl, "emitter", None) is None]
+        if plan.indirect is not None:
+            why = (f"this render adds light bounced between surfaces (max_depth={plan.config.max_depth}), "
+                   "whose transfer is precomputed on the host from the lighting. Render the gradient "
+                   "with max_depth=2 (direct light) or use Mitsuba's 'prb'")
+        elif plan.lighting.kind == "sunsky":
+            why = "a sunsky's sky is projected on the host; use an envmap, constant or shenv emitter"
+        elif split:
+            why = ("a bright region of the environment is split off and shaded exactly (" +
+                   "; ".join(dl.source for dl in split) + "), taken from the bitmap on the host. "
+                   "Set sun_threshold=0 (all of the map in SH) for the gradient")
+        elif any(e.brdf_record.sampled for e in plan.shapes):
+            why = ("shape(s) shade their lobe by BSDF sampling (lobe_sampling); set "
+                   "lobe_sampling='never' for the gradient")
+        elif plan.config.grid_t is not None:
+            why = (f"the products use the approximate grid grid_t={plan.config.grid_t}, the gradient "
+                   "pass the exact one; use grid_t='exact'")
+        elif any(ll.mode == "sh" for ll in plan.local):
+            why = "area lights are in the products (area_lights 'sh'); use the exact mode"
+        if why:
+            raise GradientError(f"shprt: gradients are enabled on {env}, but {why}.")
 
     def check_bsdf_gradients(self, plan):
         """Raise where a BSDF parameter with gradients enabled would receive a wrong

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..common.device import kernel_scalars
 from ..lighting.direct import LobeLight
+from ..lighting.lighting_ad import active_params
 
 
 def shade(plan, scene, si, active, sampler=None):
@@ -43,12 +44,19 @@ def shade(plan, scene, si, active, sampler=None):
         if isinstance(dl, LobeLight):                # a wide lobe: sampled
             out += _lobe(dl, plan, scene, si, bsdf, active, sampler)
             continue
-        g = kernel_scalars(np.concatenate([dl.direction, dl.irradiance[:plan.channels]]))
-        d = mi.Vector3f(*g[:3])
+        em = getattr(dl, "emitter", None)
+        if em is not None and active_params(em):
+            # gradients on a directional light: its direction and irradiance read live
+            # (Mitsuba's own sample_direction, differentiable), not the plan's copy
+            ds, E = em.sample_direction(si, mi.Point2f(0.5, 0.5), active)
+            d = ds.d
+        else:
+            g = kernel_scalars(np.concatenate([dl.direction, dl.irradiance[:plan.channels]]))
+            d = mi.Vector3f(*g[:3])
+            E = mi.Spectrum(*g[3:])
         wo = si.to_local(d)
         lit = active & ~scene.ray_test(si.spawn_ray(d), active)
         f = bsdf.eval(ctx, si, wo, lit)
-        E = mi.Spectrum(*g[3:])
         out += dr.select(lit, f * E, 0.0)
     if mirror and plan.env is not None:
         on = mi.Bool(False)

@@ -52,6 +52,17 @@ class Shader:
         self.sh_area = any(ll.mode == "sh" for ll in plan.local)      # area lights in the products
         self.indirect = plan.indirect      # an IndirectView, or None (max_depth <= 2)
         self._tables = {}                  # group key -> its shared lobe table (or None)
+        self.light_ad = None               # this pass's lighting with derivatives (begin_pass)
+
+    def begin_pass(self):
+        """Read this render pass's lighting derivatives: C lists of n_L² Floats that
+        carry gradients to the environment's parameters where a pass differentiates
+        them (:func:`mi_shprod.prt.lighting.lighting_ad.coefficients`), else None
+        (every pass without gradients: the host coefficients as kernel constants)."""
+        from ..lighting import lighting_ad as _lad
+        plan = self.plan
+        self.light_ad = _lad.coefficients(plan.lighting, plan.light, self.config.light_window) \
+            if plan.lighting.emitter is not None else None
 
     # ------------------------------------------------------------------ camera rays
     def radiance(self, scene, ray, active=True, vertex=None, aovs=None, sampler=None):
@@ -322,6 +333,8 @@ class Shader:
         L = self.plan.light
         C = L.shape[0]
         lane = ([V] if V is not None else []) + list(extra)
+        if self.light_ad is not None:
+            return self._integrals_ad(lane, lobes, shared)
         if method == "sphgrid":
             # the group's grid is that of (n_L, n_V, n_rho); with more inputs the core
             # picks the exact grid of all their orders (or the approximate grid_t)
@@ -361,6 +374,30 @@ class Shader:
                 r = _bl.recursive_product(L[c], *Vin, rho, p=1)
                 res.append(r[0] * SQRT4PI)
         dr.eval(res)
+        return res
+
+
+    def _integrals_ad(self, lane, lobes, shared):
+        """:meth:`_integrals` in a pass with lighting derivatives: per lane the transfer
+        ``T = V Π extra ρ`` projected to order ``q = min(n_L, n_G)`` (exact: ⟨L, F⟩
+        sees only the bands of F below n_L, and F has order n_G) by the generalized
+        product, then ``Σ_k L_c,k T_k`` with the lighting as Dr.Jit values, so the
+        derivatives reach ``L`` (and through the product's custom op every input)."""
+        import drjit as dr
+        from ...product import product
+        Lad = self.light_ad
+        n_L = int(round(math.sqrt(len(Lad[0]))))
+        res, T = [], None
+        for c in range(len(Lad)):
+            if T is None or not shared:
+                ins = lane + [lobes[0] if shared else lobes[c]]
+                orders = [int(round(math.sqrt(len(x)))) for x in ins]
+                q = min(n_L, sum(orders) - len(orders) + 1)
+                T = list(ins[0][:q * q]) if len(ins) == 1 else product(*ins, p=q)
+            acc = T[0] * Lad[c][0]
+            for k in range(1, len(T)):
+                acc = dr.fma(T[k], Lad[c][k], acc)
+            res.append(acc)
         return res
 
 

@@ -254,7 +254,8 @@ class VertexShader:
             return None
         cam = Camera(sensor_of(scene, sensor))
         fps = fps if fps is not None else state.fps
-        grads = any(fps.bsdfs[e.index].grad_params for g in groups for e in g.members)
+        grads = any(fps.bsdfs[e.index].grad_params for g in groups for e in g.members) \
+            or shader.light_ad is not None
         prev = self.frame
         if prev is not None and prev.state is state and prev.camera == cam and not grads and not prev.grads:
             prev.reused = True
