@@ -13,6 +13,7 @@ import time
 from .common.errors import GradientError, PropertyError  # noqa: F401  (re-exported)
 from .common.logs import error, warn
 from .passes import pass_seed, passes as render_passes
+from .lighting import shenv as _shenv
 from .plan.frame import FramePlan, SceneFingerprints, update  # noqa: F401
 from .plan.properties import DEFAULTS, Config, channel_names, doc_table  # noqa: F401
 from .shading.pixel import Shader, shade_with_aovs
@@ -312,6 +313,7 @@ def register():
     if v is None:
         return False
     mi.register_integrator("shprt", _factory)
+    _shenv.register()        # the SH environment emitter, for the same variants
     return True
 
 

@@ -1,7 +1,8 @@
 r"""Mitsuba's emitters as PRT sees them: which are supported, how to read them.
 
-* the environment (``envmap``, ``constant`` or ``sunsky``; at most one) is
-  projected onto SH (:mod:`.projection`); ``directional`` lights are shaded exactly
+* the environment (``envmap``, ``constant``, ``sunsky`` or our ``shenv``; at most
+  one) is projected onto SH (:mod:`.projection`; ``shenv`` is read from its
+  coefficients); ``directional`` lights are shaded exactly
   (:mod:`.direct`); local lights (point, spot, area) by emitter sampling
   (:mod:`.local`); any other emitter is a :class:`LightingError` naming it
   (:func:`scene_emitters`, :func:`emitter_kind`);
@@ -20,13 +21,15 @@ from ..common.errors import LightingError  # noqa: F401  (raised here)
 
 # plugin class -> kind: environments (projected onto SH) and direct lights
 _ENVIRONMENTS = {"EnvironmentMapEmitter": "envmap", "ConstantBackgroundEmitter": "constant",
-                 "SunskyEmitter": "sunsky"}
+                 "SunskyEmitter": "sunsky", "SHEnvEmitter": "shenv"}
 _DIRECT = {"DirectionalEmitter": "directional"}
 
 
 def emitter_class(emitter) -> str:
     """The emitter's plugin class (Mitsuba's ``class_name()``, e.g. 'EnvironmentMapEmitter')."""
-    return emitter.class_name()
+    cls = emitter.class_name()
+    # a plugin written in Python (``shenv``) reports its C++ base class: use its own
+    return type(emitter).__name__ if cls == "Emitter" else cls
 
 
 def emitter_kind(emitter) -> str:
@@ -57,7 +60,7 @@ def scene_emitters(scene):
     if not ems:
         raise LightingError(
             "shprt: the scene has no emitter: add an <emitter type=\"envmap\"> (or \"constant\", "
-            "\"sunsky\", \"directional\", \"point\", \"spot\", or an \"area\" emitter on a shape).")
+            "\"sunsky\", \"shenv\", \"directional\", \"point\", \"spot\", or an \"area\" emitter on a shape).")
     bad = []
     for e in ems:
         cls = emitter_class(e)
@@ -65,8 +68,8 @@ def scene_emitters(scene):
             bad.append(f"'{cls}' (id '{e.id()}')" if e.id() else f"'{cls}'")
     if bad:
         raise LightingError(
-            "shprt: unsupported emitter(s): " + ", ".join(bad) + ". Supported: an 'envmap', 'constant' "
-            "or 'sunsky' environment (projected onto SH; sunsky's sun is split off and shaded exactly), "
+            "shprt: unsupported emitter(s): " + ", ".join(bad) + ". Supported: an 'envmap', 'constant', "
+            "'shenv' or 'sunsky' environment (projected onto SH; sunsky's sun is split off and shaded exactly), "
             "'directional' lights (shaded exactly) and local lights at a finite distance ('point', "
             "'spot', 'projector', 'area': shaded by emitter sampling with shadow rays).")
     envs = [e for e in ems if emitter_class(e) in _ENVIRONMENTS]

@@ -16,6 +16,10 @@ Supported emitters
   cell). Directions are mapped to
   world space with ``to_world``, and the SH basis is evaluated in world space.
 * ``constant``: order 1, ``L_00 = 2√π · radiance``.
+* ``shenv`` (:mod:`.shenv`, SH coefficients as an emitter): its coefficients,
+  rotated by its ``to_world`` and times its ``scale``, exactly (:func:`project_shenv`);
+  a change of any of its parameters re-reads them (no quadrature, so no relighting
+  shortcut is needed).
 
 * ``sunsky``: its sky projected from ``eval`` (:func:`project_sky`), its sun split
   off and shaded exactly (:mod:`.direct`); ``directional`` lights are shaded exactly
@@ -303,6 +307,10 @@ def project_lighting(scene, order=None, tolerance: float = 0.01, max_order: int 
         L.direct = lights
         return L
     kind = emitter_kind(em)
+    if kind == "shenv":
+        out = project_shenv(em, order, max_order, t0)
+        out.direct = lights
+        return out
     if kind != "constant":
         check_rotation(em)
     if kind == "constant":
@@ -339,6 +347,28 @@ def project_lighting(scene, order=None, tolerance: float = 0.01, max_order: int 
     L.direct, L.split_note = lights, note
     L.sun_auto = auto if kind == "envmap" and isinstance(sun_threshold, str) else None
     L.residual = proj       # the emitter SH projects (sun filled in / removed): shading.sampled reads it
+    return L
+
+
+def project_shenv(em, order=None, max_order: int = 12, t0=None) -> Lighting:
+    """The lighting of a ``shenv`` emitter, read from its coefficients (no quadrature):
+    its world coefficients (rotated by ``to_world`` band by band, times ``scale``:
+    :func:`.shenv.world_coefficients`), energy ``Σ c²`` (exact: the basis is
+    orthonormal and the function is band-limited), order the emitter's ``n``, capped
+    by ``order`` (``light_order``) when given, else by ``max_order``."""
+    from .shenv import world_coefficients
+    t0 = time.perf_counter() if t0 is None else t0
+    coeffs = world_coefficients(em)
+    n_em = int(round(math.sqrt(coeffs.shape[1])))
+    energy = float(np.sum(coeffs * coeffs))
+    n = min(order, n_em) if order is not None else min(n_em, max_order)
+    bands = band_energy(coeffs)
+    captured = float(np.sum(bands[:n]) / energy) if energy > 0 else 1.0
+    reached = order is not None or n_em <= max_order
+    L = Lighting("shenv", em, coeffs, energy, n, captured, reached,
+                 f"shenv coefficients of order {n_em} (exact, no projection)", time.perf_counter() - t0)
+    L.to_world, L.scale = to_world_matrix(em), emitter_scale(em)
+    L.residual = em
     return L
 
 
