@@ -356,9 +356,8 @@ def project_shenv(em, order=None, max_order: int = 12, t0=None) -> Lighting:
     :func:`.shenv.world_coefficients`), energy ``Σ c²`` (exact: the basis is
     orthonormal and the function is band-limited), order the emitter's ``n``, capped
     by ``order`` (``light_order``) when given, else by ``max_order``."""
-    from .shenv import world_coefficients
     t0 = time.perf_counter() if t0 is None else t0
-    coeffs = world_coefficients(em)
+    coeffs = shenv_coefficients(em)
     n_em = int(round(math.sqrt(coeffs.shape[1])))
     energy = float(np.sum(coeffs * coeffs))
     n = min(order, n_em) if order is not None else min(n_em, max_order)
@@ -370,6 +369,26 @@ def project_shenv(em, order=None, max_order: int = 12, t0=None) -> Lighting:
     L.to_world, L.scale = to_world_matrix(em), emitter_scale(em)
     L.residual = em
     return L
+
+
+def shenv_coefficients(em) -> np.ndarray:
+    """A ``shenv`` emitter's world coefficients ``[C, n²]`` (float64) read from its
+    parameters: ``coeffs`` (``[n², C]``) rotated by ``to_world`` band by band
+    (:func:`band_rotations`, :func:`_rotate_band`) and times ``scale``, so that
+    ``F(d) = Σ c_world · y(d)`` exactly."""
+    import mitsuba as mi
+    import drjit as dr
+    params = mi.traverse(em)
+    t = params["coeffs"]
+    c = np.asarray(dr.detach(t.array), dtype=np.float64).reshape(int(t.shape[0]), int(t.shape[1])).T
+    n = int(round(math.sqrt(c.shape[1])))
+    R = to_world_matrix(em)
+    out = c.copy()
+    if not np.allclose(R, np.eye(3), atol=1e-12):
+        for l, D in enumerate(band_rotations(R, n)):
+            sl = slice(l * l, (l + 1) * (l + 1))
+            out[:, sl] = _rotate_band(c[:, sl], D)
+    return out * emitter_scale(em)
 
 
 def _pick_order(coeffs, energy, order, tolerance, max_order):

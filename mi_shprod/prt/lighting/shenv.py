@@ -424,18 +424,9 @@ def is_shenv(emitter) -> bool:
 def world_coefficients(emitter) -> np.ndarray:
     """This frame's world coefficients ``[C, n²]`` (float64): the traversed ``coeffs``
     rotated by ``to_world`` band by band and times ``scale``, so that
-    ``F(d) = Σ c_world · y(d)`` exactly."""
-    from .projection import _rotate_band, band_rotations
-    import drjit as dr
-    c = np.asarray(dr.detach(emitter.coeffs.array), dtype=np.float64).reshape(-1, emitter.C).T
-    n = emitter.n
-    out = c.copy()
-    R = emitter.rotation
-    if not np.allclose(R, np.eye(3), atol=1e-12):
-        for l, D in enumerate(band_rotations(R, n)):
-            sl = slice(l * l, (l + 1) * (l + 1))
-            out[:, sl] = _rotate_band(c[:, sl], D)
-    return out * float(np.asarray(dr.detach(emitter.scale)).reshape(-1)[0])
+    ``F(d) = Σ c_world · y(d)`` exactly (what ``shprt`` shades with)."""
+    from .projection import shenv_coefficients
+    return shenv_coefficients(emitter)
 
 
 def coefficients_ad(emitter) -> list:
