@@ -170,7 +170,7 @@ def shenv_dict(coeffs, **props) -> dict:
 
 
 def _order_prop(props):
-    if not props.has_property("order"):
+    if "order" not in props:
         return None
     v = props["order"]
     if isinstance(v, str):
@@ -254,7 +254,7 @@ def _define_class():
             _check_variant(mi.variant())
             self.m_flags = mi.EmitterFlags.Infinite | mi.EmitterFlags.SpatiallyVarying
             C = _channels()
-            has_c, has_f = props.has_property("coeffs"), props.has_property("filename")
+            has_c, has_f = "coeffs" in props, "filename" in props
             order = _order_prop(props)
             tol = float(props.get("tolerance", 0.01))
             if not (0.0 <= tol < 1.0):
