@@ -48,7 +48,8 @@ bounced light on analytic shapes named in ``pixel_visibility`` (meshes with rend
 visibility carry it on a refined lattice), and, with ``dynamic``
 shapes, bounced light to, from or blocked by the dynamic shapes.
 
-Lighting: an ``envmap``, ``constant`` or ``sunsky`` environment through SH, and
+Lighting: an ``envmap``, ``constant`` or ``sunsky`` environment through SH (or a
+``shenv``, SH coefficients as an emitter, taken exactly), and
 what SH cannot carry shaded exactly at each hit with a shadow ray and
 ``bsdf.eval`` (``mi_shprod.prt.lighting.direct``): ``directional`` lights,
 ``sunsky``'s sun, an envmap's compact sun where SH cannot carry it

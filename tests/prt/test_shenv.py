@@ -296,3 +296,18 @@ def test_eval_is_differentiable_in_coeffs():
     g = np.asarray(dr.grad(p["coeffs"]).array).reshape(9, 3)
     assert np.allclose(g[:, 0], 2.0 * _real_sh_scipy(3, d[None])[0], atol=1e-5)
     assert np.allclose(g[:, 1:], 0.0)
+
+
+# ------------------------------------------------------------------ variants
+
+def test_mono_takes_grey_coefficients_and_spectral_is_refused():
+    from mi_shprod.sh import Y00
+    mi.set_variant("llvm_ad_mono")          # the mi_variant fixture restores the variant
+    from mi_shprod.prt.lighting.emitters import eval_radiance
+    em = mi.load_dict({"type": "shenv", "coeffs": mi.TensorXf(np.array([1.0, 0, 0.5, 0], np.float32))})
+    assert tuple(mi.traverse(em)["coeffs"].shape) == (4, 1)
+    assert np.allclose(eval_radiance(em, np.array([[0.0, 0.0, 1.0]])),
+                       Y00 + 0.5 * math.sqrt(3 / (4 * math.pi)), atol=1e-6)
+    mi.set_variant("llvm_ad_spectral")
+    with pytest.raises(RuntimeError, match="'llvm_ad_spectral' variant is not supported"):
+        mi.load_dict({"type": "shenv", "coeffs": mi.TensorXf(np.ones(4, np.float32))})
