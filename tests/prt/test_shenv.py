@@ -122,6 +122,24 @@ def test_traverse_exposes_coeffs_scale_and_to_world():
     assert em.is_environment()
 
 
+def test_setting_coeffs_of_another_order_or_layout():
+    """A new order through mi.traverse re-derives it; a [C, n²] tensor with gradients
+    is brought to [n², C] by gathers, so its gradients still arrive."""
+    from mi_shprod.prt.lighting.shenv import coefficients_ad, world_coefficients
+    em = mi.load_dict(_shenv(_coeffs(3)))
+    c2 = np.random.default_rng(1).normal(size=(3, 16))
+    t = mi.TensorXf(c2.astype(np.float32))
+    dr.enable_grad(t)
+    p = mi.traverse(em)
+    p["coeffs"] = t
+    p.update()
+    assert em.n == 4 and tuple(mi.traverse(em)["coeffs"].shape) == (16, 3)
+    assert np.allclose(world_coefficients(em), c2, atol=1e-6)
+    dr.backward(coefficients_ad(em)[1][5])
+    g = np.asarray(dr.grad(t)).reshape(3, 16)
+    assert g[1, 5] == 1.0 and np.count_nonzero(g) == 1
+
+
 # ------------------------------------------------------------------ path
 
 def test_band_zero_is_the_constant_environment_under_path():
