@@ -13,6 +13,7 @@ import time
 from .common.errors import GradientError, PropertyError  # noqa: F401  (re-exported)
 from .common.logs import error, warn
 from .passes import pass_seed, passes as render_passes
+from .lighting import shenv as _shenv
 from .plan.frame import FramePlan, SceneFingerprints, update  # noqa: F401
 from .plan.properties import DEFAULTS, Config, channel_names, doc_table  # noqa: F401
 from .shading.pixel import Shader, shade_with_aovs
@@ -47,7 +48,8 @@ bounced light on analytic shapes named in ``pixel_visibility`` (meshes with rend
 visibility carry it on a refined lattice), and, with ``dynamic``
 shapes, bounced light to, from or blocked by the dynamic shapes.
 
-Lighting: an ``envmap``, ``constant`` or ``sunsky`` environment through SH, and
+Lighting: an ``envmap``, ``constant`` or ``sunsky`` environment through SH (or a
+``shenv``, SH coefficients as an emitter, taken exactly), and
 what SH cannot carry shaded exactly at each hit with a shadow ray and
 ``bsdf.eval`` (``mi_shprod.prt.lighting.direct``): ``directional`` lights,
 ``sunsky``'s sun, an envmap's compact sun where SH cannot carry it
@@ -315,6 +317,7 @@ def register():
     if v is None:
         return False
     mi.register_integrator("shprt", _factory)
+    _shenv.register()        # the SH environment emitter, for the same variants
     return True
 
 
