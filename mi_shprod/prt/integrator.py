@@ -158,6 +158,7 @@ def _define_class():
             self.plan = None            # FramePlan of the last frame (None before the first)
             self.changes = None         # Changes that led to it
             self.shader = None          # Shader of self.plan
+            self._fps = None            # SceneFingerprints of the last prepare_scene()
             self._vertex = VertexShader()   # shading='vertex': per-vertex colours across frames
             self._vframe = None         # this render() call's VertexFrame (or None)
             self._in_render = False     # the C++ render re-enters render() through this override
@@ -173,6 +174,7 @@ def _define_class():
             ``self.changes`` says what."""
             fps = SceneFingerprints(scene)
             fps.check_gradients(scene)
+            self._fps = fps
             plan, changes = update(self.plan, fps, self.config, scene)
             self.changes = changes
             if plan is not self.plan:
@@ -227,7 +229,7 @@ def _define_class():
             # 1. this frame's plan (reused as it is when nothing changed)
             plan = self.prepare_scene(scene)
             shader = self.shader
-            shader.begin_pass()      # the lighting's derivatives, in a pass that has any
+            shader.begin_pass(self._fps)      # the lighting's derivatives, in a pass that has any
             if shader.fields is not None:
                 shader.fields.lanes_by_k = {}
             t1 = time.perf_counter()
@@ -282,7 +284,7 @@ def _define_class():
             if shader is None:
                 self.prepare_scene(scene)
                 shader = self.shader
-                shader.begin_pass()
+                shader.begin_pass(self._fps)
             # the radiance of the camera rays' first hits (and the AOVs of aov_names())
             if self.config.aovs:
                 return shade_with_aovs(shader, scene, ray, active, vertex=self._vframe,

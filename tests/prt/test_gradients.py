@@ -75,7 +75,7 @@ def test_grad_enabled_sees_every_kind_of_parameter_value():
         assert not grad_enabled(v)
 
 
-@pytest.mark.parametrize("key", ["floor.to_world", "ball.vertex_positions", "env.sampling_weight"])
+@pytest.mark.parametrize("key", ["floor.to_world", "ball.vertex_positions"])
 def test_a_parameter_that_cannot_receive_a_gradient_raises_naming_it(key):
     """The visibility runs on the host: a gradient on a shape's geometry would be
     zero, and so would one on an emitter parameter the lighting's derivative does

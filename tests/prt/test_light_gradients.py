@@ -284,3 +284,49 @@ def test_lighting_gradients_with_a_split_sun_raise():
     dr.enable_grad(params["env.data"])
     params.update()
     _raises(scene, params, shprt(sun_threshold=10.0), "env", "data", "sun_threshold=0")
+
+
+def test_shenv_coefficient_gradients_match_finite_differences():
+    """The first-class SH lighting: gradients on an shenv's coefficients (the
+    image is linear in them) and on its rotation, the pixel products and the
+    visible background both."""
+    from mi_shprod.prt.lighting.shenv import shenv_dict
+    rng = np.random.default_rng(3)
+    n = 3
+    c0 = 0.3 * rng.standard_normal((3, n * n))
+    c0[:, 0] = 2.0
+    d = scene_dict()
+    d["env"] = shenv_dict(c0, to_world=mi.ScalarTransform4f().rotate([0, 0, 1], 20))
+    scene = mi.load_dict(d)
+    integ = shprt()
+    params = mi.traverse(scene)
+    wts = _weights()
+    base = np.array(params["env.coeffs"])
+    x = mi.TensorXf(base)
+    dr.enable_grad(x)
+    params["env.coeffs"] = x
+    params.update()
+    dr.backward(_loss_ad(scene, integ, params, wts))
+    G = dr.grad(x).numpy()
+    for k, c in [(0, 0), (2, 1), (7, 2)]:
+        vals = []
+        for h in (0.5, -0.5):
+            b = base.copy()
+            b[k, c] += h
+            params["env.coeffs"] = mi.TensorXf(b)
+            params.update()
+            vals.append(_loss_fd(scene, integ, params, wts))
+        fd = (vals[0] - vals[1]) / 1.0
+        assert abs(fd) > 1e-5 and abs(G[k, c] - fd) < 1e-3 * abs(fd), ((k, c), G[k, c], fd)
+
+
+def test_a_local_light_gradient_raises_naming_it():
+    """Local lights are read on the host for the bounced light and their samples
+    are not differentiated: a gradient on a point light's intensity is refused."""
+    d = scene_dict()
+    d["lamp"] = {"type": "point", "position": [1.0, -1.0, 2.5], "intensity": {"type": "rgb", "value": 5.0}}
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    dr.enable_grad(params["lamp.intensity.value"])
+    params.update()
+    _raises(scene, params, shprt(sun_threshold=0), "lamp", "intensity")

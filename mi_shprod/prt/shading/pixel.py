@@ -54,15 +54,17 @@ class Shader:
         self._tables = {}                  # group key -> its shared lobe table (or None)
         self.light_ad = None               # this pass's lighting with derivatives (begin_pass)
 
-    def begin_pass(self):
+    def begin_pass(self, fps):
         """Read this render pass's lighting derivatives: C lists of n_L² Floats that
         carry gradients to the environment's parameters where a pass differentiates
         them (:func:`mi_shprod.prt.lighting.lighting_ad.coefficients`), else None
-        (every pass without gradients: the host coefficients as kernel constants)."""
+        (every pass without gradients: the host coefficients as kernel constants).
+        ``fps``: this frame's :class:`~mi_shprod.prt.plan.frame.SceneFingerprints`
+        (which parameters have gradients enabled; the plan's may be an earlier frame's)."""
         from ..lighting import lighting_ad as _lad
         plan = self.plan
-        self.light_ad = _lad.coefficients(plan.lighting, plan.light, self.config.light_window) \
-            if plan.lighting.emitter is not None else None
+        on = plan.lighting.emitter is not None and bool(fps.light_grad_params())
+        self.light_ad = _lad.coefficients(plan.lighting, plan.light, self.config.light_window) if on else None
 
     # ------------------------------------------------------------------ camera rays
     def radiance(self, scene, ray, active=True, vertex=None, aovs=None, sampler=None):
