@@ -71,6 +71,12 @@ everywhere. The compile and run times of these kernels are in
 ``docs/bench/compile_times.md``. Agreement with the numpy matrices: ~3e-6
 (order 10) and ~7e-6 (order 16) in float32, ≤ 2e-14 in float64.
 
+A single numpy rotation up to ``FACTORED_MAX_ORDER`` (:func:`sh_rotation`, e.g. the
+lighting of a relit frame) is built by the same factorization with the dense
+``J_l`` and numpy Euler angles (:func:`_bands_factored`): a few small matrix
+products per band instead of the recursion's gathers (faster at these orders),
+equal to the recursion within 1e-14; above that order the recursion is faster.
+
 Validation
 ----------
 A numpy ``R`` (3×3, or ``[..., 3, 3]`` for :func:`sh_rotate`) must be finite, have
@@ -223,6 +229,72 @@ def _bands_numpy(R, n):
         yield cur.reshape(batch + (L, L))
 
 
+@lru_cache(maxsize=8)
+def _j_dense(n: int):
+    """Dense ``J_l = D_l(Rx(90°))`` for ``l < n`` (float64, read-only), by the recursion."""
+    out = []
+    for J in _bands_numpy(_QX, n):
+        J = np.array(J)
+        J.flags.writeable = False
+        out.append(J)
+    return tuple(out)
+
+
+def _euler_numpy(R):
+    """:func:`_euler_zyz` for one numpy rotation (float64): ``(e^{iα}, (cos β, sin β),
+    e^{iγ})`` as (cos, sin) pairs, by the same backward-stable construction."""
+    def unit(x, y):
+        h = math.hypot(x, y)
+        return (x / h, y / h) if h > 0 else (1.0, 0.0)
+
+    def cmul(a, b):
+        return (a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0])
+    r = [float(v) for v in np.asarray(R, dtype=np.float64).reshape(9)]
+    cb, sb = r[8], math.hypot(r[2], r[5])
+    A0, G0 = unit(r[2], r[5]), unit(-r[6], r[7])
+    upper = cb >= 0
+    cur = cmul(A0, G0) if upper else cmul(A0, (G0[0], -G0[1]))
+    tgt = unit(r[0] + r[4], r[3] - r[1]) if upper else unit(r[4] - r[0], -(r[1] + r[3]))
+    z = cmul(tgt, (cur[0], -cur[1]))
+    pos = z[0] >= 0
+    v = unit(1.0 + (z[0] if pos else -z[0]), z[1] if pos else -z[1])
+    w = (v[0], v[1]) if pos else (-v[1], v[0])
+    A = cmul(A0, w)
+    G = cmul(G0, w) if upper else cmul(G0, (w[0], -w[1]))
+    return A, (cb, sb), G
+
+
+def _zmat(l: int, e):
+    """``Z_l(a)`` as a dense block from ``e = (cos a, sin a)``: the pair ``(m, -m)``
+    turned by ``m·a``."""
+    Z = np.zeros((2 * l + 1, 2 * l + 1))
+    Z[l, l] = 1.0
+    p = np.cumprod(np.full(l, complex(e[0], e[1])))     # e^{i m a}, m = 1..l
+    up, dn = np.arange(l + 1, 2 * l + 1), np.arange(l - 1, -1, -1)
+    Z[up, up] = Z[dn, dn] = p.real
+    Z[up, dn], Z[dn, up] = -p.imag, p.imag
+    return Z
+
+
+def _bands_factored(R, n):
+    """The blocks ``D_l`` of one (validated) rotation as ``Z(α) J_lᵀ Z(β) J_l Z(γ)``
+    (module docstring, Pinchon & Hoggan) with the dense ``J_l`` tables: a few small
+    matrix products per band instead of the recursion's gathers, for the
+    per-frame rotation of a lighting vector (``l ≥ 2``; bands 0 and 1 as the
+    recursion gives them)."""
+    yield np.ones((1, 1))
+    if n < 2:
+        return
+    yield _band1(R)
+    A, B, G = _euler_numpy(R)
+    J = _j_dense(n)
+    for l in range(2, n):
+        yield _zmat(l, A) @ (J[l].T @ (_zmat(l, B) @ (J[l] @ _zmat(l, G))))
+
+
+FACTORED_MAX_ORDER = 16   # single rotations up to this order: the factored blocks (faster there)
+
+
 def sh_rotation(R, n) -> np.ndarray:
     """The SH rotation matrix of order ``n``: float64 ``[n², n²]``, block diagonal.
 
@@ -235,7 +307,8 @@ def sh_rotation(R, n) -> np.ndarray:
     n = check_order(n, "n")
     R = _check_rotation(R, "R")
     M = np.zeros((n * n, n * n))
-    for l, D in enumerate(_bands_numpy(R, n)):
+    bands = _bands_factored(R, n) if n <= FACTORED_MAX_ORDER else _bands_numpy(R, n)
+    for l, D in enumerate(bands):
         s = l * l
         M[s:s + 2 * l + 1, s:s + 2 * l + 1] = D
     return M

@@ -91,8 +91,10 @@ ROTS = {"random": rand_rot(np.random.default_rng(1)),
 
 # --------------------------------------------------------------------------- accuracy
 @pytest.mark.parametrize("rot", list(ROTS))
-@pytest.mark.parametrize("n", [1, 2, 5, 16, 32])
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 16, 17, 32])
 def test_matches_quadrature_reference(n, rot):
+    """Both constructions (the factored blocks for a single rotation up to
+    FACTORED_MAX_ORDER = 16, the recursion above) against the quadrature."""
     R = ROTS[rot]
     M = sh_rotation(R, n)
     assert M.shape == (n * n, n * n) and M.dtype == np.float64
