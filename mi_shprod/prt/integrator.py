@@ -85,12 +85,18 @@ precomputed against the static shapes only, and each frame the fields of the
 dynamic shapes in range join the product at their own orders (``oof_orders``):
 moving a dynamic shape (``vertex_positions``, ``to_world``) recovers its rigid
 motion and re-casts no receiver ray. A shape not named ``dynamic`` that moves
-has its scene's visibility recomputed. Gradients: the SH lighting and the visibility are precomputed on the
-host, so a render whose emitter or shape-geometry parameters have gradients
-enabled (``to_world`` included) raises an error instead of returning zero gradients;
-BSDF parameters (a diffuse reflectance, a roughness ``alpha``, textures) receive
-exact gradients, forward and reverse, with ``max_depth=2``: bounced light and
-lobes shaded by BSDF sampling are not differentiated, so gradients there raise too.
+has its scene's visibility recomputed.
+
+Gradients (``mi.render(scene, params, ...)``, forward and reverse): exact, noise-free
+gradients reach the lighting (an envmap's ``data``, ``scale`` and ``to_world``, a
+``constant``'s radiance, an ``shenv``'s ``coeffs``, ``scale`` and ``to_world``, a
+``directional`` light's irradiance and direction; ``mi_shprod.prt.lighting.lighting_ad``)
+and the BSDF parameters (a diffuse reflectance, a roughness ``alpha``, textures), with
+``max_depth=2``. Where a gradient would be missing or wrong a ``GradientError`` names
+the parameter and the reason: shape geometry and local lights (precomputed on the
+host), bounced light (``max_depth`` other than 2), a bright region split off the
+environment (set ``sun_threshold=0``), lobes shaded by BSDF sampling, an
+approximate grid (``grid_t``) and area lights in the products.
 
 .. tabs::
 

@@ -253,6 +253,31 @@ def test_envmap_gradient_agrees_with_prb_on_a_convex_diffuse_ball():
         assert abs(a - b) < 0.01 * abs(a) + 1e-3 * float(np.abs(grads["shprt"]).sum()), (k, a, b)
 
 
+def test_albedo_gradient_agrees_with_prb_on_a_convex_diffuse_ball():
+    """A material parameter against prb the same way: the diffuse reflectance's
+    gradient of the mean image (direct light, V ≡ 1; the cosine lobe and the
+    lighting at order 8, whose truncation leaves well under 1 % of the integral)."""
+    d = scene_dict(w=24, h=24)
+    d.pop("floor")
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    key = "ball.bsdf.reflectance.value"
+    base = mi.Color3f(params[key])
+    grads = {}
+    for name, integ, spp in (("shprt", shprt(sun_threshold=0, brdf_order=8, light_order=8), 2),
+                             ("prb", mi.load_dict({"type": "prb", "max_depth": 2}), 256)):
+        x = mi.Color3f(base)
+        dr.enable_grad(x)
+        params[key] = x
+        params.update()
+        img = mi.render(scene, params, integrator=integ, spp=spp, seed_grad=SEED_GRAD)
+        dr.backward(dr.mean(img, axis=None))
+        grads[name] = np.array(dr.grad(x)).reshape(-1)
+    a, b = grads["shprt"], grads["prb"]
+    assert np.all(a > 0.01)
+    assert np.abs(a - b).max() < 0.01 * a.max(), (a, b)
+
+
 # ------------------------------------------------------------------ refusals
 
 def _raises(scene, params, integ, *words):
