@@ -355,3 +355,35 @@ def test_a_local_light_gradient_raises_naming_it():
     dr.enable_grad(params["lamp.intensity.value"])
     params.update()
     _raises(scene, params, shprt(sun_threshold=0), "lamp", "intensity")
+
+
+def test_envmap_gradient_with_a_moving_shadow_field_matches_finite_differences():
+    """With a dynamic shape, lanes in range of its field shade a product of more
+    inputs (the field joins V and ρ): the gradient pass projects that product to
+    the lighting's order too."""
+    from test_shadow_fields import _props, _scene
+    scene = _scene()
+    integ = mi.load_dict(_props(dynamic="ball", sun_threshold=0))
+    params = mi.traverse(scene)
+    wts = np.random.default_rng(1).random((30, 40, 3)).astype(np.float32)
+    base = np.array(params["env.data"])
+    x = mi.TensorXf(base)
+    dr.enable_grad(x)
+    params["env.data"] = x
+    params.update()
+    img = mi.render(scene, params, integrator=integ, spp=1, seed_grad=SEED_GRAD)
+    dr.backward(dr.mean(img * mi.TensorXf(wts), axis=None))
+    G = dr.grad(x).numpy()
+    assert max(integ.timings["lanes_by_k"]) >= 4          # lanes with the field in the product
+    i, j, c = 3, 5, 0
+    vals = []
+    for h in (1.0, -1.0):
+        d = base.copy()
+        d[i, j, c] += h
+        params["env.data"] = mi.TensorXf(d)
+        params.update()
+        with dr.suspend_grad():
+            img = mi.render(scene, params, integrator=integ, spp=1, seed=SEED_GRAD)
+        vals.append(float((np.array(img, dtype=np.float64) * wts).mean()))
+    fd = (vals[0] - vals[1]) / 2.0
+    assert abs(fd) > 1e-6 and abs(G[i, j, c] - fd) < 1e-3 * abs(fd), (G[i, j, c], fd)
