@@ -134,6 +134,7 @@ def _envmap(em, n: int, n_pre: int, rotate: bool):
     tw = params["to_world"]
     with dr.suspend_grad(tw.matrix, tw.inverse_transpose):   # its derivative: the rotation below
         Lv = em.eval(si)
+    dr.eval(Lv)            # once: every φ sum below reads it (else each re-evaluates the lookup)
     C = dr.size_v(mi.Spectrum) if dr.size_v(mi.Spectrum) > 0 else 1
     L = [Lv[c] for c in range(C)] if C > 1 else [Lv]
     Nt, Np = th.size, ph.size

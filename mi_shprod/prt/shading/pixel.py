@@ -384,22 +384,28 @@ class Shader:
         ``T = V Π extra ρ`` projected to order ``q = min(n_L, n_G)`` (exact: ⟨L, F⟩
         sees only the bands of F below n_L, and F has order n_G) by the generalized
         product, then ``Σ_k L_c,k T_k`` with the lighting as Dr.Jit values, so the
-        derivatives reach ``L`` (and through the product's custom op every input)."""
+        derivatives reach ``L`` (and through the product's custom op every input);
+        the dot is :func:`.light_dot.light_dot`, whose reverse pass reduces all the
+        lighting's gradients together."""
         import drjit as dr
         from ...product import product
+        from .light_dot import light_dot
         Lad = self.light_ad
         n_L = int(round(math.sqrt(len(Lad[0]))))
-        res, T = [], None
+        def transfer(rho):
+            ins = lane + [rho]
+            orders = [int(round(math.sqrt(len(x)))) for x in ins]
+            q = min(n_L, sum(orders) - len(orders) + 1)
+            T = list(ins[0][:q * q]) if len(ins) == 1 else product(*ins, p=q)
+            dr.eval(T)
+            return T
+        if shared:          # one transfer, every channel's dot in one op
+            T = transfer(lobes[0])
+            return light_dot(T, [row[:len(T)] for row in Lad])
+        res = []
         for c in range(len(Lad)):
-            if T is None or not shared:
-                ins = lane + [lobes[0] if shared else lobes[c]]
-                orders = [int(round(math.sqrt(len(x)))) for x in ins]
-                q = min(n_L, sum(orders) - len(orders) + 1)
-                T = list(ins[0][:q * q]) if len(ins) == 1 else product(*ins, p=q)
-            acc = T[0] * Lad[c][0]
-            for k in range(1, len(T)):
-                acc = dr.fma(T[k], Lad[c][k], acc)
-            res.append(acc)
+            T = transfer(lobes[c])
+            res.append(light_dot(T, [Lad[c][:len(T)]])[0])
         return res
 
 
