@@ -18,6 +18,8 @@ from .plan.frame import FramePlan, SceneFingerprints, update  # noqa: F401
 from .plan.properties import DEFAULTS, Config, channel_names, doc_table  # noqa: F401
 from .shading.pixel import Shader, shade_with_aovs
 from .shading.vertex import VertexShader
+from .shading import frozen as _frozen
+from .shading.frozen import FrozenPass
 
 log = logging.getLogger("mi_shprod")
 
@@ -167,6 +169,7 @@ def _define_class():
             self._fps = None            # SceneFingerprints of the last prepare_scene()
             self._vertex = VertexShader()   # shading='vertex': per-vertex colours across frames
             self._vframe = None         # this render() call's VertexFrame (or None)
+            self._frozen = FrozenPass()   # the recorded camera pass of vertex-shaded frames
             self._in_render = False     # the C++ render re-enters render() through this override
             self._warned = set()        # causes already warned about (once per cause)
             self.timings = {}
@@ -243,13 +246,18 @@ def _define_class():
             passes = render_passes(scene, sensor, spp, self.config.max_wavefront) if develop else [int(spp)]
             self._in_render = True
             vf = None
+            frozen = False
             try:
                 # 3. shading='vertex': the vertex colours once for the whole call (all passes)
                 vf = self._vertex.prepare(shader, scene, sensor, plan.fps) \
                     if self.config.shading == "vertex" else None
                 self._vframe = vf
                 # 4. the camera samples (sample() below), pass by pass
-                if len(passes) == 1:
+                frozen = _frozen.eligible(shader, vf, len(passes), bool(self.config.aovs))
+                if frozen:      # replayed without re-tracing (shading.frozen)
+                    sens = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+                    img = self._frozen.render(self, scene, sens, seed, passes[0], develop, evaluate, vf, shader)
+                elif len(passes) == 1:
                     img = mi.SamplingIntegrator.render(self, scene, sensor, seed, passes[0], develop, evaluate)
                 else:
                     acc = None
@@ -270,7 +278,9 @@ def _define_class():
             # 5. what this call did
             fresh = plan is not before
             self.timings = {"prepare": t1 - t0, "shading": t2 - t1, "total": t2 - t0,
-                            "passes": len(passes), "precomputed": fresh}
+                            "passes": len(passes), "precomputed": fresh,
+                            "frozen": "replayed" if frozen and self._frozen.replays > 0 else
+                                      ("recorded" if frozen else "no")}
             if plan.dynamic is not None:
                 # shading lanes per number of product inputs k (vertex-site lanes only
                 # when the vertex colours were recomputed this call)

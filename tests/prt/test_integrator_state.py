@@ -244,16 +244,18 @@ def test_bsdf_changes_through_traverse_update_order_lobe_and_colour():
     np.testing.assert_allclose(img, ref, rtol=2e-5, atol=2e-6)
 
 
-def test_gradient_enabled_lighting_raises_instead_of_zero_gradients():
+def test_gradient_enabled_lighting_renders_the_same_image():
+    """Lighting with gradients enabled (tests/prt/test_light_gradients.py checks the
+    gradients themselves) changes nothing in the image of a render."""
     scene = mi.load_dict(scene_dict("mesh"))
-    integ = shprt(cache=False, light_order=3, visibility_order=3)
+    integ = shprt(cache=False, light_order=3, visibility_order=3, sun_threshold=0)
+    ref = render(scene, integ)
     params = mi.traverse(scene)
-    dr.enable_grad(params["env.data"])
+    x = mi.TensorXf(params["env.data"])
+    dr.enable_grad(x)
+    params["env.data"] = x
     params.update()
-    with pytest.raises(Exception) as ex:
-        render(scene, integ)
-    msg = str(ex.value) + str(getattr(ex.value, "__cause__", ""))
-    assert "env" in msg and "data" in msg and "not differentiable" in msg
+    np.testing.assert_array_equal(render(scene, integ), ref)
 
 
 def test_diffuse_reflectance_still_receives_gradients():
