@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import mi_shprod  # noqa: F401
-import drjit as dr
 import mitsuba as mi
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -32,7 +31,7 @@ def test_replayed_frames_equal_traced_ones_over_a_sequence():
     params = mi.traverse(scene)
     T0, C0 = mi.Transform4f(params["envmap.to_world"]), mi.Transform4f(params["camera.to_world"])
     A, B = _integ(True), _integ(False)
-    states = []
+    states, prev = [], None
     for i in range(7):
         params["envmap.to_world"] = mi.Transform4f().rotate([0, 0, 1], 25.0 * i) @ T0
         if i == 3:
@@ -44,8 +43,7 @@ def test_replayed_frames_equal_traced_ones_over_a_sequence():
         assert np.array_equal(a, b), (i, np.abs(a - b).max())
         states.append(A.timings["frozen"])
         assert B.timings["frozen"] == "no"
-        if i:
-            assert not np.array_equal(a, prev)          # every frame changed the image
+        assert prev is None or not np.array_equal(a, prev)     # every frame changed the image
         prev = a
     assert states[0] == "recorded" and set(states[1:]) == {"replayed"}, states
     assert A._frozen.recordings == 1
