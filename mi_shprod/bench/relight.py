@@ -40,7 +40,10 @@ BRDF order = the configuration's order, exact grid)
 default: from the second relit frame on, vertex-shaded groups are a dot product
 with their kept transfer, :mod:`mi_shprod.prt.shading.relit`) and off (the product
 every frame: what measures the product methods themselves); the ``transfer`` column
-says which.
+says which. ``--freeze on,off`` likewise for shprt's ``freeze`` property (vertex
+frames' camera pass replayed by ``dr.freeze``, :mod:`mi_shprod.prt.shading.frozen`,
+or traced every frame); the ``freeze`` column says which, and ``frozen`` how many
+relit frames were replayed.
 
 Per run: median and minimum frame time, FPS = 1 / median frame (``fps_best`` =
 1 / min), and ``relit/warm`` = median relit frame / median warm frame (how much
@@ -84,23 +87,24 @@ QUICK = dict(frames=3, warm=2, modes="pixel,vertex", methods="sphgrid,gaunt",
 MODES = ("pixel", "vertex")
 METHODS = ("sphgrid", "gaunt", "recursive")
 
-FIELDS = ["config", "geometry", "material", "order", "vertices", "mode", "method", "transfer", "width", "height",
+FIELDS = ["config", "geometry", "material", "order", "vertices", "mode", "method", "transfer", "freeze", "width", "height",
           "spp",
           "shading_points", "precompute_s", "vis_cached", "first_s", "warm_med_s", "warm_min_s",
           "frames", "frames_done", "frame_med_s", "frame_min_s", "fps", "fps_best", "warm_fps",
           "relit_warm_ratio", "lighting_med_ms", "update_med_ms", "shading_med_s", "image_med_ms",
-          "relit", "compiled_first", "compiled_later", "closure", "paper_vertices", "paper_fps_trad", "paper_fps_shfft", "paper_fps_ours",
+          "relit", "frozen", "compiled_first", "compiled_later", "closure", "paper_vertices", "paper_fps_trad", "paper_fps_shfft", "paper_fps_ours",
           "threads", "status"]
-FRAME_FIELDS = ["config", "mode", "method", "transfer", "frame", "angle_deg", "frame_s", "update_s", "lighting_s",
-                "shading_s", "image_s", "relit", "compiled", "reused"]
+FRAME_FIELDS = ["config", "mode", "method", "transfer", "freeze", "frame", "angle_deg", "frame_s", "update_s", "lighting_s",
+                "shading_s", "image_s", "relit", "frozen", "compiled", "reused"]
 COLS = [("config", "config", None), ("vertices", "vertices", None), ("mode", "mode", None),
-        ("method", "method", None), ("transfer", "transfer", None), ("shading_points", "points", None),
+        ("method", "method", None), ("transfer", "transfer", None), ("freeze", "freeze", None),
+        ("shading_points", "points", None),
         ("precompute_s", "precomp[s]", "{:.2f}"), ("first_s", "first[s]", "{:.2f}"),
         ("frames_done", "frames", None), ("lighting_med_ms", "light[ms]", "{:.2f}"),
         ("update_med_ms", "update[ms]", "{:.1f}"), ("shading_med_s", "shade[s]", "{:.3f}"),
         ("image_med_ms", "image[ms]", "{:.2f}"), ("frame_med_s", "frame med[s]", "{:.3f}"),
         ("frame_min_s", "min[s]", "{:.3f}"), ("fps", "FPS", "{:.2f}"), ("warm_med_s", "warm[s]", "{:.3f}"),
-        ("relit_warm_ratio", "relit/warm", "{:.2f}"), ("relit", "relit", None),
+        ("relit_warm_ratio", "relit/warm", "{:.2f}"), ("relit", "relit", None), ("frozen", "frozen", None),
         ("compiled_first", "compiled 1st", None), ("compiled_later", "compiled later", None),
         ("closure", "closure", "{:.0e}"), ("status", "status", None)]
 
@@ -114,7 +118,7 @@ def mode_props(mode: str) -> dict:
 
 # ----------------------------------------------------------------------------- one run
 
-def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer="on"):
+def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer="on", freeze="on"):
     """Precompute, warm frames and the rotation loop for one (configuration, mode,
     method, ``transfer``: the ``relit_transfer`` property on / off): (summary row,
     frame rows)."""
@@ -125,10 +129,10 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer
     W, H = args.res_wh
     vcount = sum(int(s.vertex_count()) for s in scene.shapes() if s.is_mesh())
     row = dict(config=config, geometry=geo.name, material=mat, order=geo.order, vertices=vcount, mode=mode,
-               method=method, transfer=transfer, width=W, height=H, spp=args.spp, frames=args.frames, threads=args.threads_used,
+               method=method, transfer=transfer, freeze=freeze, width=W, height=H, spp=args.spp, frames=args.frames, threads=args.threads_used,
                shading_points=(W * H * args.spp if mode == "pixel" else vcount), **SR.paper_row(config))
     frames = []
-    props = {**mode_props(mode), "relit_transfer": transfer == "on"}
+    props = {**mode_props(mode), "relit_transfer": transfer == "on", "freeze": freeze == "on"}
     params = mi.traverse(scene)
     params[key] = mi.Transform4f(T0)
     params.update()
@@ -177,6 +181,7 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer
                                frame_s=frame_s, update_s=t_upd + max(0.0, tm.get("prepare", 0.0) - light),
                                lighting_s=light, shading_s=float(tm.get("shading", 0.0)), image_s=t_i,
                                reused="; ".join(reused), relit=int(changed and ch.lighting.relit),
+                               frozen=int(tm.get("frozen") == "replayed"),
                                compiled=compiled))
             if i == args.frames:
                 row["closure"] = float(np.abs(arr - arr0).max() / max(float(np.abs(arr0).max()), 1e-30))
@@ -193,6 +198,7 @@ def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer
             shading_med_s=common.median([f["shading_s"] for f in frames]),
             image_med_ms=1e3 * common.median([f["image_s"] for f in frames]),
             relit=f"{sum(f['relit'] for f in frames)}/{len(frames)}",
+            frozen=f"{sum(f['frozen'] for f in frames)}/{len(frames)}",
             compiled_first=frames[0]["compiled"], compiled_later=sum(f["compiled"] for f in frames[1:]))
         row["status"] = "ok" if len(frames) == args.frames else \
             f"ok (stopped after {len(frames)} frames: --run-budget-s {args.run_budget_s:g})"
@@ -217,6 +223,7 @@ def run(args, log=common.progress):
     configs, modes, cache_dir, header = _area.start(args)
     methods = common.choice_list(args.methods, METHODS, "method", command="bench relight")
     transfers = common.choice_list(args.relit_transfer, ("on", "off"), "relit_transfer", command="bench relight")
+    freezes = common.choice_list(args.freeze, ("on", "off"), "freeze", command="bench relight")
     header.update(run_budget_s=args.run_budget_s, max_frame_s=args.max_frame_s)
     rows, frames = [], []
     slow = {}       # (method, order) -> median frame time of a run slower than --max-frame-s
@@ -230,7 +237,9 @@ def run(args, log=common.progress):
         for mode in modes:
             for method in methods:
                 for tr in transfers:
-                    _run_variant(scene, key, T0, c, mode, method, tr, args, cache_dir, log, slow, rows, frames)
+                    for fz in freezes:
+                        _run_variant(scene, key, T0, c, mode, method, tr, args, cache_dir, log, slow, rows, frames,
+                                     freeze=fz)
         scene = None
         gc.collect()
     header["load_end"] = common.loadavg()
@@ -238,27 +247,27 @@ def run(args, log=common.progress):
     return header, rows, frames
 
 
-def _run_variant(scene, key, T0, c, mode, method, tr, args, cache_dir, log, slow, rows, frames):
-    """One run (configuration ``c``, mode, method, relit transfer ``tr``) appended to
-    ``rows`` / ``frames``, or its skip row when its method was too slow at its order
-    (``slow``: (method, order, transfer) -> median frame time)."""
+def _run_variant(scene, key, T0, c, mode, method, tr, args, cache_dir, log, slow, rows, frames, freeze="on"):
+    """One run (configuration ``c``, mode, method, relit transfer ``tr``, ``freeze``)
+    appended to ``rows`` / ``frames``, or its skip row when its method was too slow
+    at its order (``slow``: (method, order, transfer, freeze) -> median frame time)."""
     from ..scenegen import relight as SR
     geo, mat = SR.parse_config(c)
     order = geo.order
-    label = f"{c} | {mode:<6} | {method:<8} | transfer {tr:<3} |"
-    if (method, order, tr) in slow:
+    label = f"{c} | {mode:<6} | {method:<8} | transfer {tr:<3} | freeze {freeze:<3} |"
+    if (method, order, tr, freeze) in slow:
         row = dict(config=c, geometry=geo.name, material=mat, order=order, mode=mode, method=method, transfer=tr,
-                   frames=args.frames,
+                   freeze=freeze, frames=args.frames,
                    status=f"skipped: a {method} frame at n={order} took "
-                          f"{slow[method, order, tr]:.1f} s > --max-frame-s {args.max_frame_s:g}")
+                          f"{slow[method, order, tr, freeze]:.1f} s > --max-frame-s {args.max_frame_s:g}")
         rows.append(row)
         log(f"  {label} {row['status']}")
         return
-    row, fr = run_one(scene, key, T0, c, mode, method, args, cache_dir, log, transfer=tr)
+    row, fr = run_one(scene, key, T0, c, mode, method, args, cache_dir, log, transfer=tr, freeze=freeze)
     rows.append(row)
-    frames += [dict(f, transfer=tr) for f in fr]
+    frames += [dict(f, transfer=tr, freeze=freeze) for f in fr]
     if (row.get("frame_med_s") or 0.0) > args.max_frame_s:
-        slow[method, order, tr] = row["frame_med_s"]
+        slow[method, order, tr, freeze] = row["frame_med_s"]
     log(f"  {label} "
         + (f"precomp {common.fmt(row.get('precompute_s'))} s, first {common.fmt(row.get('first_s'))} s, "
            f"frame {common.fmt(row.get('frame_med_s'))} s ({common.fmt(row.get('fps'))} FPS), "
@@ -383,6 +392,9 @@ def build_parser(prog="python -m mi_shprod.bench relight"):
     ap.add_argument("--relit-transfer", default="on",
                     help="subset of on,off: shprt's relit_transfer property (on: relit vertex frames are dot "
                          "products with the kept transfer; off: a product every frame); default on")
+    ap.add_argument("--freeze", default="on",
+                    help="subset of on,off: shprt's freeze property (on: vertex frames' camera pass replayed "
+                         "by dr.freeze; off: traced every frame); default on")
     ap.add_argument("--run-budget-s", type=float,
                     help=f"stop a run's warm + relit frames after this many seconds (default {DEFAULTS['run_budget_s']:g})")
     ap.add_argument("--max-frame-s", type=float,
