@@ -55,31 +55,43 @@ def _loss_ad(scene, integ, params, wts):
     return dr.mean(img * mi.TensorXf(wts), axis=None)
 
 
+def _tensor_gradient_check(scene, integ, key, entries, wts, h, spp=2, rtol=1e-3):
+    """Reverse-mode gradient of the weighted mean image with respect to the tensor
+    parameter ``key`` at ``entries`` against central differences of step ``h``
+    (the image is linear in it: the step's size does not matter)."""
+    params = mi.traverse(scene)
+    base = np.array(params[key])
+    x = mi.TensorXf(base)
+    dr.enable_grad(x)
+    params[key] = x
+    params.update()
+    img = mi.render(scene, params, integrator=integ, spp=spp, seed_grad=SEED_GRAD)
+    dr.backward(dr.mean(img * mi.TensorXf(wts), axis=None))
+    G = dr.grad(x).numpy()
+    for e in entries:
+        vals = []
+        for s in (h, -h):
+            d = base.copy()
+            d[e] += s
+            params[key] = mi.TensorXf(d)
+            params.update()
+            with dr.suspend_grad():
+                img = mi.render(scene, params, integrator=integ, spp=spp, seed=SEED_GRAD)
+            vals.append(float((np.array(img, dtype=np.float64) * wts).mean()))
+        fd = (vals[0] - vals[1]) / (2 * h)
+        assert abs(fd) > 1e-6, (e, fd)
+        assert abs(G[e] - fd) < rtol * abs(fd) + 1e-9, (e, G[e], fd)
+    params[key] = mi.TensorXf(base)
+    params.update()
+
+
 @pytest.mark.parametrize("mode", ["pixel", "vertex"])
 def test_envmap_data_gradient_matches_finite_differences(mode):
     """Reverse mode through the Dr.Jit twin of the projection: three pixels (near
     the pole, in the body and at a wrap column), object and background pixels."""
     scene = mi.load_dict(scene_dict())
-    integ = shprt(sun_threshold=0, shading=mode)
-    params = mi.traverse(scene)
-    wts = _weights()
-    base = np.array(params["env.data"])
-    x = mi.TensorXf(base)
-    dr.enable_grad(x)
-    params["env.data"] = x
-    params.update()
-    dr.backward(_loss_ad(scene, integ, params, wts))
-    G = dr.grad(x).numpy()
-    for i, j, c in [(2, 5, 0), (8, 20, 1), (12, 32, 2)]:
-        def f(h):
-            d = base.copy()
-            d[i, j, c] += h
-            params["env.data"] = mi.TensorXf(d)
-            params.update()
-            return _loss_fd(scene, integ, params, wts)
-        fd = (f(1.0) - f(-1.0)) / 2.0
-        assert abs(fd) > 1e-6
-        assert abs(G[i, j, c] - fd) < 1e-3 * abs(fd) + 1e-9, ((i, j, c), G[i, j, c], fd)
+    _tensor_gradient_check(scene, shprt(sun_threshold=0, shading=mode), "env.data",
+                           [(2, 5, 0), (8, 20, 1), (12, 32, 2)], _weights(), 1.0)
 
 
 def test_envmap_scale_and_rotation_gradients_match_finite_differences():
@@ -323,26 +335,7 @@ def test_shenv_coefficient_gradients_match_finite_differences():
     d = scene_dict()
     d["env"] = shenv_dict(c0, to_world=mi.ScalarTransform4f().rotate([0, 0, 1], 20))
     scene = mi.load_dict(d)
-    integ = shprt()
-    params = mi.traverse(scene)
-    wts = _weights()
-    base = np.array(params["env.coeffs"])
-    x = mi.TensorXf(base)
-    dr.enable_grad(x)
-    params["env.coeffs"] = x
-    params.update()
-    dr.backward(_loss_ad(scene, integ, params, wts))
-    G = dr.grad(x).numpy()
-    for k, c in [(0, 0), (2, 1), (7, 2)]:
-        vals = []
-        for h in (0.5, -0.5):
-            b = base.copy()
-            b[k, c] += h
-            params["env.coeffs"] = mi.TensorXf(b)
-            params.update()
-            vals.append(_loss_fd(scene, integ, params, wts))
-        fd = (vals[0] - vals[1]) / 1.0
-        assert abs(fd) > 1e-5 and abs(G[k, c] - fd) < 1e-3 * abs(fd), ((k, c), G[k, c], fd)
+    _tensor_gradient_check(scene, shprt(), "env.coeffs", [(0, 0), (2, 1), (7, 2)], _weights(), 0.5)
 
 
 def test_a_local_light_gradient_raises_naming_it():
@@ -364,26 +357,6 @@ def test_envmap_gradient_with_a_moving_shadow_field_matches_finite_differences()
     from test_shadow_fields import _props, _scene
     scene = _scene()
     integ = mi.load_dict(_props(dynamic="ball", sun_threshold=0))
-    params = mi.traverse(scene)
     wts = np.random.default_rng(1).random((30, 40, 3)).astype(np.float32)
-    base = np.array(params["env.data"])
-    x = mi.TensorXf(base)
-    dr.enable_grad(x)
-    params["env.data"] = x
-    params.update()
-    img = mi.render(scene, params, integrator=integ, spp=1, seed_grad=SEED_GRAD)
-    dr.backward(dr.mean(img * mi.TensorXf(wts), axis=None))
-    G = dr.grad(x).numpy()
+    _tensor_gradient_check(scene, integ, "env.data", [(3, 5, 0)], wts, 1.0, spp=1)
     assert max(integ.timings["lanes_by_k"]) >= 4          # lanes with the field in the product
-    i, j, c = 3, 5, 0
-    vals = []
-    for h in (1.0, -1.0):
-        d = base.copy()
-        d[i, j, c] += h
-        params["env.data"] = mi.TensorXf(d)
-        params.update()
-        with dr.suspend_grad():
-            img = mi.render(scene, params, integrator=integ, spp=1, seed=SEED_GRAD)
-        vals.append(float((np.array(img, dtype=np.float64) * wts).mean()))
-    fd = (vals[0] - vals[1]) / 2.0
-    assert abs(fd) > 1e-6 and abs(G[i, j, c] - fd) < 1e-3 * abs(fd), (G[i, j, c], fd)
