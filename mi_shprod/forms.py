@@ -275,6 +275,14 @@ def prepare(coeffs, names=None) -> Prepared:
         ttypes = {type(v) for v in jit_vals}
         P.Tensor = ttypes.pop() if len(ttypes) == 1 else dr.tensor_t(P.Float)
     widths = {}
+    # a tensor's columns are gathers; where the tensor is one input only they read
+    # every entry once, so their reverse-mode derivative is a plain scatter
+    # (ReduceMode.Permute) instead of n² atomic scatter-adds, whose LLVM code took
+    # minutes to compile in float64 at n = 32; a tensor passed twice keeps Auto
+    tensor_uses = {}
+    for c, k in zip(coeffs, kinds):
+        if k == "tensor":
+            tensor_uses[c.array.index] = tensor_uses.get(c.array.index, 0) + 1
     for i, (c, name) in enumerate(zip(coeffs, names)):
         if isinstance(c, np.ndarray) or (isinstance(c, (list, tuple)) and not any(_is_drjit(v) for v in c)):
             a = numpy_inputs([c], [name])[0][0].astype(np.float64)
@@ -298,15 +306,16 @@ def prepare(coeffs, names=None) -> Prepared:
                 raise ValueError(f"{name}: expected a tensor shaped [N, n²] or [n²], got {shp}")
             check_max_order(n, name)
             arr = c.array
+            mode = dr.ReduceMode.Permute if tensor_uses[arr.index] == 1 else dr.ReduceMode.Auto
             if type(arr) is not P.Float:   # non-AD tensor among AD inputs
                 arr = P.Float(arr)
             if N == 0:
                 cols = [dr.zeros(P.Float, 0) for _ in range(n * n)]
             elif N == 1:
-                cols = [dr.gather(P.Float, arr, dr.uint32_array_t(P.Float)(k)) for k in range(n * n)]
+                cols = [dr.gather(P.Float, arr, dr.uint32_array_t(P.Float)(k), mode=mode) for k in range(n * n)]
             else:
                 idx = dr.arange(dr.uint32_array_t(P.Float), N) * (n * n)
-                cols = [dr.gather(P.Float, arr, idx + k) for k in range(n * n)]
+                cols = [dr.gather(P.Float, arr, idx + k, mode=mode) for k in range(n * n)]
         else:
             cols = []
             for v in c:

@@ -22,8 +22,11 @@ place), and the compiled sizes stay those of the primal kernel. Broadcast
 tables (host float64) are constants: they get no gradient. A width-1 input of a
 wider call (e.g. lighting with gradients) gets the lanes' sum.
 
-The derivatives are evaluated before the op hands them on (``dr.eval`` of all
-of one pass's tangents or input gradients together). Left lazy, each
+The derivatives are evaluated before the op hands them on (``dr.eval`` of one
+pass's tangents together; in reverse mode of each input's gradients, one kernel
+per input: inputs of equal orders share its code, so it compiles once, and no
+kernel holds every input's analysis at once, which at n = 32 in float64 took
+minutes to compile). Left lazy, each
 coefficient's gradient would be a separate output of the same symbolic loop,
 and reading them one at a time (``dr.grad(f[i])[0]`` in a loop) would compile
 and run one copy of the derivative kernel per coefficient: n² kernels for an
@@ -122,7 +125,7 @@ def _make_op():
                 else:
                     (g,) = _analysis(cfg, [list(gy[0])] + others, n_j, table)
                 grads.append([_reduce_to(v, w, cfg.Float) for v, w in zip(g, self.widths[j])])
-            dr.eval(grads)      # all input gradients in one kernel per input (module docstring)
+                dr.eval(grads[-1])      # each input's gradients in a kernel of their own (module docstring)
             self.set_grad_in("lanes", grads)
 
         def name(self):

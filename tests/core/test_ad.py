@@ -222,3 +222,25 @@ def test_per_channel_gradients_read_one_at_a_time_compile_a_bounded_number_of_ke
     assert compiles <= 8, compiles
     ref = sum(product_reference([np.broadcast_to(L[c], (3, n * n)), rn[c]], n)[0] for c in range(3))
     np.testing.assert_allclose(read[:n * n], ref[0], rtol=1e-3, atol=1e-4)
+
+
+@pytest.mark.parametrize("same", [False, True])
+def test_tensor_gradients_with_a_tensor_given_once_or_twice(same):
+    """A tensor's columns are gathers whose reverse derivative is a plain scatter
+    (ReduceMode.Permute) when the tensor is one input only; given twice (the same
+    array as two inputs) its gradient must be the sum of both uses, as for two
+    distinct tensors holding the same values (against the quadrature reference)."""
+    Float = _float_t("llvm", double=True)
+    T = dr.tensor_t(Float)
+    a, b = RNG.uniform(-1, 1, (N, 9)), RNG.uniform(-1, 1, (N, 16))
+    A, B = T(a), T(b)
+    C = A if same else T(a.copy())
+    dr.enable_grad(A, B, C)
+    dr.backward(dr.sum(ms.product_integral(A, B, C).array))
+    gA = dr.grad(A).numpy() + (0.0 if same else dr.grad(C).numpy())
+    y0 = np.zeros((N, 1))
+    y0[:, 0] = 2 * math.sqrt(math.pi)
+    ref = 2 * product_reference([y0, a, b], 3)[0]          # d/dA ∫ A B A = 2 A_3[A B]
+    refB = product_reference([y0, a, a], 4)[0]
+    assert rel(gA, ref) < 1e-12
+    assert rel(dr.grad(B).numpy(), refB) < 1e-12
