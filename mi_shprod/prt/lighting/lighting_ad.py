@@ -110,7 +110,7 @@ def coefficients(lighting, light: np.ndarray, window: str):
         row = []
         for k in range(n2):
             a = ad[c][k] if sig is None else ad[c][k] * float(sig[k])
-            row.append(mi.Float(float(light[c, k])) + (a - dr.detach(a)))
+            row.append(dr.opaque(mi.Float, float(light[c, k])) + (a - dr.detach(a)))
         out.append(row)
     return out
 
