@@ -17,6 +17,10 @@ $(STAMP): pyproject.toml scripts/setup_system.sh
 	test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
 	$(VPY) -m pip install -q -e '.[test]'
+	@# CPU PyTorch for the torch interop test and docs/examples/torch_fit.py (optional: the test
+	@# skips without it; not a test extra, since the PyPI wheel pulls the CUDA libraries)
+	$(VPY) -m pip install -q torch --index-url https://download.pytorch.org/whl/cpu || \
+	  echo "note: CPU torch could not be installed; the PyTorch interop test will skip"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -1,4 +1,4 @@
-r"""The command line: ``python -m mi_shprod {render,demo,validate,relight,cache}``.
+r"""The command line: ``python -m mi_shprod {render,demo,validate,relight,cache,fit-lighting}``.
 
 * ``render SCENE.xml`` (:func:`render_file`): loads a scene file
   (``optimize=False``, so shape ids survive), renders it with ``shprt`` (the
@@ -41,6 +41,8 @@ r"""The command line: ``python -m mi_shprod {render,demo,validate,relight,cache}
   (``--info``, the default: directory, entries, size, cap, oldest / newest use,
   temporary files left by killed writes; ``--clear``: deletes the cache's own
   entries and those temporary files only and prints them).
+* ``fit-lighting SCENE.xml IMAGES... --order N``: inverse lighting
+  (:mod:`mi_shprod.cli_fit`, :func:`mi_shprod.prt.fit.fit_lighting`).
 
 Errors: the project's one definition, :func:`mi_shprod.validation.compare`
 (``rel_mse`` = Σ(x − r)² / Σ r², ``psnr`` = 10 log10(peak² / MSE) on linear
@@ -69,7 +71,7 @@ import time
 
 import numpy as np
 
-from . import validation as V
+from . import cli_fit, validation as V
 from .diskcache import write_atomically
 from .validation.prt_renders import integrator_properties
 from .validation.report import reference_comparison
@@ -563,6 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="delete the cache's entries and the temporary files of interrupted writes")
     c.add_argument("--dir", help="cache directory (default: $MI_SHPROD_CACHE, else "
                                  "$XDG_CACHE_HOME/mi_shprod, else ~/.cache/mi_shprod)")
+    cli_fit.add_parser(sub, _positive_int, VARIANT_HELP)
     return ap
 
 
@@ -610,6 +613,8 @@ def _run(a):
     elif a.cmd == "cache":
         from .prt.common import logs  # noqa: F401  (the cache's warnings, e.g. a bad cap, reach stderr)
         cache_command(clear=a.clear, directory=a.dir)
+    elif a.cmd == "fit-lighting":
+        cli_fit.run(a)
     elif a.cmd == "demo":
         demo(spp=a.spp, ref_spp=a.ref_spp, variant=a.variant, out=a.output, ref_seeds=a.ref_seeds,
              ref_cache=not a.no_ref_cache)

@@ -413,25 +413,35 @@ def render_result(result: FitResult, sensor=None, spp: int = 4, integrator=None)
 
 # --------------------------------------------------------------------------- PyTorch
 
-def torch_render(scene, params, env_key, sensor, integrator, spp: int = 2, seed: int = 0):
-    """A function ``f(coeffs: torch.Tensor [C, n²]) -> torch.Tensor [H, W, C]``
-    rendering ``scene`` with those SH coefficients, differentiable in PyTorch
-    (``@dr.wrap(source='torch', target='drjit')``): ``loss.backward()`` in torch
-    receives ``shprt``'s exact lighting gradient. ``params``: ``mi.traverse(scene)``;
-    ``env_key``: the ``shenv``'s ``'<id>.coeffs'`` (as :func:`fit_scene` names it)."""
+def torch_render(scene, params, env_key, sensors, integrator, spp: int = 2, seed: int = 0):
+    """A function ``f(coeffs: torch.Tensor [C, n²])`` rendering ``scene`` with those SH
+    coefficients from ``sensors`` (one ``mi.Sensor``: returns a ``torch.Tensor [H, W,
+    C]``; a list: a list of them), differentiable in PyTorch through
+    ``@dr.wrap(source='torch', target='drjit')``: ``loss.backward()`` in torch receives
+    ``shprt``'s exact lighting gradient. ``params``: ``mi.traverse(scene)``;
+    ``env_key``: the ``shenv``'s ``'<id>.coeffs'`` (as :func:`fit_scene` names it).
+
+    All views are rendered in one call on purpose: ``mi.render``'s backward pass
+    re-renders the scene in the state it has *then*, so the views whose gradients
+    are wanted together must share the one coefficient variable set in ``params``
+    (separate calls per view would each set their own, and all but the last would
+    receive no gradient)."""
     import mitsuba as mi
     import drjit as dr
+    single = isinstance(sensors, mi.Sensor)
+    views = [sensors] if single else list(sensors)
 
     @dr.wrap(source="torch", target="drjit")
     def render(coeffs):
         params[env_key] = _transpose(coeffs)
         params.update()
-        return mi.render(scene, params, sensor=sensor, integrator=integrator, spp=spp, seed=seed,
-                         seed_grad=seed + 1)
+        return [mi.render(scene, params, sensor=s, integrator=integrator, spp=spp, seed=seed + 2 * v,
+                          seed_grad=seed + 2 * v + 1) for v, s in enumerate(views)]
 
     def f(coeffs):
         # dr.wrap converts plain torch.Tensor objects only: a Parameter goes in as a view
-        return render(coeffs if type(coeffs).__name__ == "Tensor" else coeffs.view_as(coeffs))
+        out = render(coeffs if type(coeffs).__name__ == "Tensor" else coeffs.view_as(coeffs))
+        return out[0] if single else out
     return f
 
 
@@ -443,3 +453,18 @@ def _transpose(t):
     C, n2 = t.shape
     idx = mi.UInt32(np.arange(C * n2, dtype=np.uint32).reshape(C, n2).T.ravel())
     return mi.TensorXf(dr.gather(mi.Float, t.array, idx), (n2, C))
+
+
+def envmap_image(coeffs, height: int = 64) -> np.ndarray:
+    """The environment of SH coefficients ``[C, n²]`` as an equirectangular bitmap
+    ``[height, 2·height, C]`` in Mitsuba's ``envmap`` layout (rows from θ = 0 to π
+    at ``row · π/(H-1)``, the map's Y-up frame): an ``envmap`` of it without a
+    ``to_world`` shows the same lighting, band-limited (values not clamped)."""
+    from ..geometry import envmap_angles, envmap_directions
+    from ..sh import eval_sh
+    c = np.atleast_2d(np.asarray(coeffs, np.float64))
+    n = int(round(math.sqrt(c.shape[1])))
+    H, W = int(height), 2 * int(height)
+    th, ph = envmap_angles(np.arange(H), np.arange(W), H, W)
+    d = envmap_directions(th, ph)
+    return (eval_sh(n, d) @ c.T).astype(np.float32)

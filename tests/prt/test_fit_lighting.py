@@ -143,24 +143,28 @@ def test_torch_gradients_equal_drjit_and_adam_reduces_the_loss(images):
     params = mi.traverse(scene)
     params.keep([key])
     integ = make_integrator()
-    sensor = scene.sensors()[0]
+    views = list(scene.sensors())[:2]
     c0 = true_coeffs() * 0.8
     c0[:, 4:] = 0.0
 
-    # Dr.Jit
+    # Dr.Jit: two views, their losses summed (the seeds torch_render uses)
     x = _coeff_tensor(c0)
     dr.enable_grad(x)
     params[key] = x
     params.update()
-    img = mi.render(scene, params, sensor=sensor, integrator=integ, spp=2, seed=5, seed_grad=6)
-    dr.backward(dr.mean(dr.square(img - mi.TensorXf(images[0])), axis=None))
+    for v, s in enumerate(views):
+        img = mi.render(scene, params, sensor=s, integrator=integ, spp=2, seed=5 + 2 * v, seed_grad=6 + 2 * v)
+        dr.backward(dr.mean(dr.square(img - mi.TensorXf(images[v])), axis=None))
     g_dr = np.array(dr.grad(x)).T
 
-    # PyTorch
-    render = torch_render(scene, params, key, sensor, integ, spp=2, seed=5)
-    target = torch.tensor(images[0])
+    # PyTorch: both views in one wrapped call (each view's backward re-renders the scene)
+    render = torch_render(scene, params, key, views, integ, spp=2, seed=5)
+    targets = [torch.tensor(im) for im in images[:2]]
     p = torch.nn.Parameter(torch.tensor(c0, dtype=torch.float32))
-    loss = ((render(p) - target) ** 2).mean()
+
+    def loss_fn():
+        return sum(((img - y) ** 2).mean() for img, y in zip(render(p), targets))
+    loss = loss_fn()
     loss.backward()
     g_t = p.grad.detach().numpy()
     assert np.abs(g_dr).max() > 1e-4
@@ -170,7 +174,7 @@ def test_torch_gradients_equal_drjit_and_adam_reduces_the_loss(images):
     losses = []
     for _ in range(8):
         opt.zero_grad()
-        loss = ((render(p) - target) ** 2).mean()
+        loss = loss_fn()
         loss.backward()
         opt.step()
         losses.append(float(loss.detach()))

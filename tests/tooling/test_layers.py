@@ -24,7 +24,8 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PKG = os.path.join(ROOT, "mi_shprod")
 SUBPACKAGES = ("prt", "validation", "bench", "scenegen")
-TOOLING = ("validation", "bench", "scenegen", "cli", "__main__")
+TOP_TOOLING = ("cli", "cli_fit", "__main__")        # tooling modules at the package's top
+TOOLING = ("validation", "bench", "scenegen") + TOP_TOOLING
 
 # prt's stages, bottom to top; a stage imports only the stages listed for it (and the
 # core). "top" is prt/__init__, prt/integrator, prt/passes, prt/transfer_io.
@@ -218,7 +219,7 @@ def _layer(mod):
     parts = mod.split(".")
     if len(parts) == 1:
         return "core"
-    return parts[1] if parts[1] in SUBPACKAGES + ("cli", "__main__") else "core"
+    return parts[1] if parts[1] in SUBPACKAGES + TOP_TOOLING else "core"
 
 
 def _stage(mod):
