@@ -31,6 +31,9 @@ COMMANDS = {
                  "peak host RSS per fresh process) at ~36k and ~100k vertices; warm and relit frames vs direct only"),
     "stability": ("mi_shprod.bench.stability",
                   "float32 vs float64 error of round trips and products up to n = 64 (where float32 breaks down)"),
+    "fit-lighting": ("mi_shprod.bench.fit_lighting",
+                     "inverse lighting: time to a lighting error, shprt + fit_lighting (SH coefficients) vs "
+                     "prb optimising an envmap bitmap, on path-traced views of a scanned-like mesh"),
     "cuda-check": ("mi_shprod.bench.cuda_check",
                    "exactness cases + product benchmark on the CUDA backend (JSON); exits 0 without a GPU"),
 }
