@@ -11,6 +11,8 @@ use ``mi.ad.Adam`` on the L2 loss over all views:
 * ``shprt``: :func:`mi_shprod.prt.fit.fit_lighting` at order ``--order``
   (``--shprt-iterations``, 2 spp; per-vertex visibility, ``coarse_check = False``:
   :data:`SHPRT_PROPS`);
+* ``shprt-lstsq``: ``fit_lighting(solve='lstsq', iterations=0)``, the closed-form
+  least-squares lighting (``n²`` renders per view and a linear solve);
 * ``prb``: an ``envmap`` of ``--prb-res`` (H×W) pixels, ``prb`` with ``max_depth =
   2``, ``--prb-spp`` per view and iteration, ``--prb-iterations``, the bitmap
   clamped at 0 after each step.
@@ -74,7 +76,7 @@ def view_origins(k: int, radius: float = 4.0):
     out = []
     for i in range(k):
         a = 2 * np.pi * i / k
-        z = (1.6 if i % 2 == 0 else -0.6)
+        z = (2.5 if i % 2 == 0 else -1.2)
         out.append((radius * np.cos(a), radius * np.sin(a), z))
     a = np.pi / k + 0.3
     return out, (radius * np.cos(a), radius * np.sin(a), 2.2)
@@ -139,8 +141,9 @@ def run_shprt(ctx) -> list:
     scene = mi.load_dict({**ctx["base"], "env": {"type": "constant"}})
     r = fit_lighting(scene, ctx["images"], cfg["order"], iterations=cfg["shprt_iterations"], progress=False,
                      seed=cfg["seed"], **SHPRT_PROPS)
-    rows = [dict(method="shprt", iteration=0, seconds=r.times[0] - r.seconds_per_iteration
-                 if len(r.times) > 1 else 0.0, light_err=_rel(r.init, ctx["ref"]), view_err=float("nan"))]
+    rows = [dict(method="shprt", iteration=0, seconds=r.init_seconds, light_err=_rel(r.init, ctx["ref"]),
+                 view_err=float("nan"))]
+    ctx["start_err"] = rows[0]["light_err"]
     keep = checkpoints(len(r.history), cfg["checkpoints"])
     for i, (c, t) in enumerate(zip(r.history, r.times)):
         row = dict(method="shprt", iteration=i + 1, seconds=t, light_err=_rel(c, ctx["ref"]), view_err=float("nan"))
@@ -149,6 +152,26 @@ def run_shprt(ctx) -> list:
         rows.append(row)
     ctx["shprt_result"] = r
     return rows
+
+
+def run_shprt_lstsq(ctx) -> list:
+    """Rows of ``fit_lighting(solve='lstsq', iterations=0)``: the closed-form
+    least-squares lighting (one row: its time and errors)."""
+    import mitsuba as mi
+    from ..prt.fit import fit_lighting
+    from ..prt.lighting.shenv import shenv_dict
+    cfg = ctx["cfg"]
+    scene = mi.load_dict({**ctx["base"], "env": {"type": "constant"}})
+    r = fit_lighting(scene, ctx["images"], cfg["order"], iterations=0, solve="lstsq", progress=False,
+                     seed=cfg["seed"], **SHPRT_PROPS)
+    ctx["lstsq_result"] = r
+    start = dict(method="shprt-lstsq", iteration=0, seconds=0.0, light_err=ctx_start(ctx), view_err=float("nan"))
+    return [start, dict(method="shprt-lstsq", iteration=1, seconds=r.seconds, light_err=_rel(r.coeffs, ctx["ref"]),
+                        view_err=_view_err(novel_view(ctx, shenv_dict(r.coeffs)), ctx["ref_novel"], ctx["mask"]))]
+
+
+def ctx_start(ctx):
+    return ctx.get("start_err", float("nan"))
 
 
 def run_prb(ctx) -> list:
@@ -223,13 +246,15 @@ def time_to(rows, method, level):
 def summary(rows) -> list:
     """Time-to-error rows at levels between the common start and the best error both reach."""
     best = {m: min(r["light_err"] for r in rows if r["method"] == m) for m in ("shprt", "prb")}
-    start = max(r["light_err"] for r in rows if r["iteration"] == 0)
+    start = max(r["light_err"] for r in rows if r["iteration"] == 0 and np.isfinite(r["light_err"]))
     floor = max(best.values())
     out = []
     for frac in (0.5, 0.25, 0.1, 0.0):
         level = floor + frac * (start - floor) if frac else floor * 1.0001
         a, b = time_to(rows, "shprt", level), time_to(rows, "prb", level)
-        out.append(dict(light_err=level, shprt_s=a, prb_s=b, ratio=b / a if a and a > 0 else float("nan")))
+        q = time_to(rows, "shprt-lstsq", level)
+        out.append(dict(light_err=level, shprt_s=a, prb_s=b, ratio=b / a if a and a > 0 else float("nan"),
+                        lstsq_s=q, ratio_lstsq=b / q if q and q > 0 else float("nan")))
     return out
 
 
@@ -238,10 +263,10 @@ def plot(rows, path, title=""):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.8), dpi=100)
-    for m, col in (("shprt", "tab:blue"), ("prb", "tab:red")):
-        rs = [r for r in rows if r["method"] == m]
-        axs[0].loglog([max(r["seconds"], 1e-3) for r in rs], [r["light_err"] for r in rs], "-", color=col,
-                      label=f"{m}")
+    for m, col in (("shprt", "tab:blue"), ("prb", "tab:red"), ("shprt-lstsq", "tab:green")):
+        rs = [r for r in rows if r["method"] == m and r["seconds"] > 0]
+        axs[0].loglog([r["seconds"] for r in rs], [r["light_err"] for r in rs], "o-" if len(rs) < 3 else "-",
+                      color=col, label=f"{m}")
         vs = [r for r in rs if np.isfinite(r["view_err"])]
         axs[1].loglog([max(r["seconds"], 1e-3) for r in vs], [r["view_err"] for r in vs], "o-", color=col, label=m)
     axs[0].set_ylabel("lighting error (rel. L2 of the SH projection)")
@@ -263,7 +288,8 @@ def run(cfg) -> dict:
         mi.set_variant("llvm_ad_rgb")
     with tempfile.TemporaryDirectory() as tmp:
         ctx = setup(cfg, tmp)
-        rows = run_shprt(ctx) + run_prb(ctx)
+        rows = run_shprt(ctx)
+        rows += run_shprt_lstsq(ctx) + run_prb(ctx)
     return dict(rows=rows, summary=summary(rows), ctx=ctx)
 
 
@@ -296,8 +322,10 @@ def main(argv=None) -> int:
         for out in (None, f):
             print(head, file=out)
             print_table(res["summary"], [("light_err", "lighting error", "{:.4f}"), ("shprt_s", "shprt s", "{:.2f}"),
-                                         ("prb_s", "prb s", "{:.2f}"), ("ratio", "prb/shprt", "{:.1f}")], file=out)
-            fin = {m: [r for r in res["rows"] if r["method"] == m][-1] for m in ("shprt", "prb")}
+                                         ("prb_s", "prb s", "{:.2f}"), ("ratio", "prb/shprt", "{:.1f}"),
+                                         ("lstsq_s", "shprt-lstsq s", "{:.2f}"),
+                                         ("ratio_lstsq", "prb/lstsq", "{:.1f}")], file=out)
+            fin = {m: [r for r in res["rows"] if r["method"] == m][-1] for m in ("shprt", "shprt-lstsq", "prb")}
             for m, r in fin.items():
                 print(f"{m}: final light_err {r['light_err']:.4f}, novel-view err {r['view_err']:.4f} at "
                       f"{r['seconds']:.2f} s", file=out)

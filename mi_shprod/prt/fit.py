@@ -9,20 +9,30 @@ against the images and runs ``mi.ad.Adam`` on the ``shenv`` coefficients (and,
 with ``albedo=True``, on the diffuse reflectances), the Mitsuba way
 (``mi.traverse`` + ``mi.render(..., seed_grad=...)`` + ``dr.backward``).
 
-Why few iterations suffice: ``shprt``'s derivative with respect to the lighting
-is exact and free of Monte-Carlo noise (the image is a fixed linear function of
-the coefficients, up to the camera samples' anti-aliasing), so the optimiser sees
-the gradient of one deterministic quadratic. The defaults use a high learning
-rate that decays geometrically to 5 % of itself over the iterations (Adam's
-steps are about the learning rate in size, so the decay is what brings the error
-down once the iterate is near the minimum), and 2 samples per pixel.
+Why iterations are cheap: ``shprt``'s derivative with respect to the lighting is
+exact and free of Monte-Carlo noise (the image is a fixed linear function of the
+coefficients, up to the camera samples' anti-aliasing), so the optimiser sees the
+gradient of one deterministic quadratic, at 2 samples per pixel. The learning
+rate decays geometrically to 5 % of itself over the iterations (Adam's steps are
+about the learning rate in size, so the decay is what brings the error down near
+the minimum). Adam normalises each coordinate on its own, and the SH basis images
+are far from orthogonal, so it approaches the minimum slowly once near it.
+
+``shprt`` renders without clamping negative radiance here (``clamp_negative =
+False``, as ``path`` integrates a signed ``shenv``), and with ``light_order`` set
+to the fitted order, so that the image is exactly linear in every coefficient.
 
 Initialisation (documented, not hidden): the start is a grey constant
 environment (band 0 only) whose brightness per channel is the least-squares
 scale of one render with unit band-0 lighting against the images. This is exact
 arithmetic, not a fit of the other coefficients: the image is linear in the
 lighting, so the best multiple of one render is a ratio of two sums. With
-``init=`` the start is given instead (and nothing is solved).
+``init=`` the start is given instead (and nothing is solved). ``solve='lstsq'``
+instead starts from the closed-form least-squares lighting (:func:`lstsq_init`:
+``n²`` renders per view of the unit lighting of each coefficient, then a linear
+solve; exact for the loss the Adam loop minimises, at the cost of ``n²`` forward
+renders per view), optionally refined by Adam; the gradient loop stays the
+default.
 
 :func:`torch_render` exposes the render to PyTorch through Dr.Jit's
 ``@dr.wrap(source="torch", target="drjit")``: SH coefficients as a
@@ -44,7 +54,8 @@ import numpy as np
 
 ENV_ID = "fit_env"
 DEFAULT_ITERATIONS = 40
-SHPRT_DEFAULTS = {"type": "shprt", "max_depth": 2, "lobe_sampling": "never", "progress": False}
+SHPRT_DEFAULTS = {"type": "shprt", "max_depth": 2, "lobe_sampling": "never", "clamp_negative": False,
+                  "progress": False}
 ALBEDO_SUFFIXES = (".reflectance.value", ".reflectance.data")
 
 
@@ -56,7 +67,8 @@ class FitResult:
     variants); ``albedo``: parameter key -> recovered value (numpy) for each
     albedo optimised; ``losses``: the loss of every iteration (before its step);
     ``history``: the coefficients after every step; ``times``: seconds since the
-    start after every step (the initialisation included); ``seconds``: the whole
+    start after every step (the initialisation included); ``init`` and
+    ``init_seconds``: the start and the seconds until it (scene, integrator, start); ``seconds``: the whole
     fit; ``seconds_per_iteration``: the mean of one iteration (all views, forward
     and backward, and the step); ``scene``, ``params`` (its ``mi.traverse``),
     ``env_key`` (``'<id>.coeffs'``), ``integrator``: for rendering the result."""
@@ -72,6 +84,7 @@ class FitResult:
     env_key: str
     integrator: object = field(repr=False)
     init: np.ndarray = field(default=None, repr=False)
+    init_seconds: float = 0.0
 
     @property
     def order(self) -> int:
@@ -298,9 +311,32 @@ def grey_init(scene, params, env_key, sensors, images, integ, spp, order) -> np.
     return c
 
 
+def lstsq_init(scene, params, env_key, sensors, images, integ, spp, order, seed=0) -> np.ndarray:
+    """The least-squares lighting ``argmin_c Σ_views |I(c) − Y|²`` in closed form: with
+    negative radiance not clamped the image is linear in the coefficients, ``I(c) =
+    Σ_k c_k B_k`` per channel, so ``n²`` renders per view of the unit lighting of
+    each coefficient (the same camera samples as the fit's: fixed ``seed``) give the
+    basis ``B_k``, and a per-channel linear least-squares solve the minimiser."""
+    import mitsuba as mi
+    import drjit as dr
+    C, n2 = images[0].shape[2], order * order
+    Y = np.concatenate([y.reshape(-1, C) for y in images]).astype(np.float64)
+    A = np.empty((Y.shape[0], C, n2))
+    with dr.suspend_grad():
+        for k in range(n2):
+            c = np.zeros((C, n2))
+            c[:, k] = 1.0
+            params[env_key] = _coeff_tensor(c)
+            params.update()
+            A[:, :, k] = np.concatenate([np.array(mi.render(scene, params, sensor=s, integrator=integ, spp=spp,
+                                                            seed=seed + 2 * v), dtype=np.float64).reshape(-1, C)
+                                         for v, s in enumerate(sensors)])
+    return np.stack([np.linalg.lstsq(A[:, ch, :], Y[:, ch], rcond=None)[0] for ch in range(C)])
+
+
 def fit_lighting(scene, images, order, sensors=None, albedo=False, iterations=DEFAULT_ITERATIONS,
                  lr=None, spp=2, progress=True, init=None, lr_decay=0.05, albedo_lr=0.05, seed=0,
-                 **shprt_props) -> FitResult:
+                 solve="adam", **shprt_props) -> FitResult:
     """Recover the SH environment of order ``order`` (and, with ``albedo=True``, the
     diffuse albedos) of a known scene from images of it.
 
@@ -320,8 +356,15 @@ def fit_lighting(scene, images, order, sensors=None, albedo=False, iterations=DE
       ``progress`` (a tqdm bar when tqdm is installed, else Mitsuba's log),
       ``init`` (start coefficients, any ``shenv`` layout; default: :func:`grey_init`),
       ``seed``;
+    * ``solve``: ``'adam'`` (the default: the gradient loop from :func:`grey_init`)
+      or ``'lstsq'``: the start is the closed-form least-squares lighting
+      (:func:`lstsq_init`, ``n²`` renders per view; lighting only, not with
+      ``albedo``), after which ``iterations`` Adam steps (default learning rate a
+      hundredth of the band-0 coefficient) refine it (0: none);
     * ``shprt_props``: properties of the ``shprt`` integrator, over
-      :data:`SHPRT_DEFAULTS`.
+      :data:`SHPRT_DEFAULTS` and ``light_order = order`` (an ``auto`` light order
+      would drop the bands holding less than its tolerance of the energy, and with
+      them their gradients).
 
     The loss is the mean over views of the mean squared pixel error. Returns a
     :class:`FitResult`. ``albedo=True``: the lighting and the albedos are known
@@ -341,20 +384,27 @@ def fit_lighting(scene, images, order, sensors=None, albedo=False, iterations=DE
     t0 = time.perf_counter()
     scene2, env_id = fit_scene(scene, order)
     env_key = f"{env_id}.coeffs"
-    integ = make_integrator(**shprt_props)
+    integ = make_integrator(**{"light_order": order, **shprt_props})
     params = mi.traverse(scene2)
     akeys = albedo_keys(params) if albedo else []
     if albedo and not akeys:
         raise ValueError("fit_lighting: 'albedo=True' but the scene has no diffuse reflectance parameter "
                          f"(keys ending in {ALBEDO_SUFFIXES})")
     params.keep([env_key] + akeys)
-    if init is None:
+    if solve not in ("adam", "lstsq"):
+        raise ValueError(f"fit_lighting: 'solve' must be 'adam' or 'lstsq', got {solve!r}")
+    if solve == "lstsq" and (albedo or init is not None):
+        raise ValueError("fit_lighting: 'solve='lstsq'' fits the lighting alone: not with 'albedo' or 'init'")
+    if solve == "lstsq":
+        c0 = lstsq_init(scene2, params, env_key, sensors, images, integ, spp, order, seed)
+    elif init is None:
         c0 = grey_init(scene2, params, env_key, sensors, images, integ, spp, order)
     else:
         c0 = parse_coeffs(init, name="init")
         c0 = np.pad(c0, ((0, 0), (0, max(0, order * order - c0.shape[1]))))[:, :order * order]
     if lr is None:
-        lr = 0.1 * float(np.abs(c0[:, 0]).mean() or 1.0)
+        lr = (0.01 if solve == "lstsq" else 0.1) * float(np.abs(c0[:, 0]).mean() or 1.0)
+    t_init = time.perf_counter() - t0
     targets = [mi.TensorXf(y) for y in images]
     opt = mi.ad.Adam(lr=lr)
     opt[env_key] = _coeff_tensor(c0)
@@ -391,7 +441,8 @@ def fit_lighting(scene, images, order, sensors=None, albedo=False, iterations=DE
                      history=history, times=times, seconds=seconds,
                      seconds_per_iteration=(times[-1] - times[0]) / (len(times) - 1) if len(times) > 1
                      else (times[0] if times else 0.0),
-                     scene=scene2, params=params, env_key=env_key, integrator=integ, init=c0)
+                     scene=scene2, params=params, env_key=env_key, integrator=integ, init=c0,
+                     init_seconds=t_init)
 
 
 def render_result(result: FitResult, sensor=None, spp: int = 4, integrator=None):

@@ -179,3 +179,21 @@ def test_torch_gradients_equal_drjit_and_adam_reduces_the_loss(images):
         opt.step()
         losses.append(float(loss.detach()))
     assert losses[-1] < 0.5 * losses[0], losses
+
+
+def test_lstsq_start_is_the_least_squares_lighting(images):
+    """``solve='lstsq'``: with negative radiance unclamped the image is linear in the
+    coefficients, so the closed form recovers the truth from shprt's own images (to
+    the anti-aliasing of the camera samples) without iterations, and the fit's
+    render equals the sum of the basis renders."""
+    from mi_shprod.prt.fit import fit_lighting
+    c = true_coeffs()
+    scene = mi.load_dict(scene_dict({"type": "constant"}))
+    r = fit_lighting(scene, images, 3, iterations=0, solve="lstsq", progress=False)
+    assert r.losses == [] and rel(r.coeffs, c) < 0.05, rel(r.coeffs, c)
+    r2 = fit_lighting(scene, images, 3, iterations=5, solve="lstsq", progress=False)
+    assert rel(r2.coeffs, c) < 0.05
+    with pytest.raises(ValueError, match="'solve'"):
+        fit_lighting(scene, images, 3, solve="newton", progress=False)
+    with pytest.raises(ValueError, match="albedo"):
+        fit_lighting(scene, images, 3, solve="lstsq", albedo=True, progress=False)
