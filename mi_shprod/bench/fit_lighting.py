@@ -21,7 +21,10 @@ Errors, measured at checkpoints (their cost is not counted in the time):
 ``light_err`` = relative L2 error of the recovered lighting's order-n SH projection
 against the reference's (``project_envmap`` of the sky at order n; for ``prb``,
 ``project_envmap`` of an envmap of its bitmap) -- the part of the lighting both
-methods can be compared on; ``view_err`` = relative L2 error over the object's
+methods can be compared on; ``light_err_low``: the same over bands 0..2, the part
+a diffuse surface's shading determines (its cosine lobe passes little above band 2;
+the higher bands of a sky with a sun are seen only in the background pixels, over
+the part of the sphere the cameras see); ``view_err`` = relative L2 error over the object's
 pixels of a novel view (a camera not used in the fit) rendered by ``path`` with the
 recovered lighting (``shenv`` / the bitmap) against ``path`` under the true sky,
 both at ``--view-spp`` (their own noise is part of it: ``view_noise``, the error
@@ -116,6 +119,15 @@ def _rel(a, b):
     return float(np.linalg.norm(np.asarray(a) - np.asarray(b)) / np.linalg.norm(b))
 
 
+LOW = 3      # bands 0 .. LOW-1: what a diffuse surface's shading determines (the cosine lobe's bands)
+
+
+def _errs(c, ref) -> dict:
+    """``light_err`` (all n² coefficients) and ``light_err_low`` (bands < LOW)."""
+    c = np.asarray(c)
+    return dict(light_err=_rel(c, ref), light_err_low=_rel(c[:, :LOW * LOW], ref[:, :LOW * LOW]))
+
+
 def _view_err(img, ref, mask):
     return _rel(img[mask], ref[mask])
 
@@ -141,12 +153,11 @@ def run_shprt(ctx) -> list:
     scene = mi.load_dict({**ctx["base"], "env": {"type": "constant"}})
     r = fit_lighting(scene, ctx["images"], cfg["order"], iterations=cfg["shprt_iterations"], progress=False,
                      seed=cfg["seed"], **SHPRT_PROPS)
-    rows = [dict(method="shprt", iteration=0, seconds=r.init_seconds, light_err=_rel(r.init, ctx["ref"]),
+    rows = [dict(method="shprt", iteration=0, seconds=r.init_seconds, **_errs(r.init, ctx["ref"]),
                  view_err=float("nan"))]
-    ctx["start_err"] = rows[0]["light_err"]
     keep = checkpoints(len(r.history), cfg["checkpoints"])
     for i, (c, t) in enumerate(zip(r.history, r.times)):
-        row = dict(method="shprt", iteration=i + 1, seconds=t, light_err=_rel(c, ctx["ref"]), view_err=float("nan"))
+        row = dict(method="shprt", iteration=i + 1, seconds=t, **_errs(c, ctx["ref"]), view_err=float("nan"))
         if i in keep:
             row["view_err"] = _view_err(novel_view(ctx, shenv_dict(c)), ctx["ref_novel"], ctx["mask"])
         rows.append(row)
@@ -165,13 +176,11 @@ def run_shprt_lstsq(ctx) -> list:
     r = fit_lighting(scene, ctx["images"], cfg["order"], iterations=0, solve="lstsq", progress=False,
                      seed=cfg["seed"], **SHPRT_PROPS)
     ctx["lstsq_result"] = r
-    start = dict(method="shprt-lstsq", iteration=0, seconds=0.0, light_err=ctx_start(ctx), view_err=float("nan"))
-    return [start, dict(method="shprt-lstsq", iteration=1, seconds=r.seconds, light_err=_rel(r.coeffs, ctx["ref"]),
+    return [dict(method="shprt-lstsq", iteration=1, seconds=r.seconds, **_errs(r.coeffs, ctx["ref"]),
                         view_err=_view_err(novel_view(ctx, shenv_dict(r.coeffs)), ctx["ref_novel"], ctx["mask"]))]
 
 
-def ctx_start(ctx):
-    return ctx.get("start_err", float("nan"))
+
 
 
 def run_prb(ctx) -> list:
@@ -210,11 +219,11 @@ def run_prb(ctx) -> list:
                                                                            else data))}
         c, _, _ = project_envmap(mi.load_dict(env), cfg["order"])
         ve = _view_err(novel_view(ctx, env), ctx["ref_novel"], ctx["mask"]) if with_view else float("nan")
-        return _rel(c, ctx["ref"]), ve
+        return _errs(c, ctx["ref"]), ve
     t_a = time.perf_counter()
     le, _ = errors(np.array(params[key]), False)
     paused += time.perf_counter() - t_a
-    rows = [dict(method="prb", iteration=0, seconds=time.perf_counter() - t0 - paused, light_err=le,
+    rows = [dict(method="prb", iteration=0, seconds=time.perf_counter() - t0 - paused, **le,
                  view_err=float("nan"))]
     for it in range(cfg["prb_iterations"]):
         for v, (s, y) in enumerate(zip(sensors, targets)):
@@ -231,29 +240,31 @@ def run_prb(ctx) -> list:
             t_a = time.perf_counter()
             le, ve = errors(np.array(params[key]), True)
             paused += time.perf_counter() - t_a
-            rows.append(dict(method="prb", iteration=it + 1, seconds=t, light_err=le, view_err=ve))
+            rows.append(dict(method="prb", iteration=it + 1, seconds=t, **le, view_err=ve))
     ctx["prb_data"] = np.array(params[key])
     return rows
 
 
-def time_to(rows, method, level):
+def time_to(rows, method, level, key="light_err"):
     for r in rows:
-        if r["method"] == method and r["light_err"] <= level:
+        if r["method"] == method and r[key] <= level:
             return r["seconds"]
     return float("nan")
 
 
-def summary(rows) -> list:
-    """Time-to-error rows at levels between the common start and the best error both reach."""
-    best = {m: min(r["light_err"] for r in rows if r["method"] == m) for m in ("shprt", "prb")}
-    start = max(r["light_err"] for r in rows if r["iteration"] == 0 and np.isfinite(r["light_err"]))
+def summary(rows, key="light_err") -> list:
+    """Time-to-error rows (``key``: ``light_err`` or ``light_err_low``) at levels
+    between the common start and the worse of the two best errors of shprt (Adam)
+    and prb (and the same for the least-squares fit)."""
+    best = {m: min(r[key] for r in rows if r["method"] == m) for m in ("shprt", "prb")}
+    start = max(r[key] for r in rows if r["iteration"] == 0)
     floor = max(best.values())
     out = []
     for frac in (0.5, 0.25, 0.1, 0.0):
         level = floor + frac * (start - floor) if frac else floor * 1.0001
-        a, b = time_to(rows, "shprt", level), time_to(rows, "prb", level)
-        q = time_to(rows, "shprt-lstsq", level)
-        out.append(dict(light_err=level, shprt_s=a, prb_s=b, ratio=b / a if a and a > 0 else float("nan"),
+        a, b = time_to(rows, "shprt", level, key), time_to(rows, "prb", level, key)
+        q = time_to(rows, "shprt-lstsq", level, key)
+        out.append(dict(metric=key, light_err=level, shprt_s=a, prb_s=b, ratio=b / a if a and a > 0 else float("nan"),
                         lstsq_s=q, ratio_lstsq=b / q if q and q > 0 else float("nan")))
     return out
 
@@ -262,15 +273,18 @@ def plot(rows, path, title=""):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axs = plt.subplots(1, 2, figsize=(10, 3.8), dpi=100)
+    fig, axs = plt.subplots(1, 3, figsize=(14, 3.8), dpi=100)
     for m, col in (("shprt", "tab:blue"), ("prb", "tab:red"), ("shprt-lstsq", "tab:green")):
         rs = [r for r in rows if r["method"] == m and r["seconds"] > 0]
         axs[0].loglog([r["seconds"] for r in rs], [r["light_err"] for r in rs], "o-" if len(rs) < 3 else "-",
                       color=col, label=f"{m}")
+        axs[1].loglog([r["seconds"] for r in rs], [r["light_err_low"] for r in rs], "o-" if len(rs) < 3 else "-",
+                      color=col, label=f"{m}")
         vs = [r for r in rs if np.isfinite(r["view_err"])]
-        axs[1].loglog([max(r["seconds"], 1e-3) for r in vs], [r["view_err"] for r in vs], "o-", color=col, label=m)
-    axs[0].set_ylabel("lighting error (rel. L2 of the SH projection)")
-    axs[1].set_ylabel("novel-view error (rel. L2, object pixels)")
+        axs[2].loglog([max(r["seconds"], 1e-3) for r in vs], [r["view_err"] for r in vs], "o-", color=col, label=m)
+    axs[0].set_ylabel("lighting error, all n² (rel. L2)")
+    axs[1].set_ylabel(f"lighting error, bands < {LOW} (rel. L2)")
+    axs[2].set_ylabel("novel-view error (rel. L2, object pixels)")
     for ax in axs:
         ax.set_xlabel("seconds (wall clock)")
         ax.grid(True, which="both", alpha=0.3)
@@ -290,7 +304,7 @@ def run(cfg) -> dict:
         ctx = setup(cfg, tmp)
         rows = run_shprt(ctx)
         rows += run_shprt_lstsq(ctx) + run_prb(ctx)
-    return dict(rows=rows, summary=summary(rows), ctx=ctx)
+    return dict(rows=rows, summary=summary(rows) + summary(rows, "light_err_low"), ctx=ctx)
 
 
 def main(argv=None) -> int:
@@ -321,16 +335,16 @@ def main(argv=None) -> int:
     with open(base + ".txt", "w") as f:
         for out in (None, f):
             print(head, file=out)
-            print_table(res["summary"], [("light_err", "lighting error", "{:.4f}"), ("shprt_s", "shprt s", "{:.2f}"),
+            print_table(res["summary"], [("metric", "metric", None), ("light_err", "error", "{:.4f}"), ("shprt_s", "shprt s", "{:.2f}"),
                                          ("prb_s", "prb s", "{:.2f}"), ("ratio", "prb/shprt", "{:.1f}"),
                                          ("lstsq_s", "shprt-lstsq s", "{:.2f}"),
                                          ("ratio_lstsq", "prb/lstsq", "{:.1f}")], file=out)
             fin = {m: [r for r in res["rows"] if r["method"] == m][-1] for m in ("shprt", "shprt-lstsq", "prb")}
             for m, r in fin.items():
-                print(f"{m}: final light_err {r['light_err']:.4f}, novel-view err {r['view_err']:.4f} at "
-                      f"{r['seconds']:.2f} s", file=out)
+                print(f"{m}: final light_err {r['light_err']:.4f} (bands < {LOW}: {r['light_err_low']:.4f}), "
+                      f"novel-view err {r['view_err']:.4f} at {r['seconds']:.2f} s", file=out)
             print(f"novel-view noise floor (reference vs reference): {res['ctx']['view_noise']:.4f}", file=out)
-    write_csv(base + ".csv", res["rows"], ["method", "iteration", "seconds", "light_err", "view_err"])
+    write_csv(base + ".csv", res["rows"], ["method", "iteration", "seconds", "light_err", "light_err_low", "view_err"])
     plot(res["rows"], base + ".png", head[:160])
     docs = os.path.join(ROOT, "docs", "bench") if a.docs is None and not a.quick else a.docs
     if docs:
