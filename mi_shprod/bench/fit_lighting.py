@@ -344,6 +344,10 @@ def main(argv=None) -> int:
                 print(f"{m}: final light_err {r['light_err']:.4f} (bands < {LOW}: {r['light_err_low']:.4f}), "
                       f"novel-view err {r['view_err']:.4f} at {r['seconds']:.2f} s", file=out)
             print(f"novel-view noise floor (reference vs reference): {res['ctx']['view_noise']:.4f}", file=out)
+            q = fin["shprt-lstsq"]
+            t_prb = time_to(res["rows"], "prb", q["light_err_low"], "light_err_low")
+            print(f"prb to the least-squares fit's bands < {LOW} error ({q['light_err_low']:.4f}): {t_prb:.2f} s vs "
+                  f"{q['seconds']:.2f} s ({t_prb / q['seconds']:.1f}x; nan: prb did not reach it)", file=out)
     write_csv(base + ".csv", res["rows"], ["method", "iteration", "seconds", "light_err", "light_err_low", "view_err"])
     plot(res["rows"], base + ".png", head[:160])
     docs = os.path.join(ROOT, "docs", "bench") if a.docs is None and not a.quick else a.docs
