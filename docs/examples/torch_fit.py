@@ -38,7 +38,7 @@ def scene_dict(env):
 
 truth = np.random.default_rng(0).normal(size=(3, 9)) * 0.3
 truth[:, 0] = [3.0, 2.4, 3.6]
-integ = make_integrator()
+integ = make_integrator(light_order=3)      # a fixed order: every coefficient is rendered (and differentiated)
 ref_scene = mi.load_dict(scene_dict(shenv_dict(truth)))
 targets = [torch.tensor(np.array(mi.render(ref_scene, sensor=s, integrator=integ, spp=4)))
            for s in ref_scene.sensors()]

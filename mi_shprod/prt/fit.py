@@ -247,7 +247,9 @@ def _coeffs_np(t) -> np.ndarray:
 
 def make_integrator(**shprt_props):
     """``shprt`` with the properties lighting gradients need (:data:`SHPRT_DEFAULTS`),
-    overridden by ``shprt_props``."""
+    overridden by ``shprt_props``; give ``light_order`` (the fitted order) so that
+    every coefficient is rendered and differentiated (an ``auto`` order drops bands
+    below its energy tolerance)."""
     import mitsuba as mi
     return mi.load_dict({**SHPRT_DEFAULTS, **shprt_props})
 

@@ -142,7 +142,7 @@ def test_torch_gradients_equal_drjit_and_adam_reduces_the_loss(images):
     key = f"{env_id}.coeffs"
     params = mi.traverse(scene)
     params.keep([key])
-    integ = make_integrator()
+    integ = make_integrator(light_order=3)
     views = list(scene.sensors())[:2]
     c0 = true_coeffs() * 0.8
     c0[:, 4:] = 0.0
