@@ -118,7 +118,7 @@ def mode_props(mode: str) -> dict:
 
 # ----------------------------------------------------------------------------- one run
 
-def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer="on", freeze="on"):
+def run_one(scene, key, T0, config, mode, method, args, cache_dir, log, transfer="on", freeze="off"):
     """Precompute, warm frames and the rotation loop for one (configuration, mode,
     method, ``transfer``: the ``relit_transfer`` property on / off): (summary row,
     frame rows)."""
@@ -247,7 +247,7 @@ def run(args, log=common.progress):
     return header, rows, frames
 
 
-def _run_variant(scene, key, T0, c, mode, method, tr, args, cache_dir, log, slow, rows, frames, freeze="on"):
+def _run_variant(scene, key, T0, c, mode, method, tr, args, cache_dir, log, slow, rows, frames, freeze="off"):
     """One run (configuration ``c``, mode, method, relit transfer ``tr``, ``freeze``)
     appended to ``rows`` / ``frames``, or its skip row when its method was too slow
     at its order (``slow``: (method, order, transfer, freeze) -> median frame time)."""
@@ -392,9 +392,9 @@ def build_parser(prog="python -m mi_shprod.bench relight"):
     ap.add_argument("--relit-transfer", default="on",
                     help="subset of on,off: shprt's relit_transfer property (on: relit vertex frames are dot "
                          "products with the kept transfer; off: a product every frame); default on")
-    ap.add_argument("--freeze", default="on",
+    ap.add_argument("--freeze", default="off",
                     help="subset of on,off: shprt's freeze property (on: vertex frames' camera pass replayed "
-                         "by dr.freeze; off: traced every frame); default on")
+                         "by dr.freeze; off: traced every frame, shprt's default); default off")
     ap.add_argument("--run-budget-s", type=float,
                     help=f"stop a run's warm + relit frames after this many seconds (default {DEFAULTS['run_budget_s']:g})")
     ap.add_argument("--max-frame-s", type=float,

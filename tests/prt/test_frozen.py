@@ -99,3 +99,13 @@ def test_replayed_frames_equal_traced_ones_while_a_dynamic_shape_moves():
         assert prev is None or not np.array_equal(a, prev)
         prev = a
     assert A.timings["frozen"] == "replayed" and A._frozen.recordings == 1
+
+
+def test_freeze_is_off_by_default():
+    """Replays measured no faster than tracing on the CPU: the default traces."""
+    scene = mi.load_file(SCENE, resx=40, resy=30, optimize=False)
+    integ = mi.load_dict({"type": "shprt", "max_depth": 2, "shading": "vertex", "progress": False,
+                          "cache": False, "light_order": 5})
+    _render(scene, integ)
+    _render(scene, integ)
+    assert integ.timings["frozen"] == "no" and integ._frozen.recordings == 0

@@ -382,12 +382,15 @@ TABLE = (
          "``mi_shprod.prt.shading.relit``). Built on the second frame in a row with the "
          "same camera, geometry and BSDFs; ``false`` computes the product every frame "
          "(to measure the product methods themselves).", "|true|"),
-    Prop("freeze", "|bool|", True, _bool,
+    Prop("freeze", "|bool|", False, _bool,
          "Replay the camera pass of vertex-shaded frames with ``dr.freeze`` (recorded once "
-         "per scene structure, then launched on each frame's new vertex colours, camera and "
-         "environment without re-tracing; ``mi_shprod.prt.shading.frozen``), where the pass "
-         "does nothing else (no pixel-shaded shapes, exact direct terms, AOVs or gradients). "
-         "The image is the same; ``false`` traces every pass.", "|true|"),
+         "per scene structure, then launched on each frame's new vertex colours, camera, "
+         "environment and moved geometry without re-tracing; ``mi_shprod.prt.shading.frozen``), "
+         "where the pass does nothing else (no pixel-shaded shapes, exact direct terms, AOVs "
+         "or gradients). The image is the same bit for bit. Off by default: on the LLVM "
+         "backend that pass traces in well under a millisecond, and a replay (which "
+         "traverses the scene's arrays) measured no faster (``docs/bench/relight_freeze.txt``).",
+         "|false|"),
     Prop("emitter_samples", "|int|", 4, _int(1, 1024),
          "Emitter samples per camera sample for each ``area`` light "
          "(``mi_shprod.prt.lighting.local``): a shadow ray and ``bsdf.eval`` each, as "

@@ -1,5 +1,7 @@
 r"""Frozen camera passes: a vertex-shaded frame's camera rays replayed without
-re-tracing (``dr.freeze``).
+re-tracing (``dr.freeze``; the ``freeze`` property, off by default: on the LLVM
+backend the pass traces in well under a millisecond and a replay measured no
+faster, ``docs/bench/relight_freeze.txt``).
 
 With ``shading='vertex'`` the camera pass of a frame only intersects the camera
 rays and interpolates the frame's vertex colours (and looks up the environment
