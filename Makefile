@@ -17,16 +17,21 @@ $(STAMP): pyproject.toml scripts/setup_system.sh
 	test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
 	$(VPY) -m pip install -q -e '.[test]'
-	@# CPU PyTorch for the torch interop test and docs/examples/torch_fit.py (optional: the test
-	@# skips without it; not a test extra, since the PyPI wheel pulls the CUDA libraries)
-	$(VPY) -m pip install -q torch --index-url https://download.pytorch.org/whl/cpu || \
-	  echo "note: CPU torch could not be installed; the PyTorch interop test will skip"
 	touch $(STAMP)
+
+# CPU PyTorch for the torch interop test and docs/examples/torch_fit.py, for the tests
+# only (optional: the test skips without it; not a test extra, since the PyPI wheel
+# pulls the CUDA libraries)
+TORCH := $(VENV)/.torch
+$(TORCH): $(STAMP)
+	$(VPY) -c "import torch" 2>/dev/null || $(VPY) -m pip install -q torch --index-url https://download.pytorch.org/whl/cpu || \
+	  echo "note: CPU torch could not be installed; the PyTorch interop test will skip"
+	touch $(TORCH)
 
 demo: $(STAMP)
 	$(VPY) -m mi_shprod demo
 
-test: $(STAMP)
+test: $(STAMP) $(TORCH)
 	$(VPY) -m pytest -q tests
 
 bench: $(STAMP)
