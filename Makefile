@@ -19,13 +19,10 @@ $(STAMP): pyproject.toml scripts/setup_system.sh
 	$(VPY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-# CPU PyTorch for the torch interop test and docs/examples/torch_fit.py, for the tests
-# only (optional: the test skips without it; not a test extra, since the PyPI wheel
-# pulls the CUDA libraries)
+# CPU PyTorch for the torch interop test, for the tests only (scripts/install_torch.sh)
 TORCH := $(VENV)/.torch
-$(TORCH): $(STAMP)
-	$(VPY) -c "import torch" 2>/dev/null || $(VPY) -m pip install -q torch --index-url https://download.pytorch.org/whl/cpu || \
-	  echo "note: CPU torch could not be installed; the PyTorch interop test will skip"
+$(TORCH): $(STAMP) scripts/install_torch.sh
+	bash scripts/install_torch.sh $(VPY)
 	touch $(TORCH)
 
 demo: $(STAMP)
