@@ -52,6 +52,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .lighting.shenv import _channels  # the variant's colour channels, one definition
+
 ENV_ID = "fit_env"
 DEFAULT_ITERATIONS = 40
 SHPRT_DEFAULTS = {"type": "shprt", "max_depth": 2, "lobe_sampling": "never", "clamp_negative": False,
@@ -131,11 +133,6 @@ def film_shape(sensor) -> tuple:
     """``(height, width)`` of a sensor's film (its crop window)."""
     w, h = (int(x) for x in sensor.film().crop_size())
     return h, w
-
-
-def _channels() -> int:
-    import mitsuba as mi
-    return 1 if "mono" in mi.variant() else 3
 
 
 def as_image(img, name: str = "images[0]") -> np.ndarray:

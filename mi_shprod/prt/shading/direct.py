@@ -20,12 +20,12 @@ import numpy as np
 
 from ..common.device import kernel_scalars
 from ..lighting.direct import LobeLight
-from ..lighting.lighting_ad import active_params
 
 
-def shade(plan, scene, si, active, sampler=None):
+def shade(plan, scene, si, active, sampler=None, live=frozenset()):
     """The exact direct terms (Spectrum) at camera hits ``si``: the direct lights of
-    the plan's lighting, its local lights (:func:`mi_shprod.prt.lighting.local.shade`,
+    the plan's lighting (``live``: ids of directional emitters whose parameters carry
+    gradients in this pass, read from Mitsuba instead of the plan), its local lights (:func:`mi_shprod.prt.lighting.local.shade`,
     emitter samples from ``sampler``) and the mirror terms of BSDFs with a Dirac
     reflection."""
     import mitsuba as mi
@@ -45,7 +45,7 @@ def shade(plan, scene, si, active, sampler=None):
             out += _lobe(dl, plan, scene, si, bsdf, active, sampler)
             continue
         em = getattr(dl, "emitter", None)
-        if em is not None and active_params(em):
+        if em is not None and id(em) in live:
             # gradients on a directional light: its direction and irradiance read live
             # (Mitsuba's own sample_direction, differentiable), not the plan's copy
             ds, E = em.sample_direction(si, mi.Point2f(0.5, 0.5), active)

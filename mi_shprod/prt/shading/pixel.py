@@ -53,6 +53,7 @@ class Shader:
         self.indirect = plan.indirect      # an IndirectView, or None (max_depth <= 2)
         self._tables = {}                  # group key -> its shared lobe table (or None)
         self.light_ad = None               # this pass's lighting with derivatives (begin_pass)
+        self.live_lights = frozenset()     # directional emitters read live in this pass (begin_pass)
 
     def begin_pass(self, fps):
         """Read this render pass's lighting derivatives: C lists of n_L² Floats that
@@ -63,8 +64,13 @@ class Shader:
         (which parameters have gradients enabled; the plan's may be an earlier frame's)."""
         from ..lighting import lighting_ad as _lad
         plan = self.plan
-        on = plan.lighting.emitter is not None and bool(fps.light_grad_params())
+        grads = bool(fps.light_grad_params())        # recorded by the fingerprints: no traversal
+        on = plan.lighting.emitter is not None and grads
         self.light_ad = _lad.coefficients(plan.lighting, plan.light, self.config.light_window) if on else None
+        # directional lights with gradients in this pass: shaded from Mitsuba's values
+        self.live_lights = frozenset(id(dl.emitter) for dl in plan.lighting.direct
+                                     if getattr(dl, "emitter", None) is not None
+                                     and _lad.active_params(dl.emitter)) if grads else frozenset()
 
     # ------------------------------------------------------------------ camera rays
     def radiance(self, scene, ray, active=True, vertex=None, aovs=None, sampler=None):
@@ -148,7 +154,7 @@ class Shader:
             # what SH does not carry (a sun, directional and local lights, Dirac coatings):
             # exact, per hit
             from . import direct as _direct
-            result = result + _direct.shade(plan, scene, si, valid, sampler)
+            result = result + _direct.shade(plan, scene, si, valid, sampler, self.live_lights)
             dr.eval(result)
         if emitted is not None:
             result = result + emitted
